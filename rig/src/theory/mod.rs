@@ -1,0 +1,16 @@
+//! The theory engine: closed forms of Bazanella & Reginatto (IEEE TAC 2000) for the closed loop
+//! (8)–(11), each checked in tests against a numerical computation on the model itself.
+//!
+//! Pure code: no I/O. Corrections to the printed text are stated where each formula lives:
+//! (32) and (51) in [`closed_loop`], (42) in [`branch`], P1, P2, Q(4,4) and the m > 0 condition
+//! of Theorem 1 in [`lyapunov`].
+
+pub mod branch;
+pub mod closed_loop;
+pub mod hopf;
+pub mod lyapunov;
+pub mod predict;
+
+pub use branch::{equilibrium_currents, f, fold_currents, fold_loads};
+pub use closed_loop::ClosedLoop;
+pub use predict::{predict, Prediction};
