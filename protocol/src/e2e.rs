@@ -1,0 +1,604 @@
+//! End-to-end protection of each message, in the spirit of AUTOSAR E2E profile 1.
+//!
+//! The bus itself protects each frame with a 15-bit CRC, but what arrives at the application can
+//! still be wrong: a frame lost in a full queue, a stale frame sent twice by a stuck sender, bytes
+//! corrupted between the controller and the application, a frame built for one message and sent
+//! with another's identifier, or a sender that fell silent. Each message therefore carries
+//!
+//! - an **alive counter**, 4 bits, that the sender increments by 1 modulo 16 for every frame of
+//!   that message, and
+//! - a **CRC-8 SAE J1850** in byte 7 over the data id (the 2-byte message identifier,
+//!   little-endian) followed by bytes 0..=6 (see [`crate::crc`]).
+//!
+//! An [`E2eSender`] per message stamps both into an encoded frame. An [`E2eReceiver`] per message
+//! classifies every received frame ([`E2eStatus`]) and counts the classes in [`RxStats`]:
+//!
+//! | status | meaning | frame accepted |
+//! |---|---|---|
+//! | `Ok` | CRC good, counter = previous + 1 (or the first frame) | yes |
+//! | `Lost { missed }` | CRC good, counter jumped by `missed + 1` | yes |
+//! | `RepeatedCounter` | CRC good, counter unchanged: the same frame again | no |
+//! | `WrongCrc` | CRC mismatch | no |
+//! | `WrongLength` | not 8 bytes | no |
+//! | `UnknownId` | not this receiver's message | no |
+//! | `ErrorFrame` | an error frame reported by the transport | no |
+//!
+//! The counter says nothing across a gap of 16 frames or more (a jump of 16 looks like +0, of 17
+//! like +1), so each receiver also watches time: with no accepted frame for longer than its
+//! timeout it goes into timeout, counted once per outage, and the first frame after it (as after
+//! start-up) is accepted whatever its counter. At 1 kHz a timeout of a few periods keeps every
+//! gap well below 16 frames.
+
+use crate::crc::e2e_crc;
+use crate::frame::Frame;
+use crate::layout::{MessageLayout, SignalLayout};
+use crate::message::MessageKind;
+
+/// Index of the CRC byte in the payload.
+const CRC_BYTE: usize = 7;
+
+/// The E2E CRC of a frame's bytes 0..=6 under a message identifier (the data id).
+fn frame_crc(id: u32, frame: &Frame) -> u8 {
+    // Identifiers are 11-bit (checked when the layout is built), so the low 16 bits are the id.
+    e2e_crc(id as u16, &frame.data[..CRC_BYTE])
+}
+
+/// Why a frame cannot be stamped by a sender.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, thiserror::Error)]
+pub enum StampError {
+    /// The frame's identifier is not the sender's message.
+    #[error("frame {found:#x} given to the sender of {expected:#x}")]
+    WrongId {
+        /// The sender's identifier.
+        expected: u32,
+        /// The frame's identifier.
+        found: u32,
+    },
+    /// The frame's length is not the message's.
+    #[error("frame of {found} bytes, the message has {expected}")]
+    WrongLength {
+        /// The message's length.
+        expected: u8,
+        /// The frame's length field.
+        found: u8,
+    },
+}
+
+/// Stamps the alive counter and CRC into every frame of one message before it is sent.
+#[derive(Clone, Debug)]
+pub struct E2eSender {
+    kind: MessageKind,
+    id: u32,
+    size: u8,
+    counter: SignalLayout,
+    next: u8,
+}
+
+impl E2eSender {
+    /// A sender for the message of `layout`; its first frame carries counter 0.
+    pub fn new(layout: &MessageLayout) -> Self {
+        Self {
+            kind: layout.kind(),
+            id: layout.id(),
+            size: layout.size(),
+            counter: *layout.counter(),
+            next: 0,
+        }
+    }
+
+    /// The message this sender stamps.
+    pub fn kind(&self) -> MessageKind {
+        self.kind
+    }
+
+    /// The counter the next stamped frame will carry.
+    pub fn next_counter(&self) -> u8 {
+        self.next
+    }
+
+    /// Writes the next alive counter and the CRC into `frame` and advances the counter; returns
+    /// the counter written. A frame of another message or length is left as it is.
+    pub fn stamp(&mut self, frame: &mut Frame) -> Result<u8, StampError> {
+        if frame.id != self.id {
+            return Err(StampError::WrongId {
+                expected: self.id,
+                found: frame.id,
+            });
+        }
+        if frame.len != self.size {
+            return Err(StampError::WrongLength {
+                expected: self.size,
+                found: frame.len,
+            });
+        }
+        let counter = self.next;
+        let mut payload = u64::from_le_bytes(frame.data);
+        self.counter.insert(&mut payload, i64::from(counter));
+        frame.data = payload.to_le_bytes();
+        frame.data[CRC_BYTE] = frame_crc(self.id, frame);
+        self.next = (counter + 1) % modulus(&self.counter);
+        Ok(counter)
+    }
+}
+
+/// Number of distinct counter values (16 for the 4-bit counter).
+fn modulus(counter: &SignalLayout) -> u8 {
+    (counter.raw_max() + 1) as u8
+}
+
+/// How a received frame was classified.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum E2eStatus {
+    /// Good CRC and the expected counter (or the first frame after start or a timeout).
+    Ok,
+    /// The CRC does not match; the frame is rejected.
+    WrongCrc,
+    /// Good CRC but the counter did not advance; the frame is rejected as a repeat.
+    RepeatedCounter,
+    /// Good CRC, but the counter jumped: `missed` frames were lost. The frame is accepted.
+    Lost {
+        /// Frames missed between the previous accepted frame and this one (1..=14).
+        missed: u8,
+    },
+    /// The frame's length is not the message's; rejected.
+    WrongLength,
+    /// The frame is not this receiver's message; rejected.
+    UnknownId,
+    /// The transport reported an error frame.
+    ErrorFrame,
+}
+
+impl E2eStatus {
+    /// Whether the frame's contents may be used.
+    pub fn is_accepted(self) -> bool {
+        matches!(self, E2eStatus::Ok | E2eStatus::Lost { .. })
+    }
+}
+
+/// Counts of what a receiver saw, one per class of [`E2eStatus`] plus frames missed and timeouts.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
+pub struct RxStats {
+    /// Frames classified [`E2eStatus::Ok`].
+    pub ok: u64,
+    /// Frames classified [`E2eStatus::WrongCrc`].
+    pub wrong_crc: u64,
+    /// Frames classified [`E2eStatus::RepeatedCounter`].
+    pub repeated_counter: u64,
+    /// Frames classified [`E2eStatus::Lost`] (each one an accepted frame after a gap).
+    pub lost: u64,
+    /// Frames missed, the sum of `missed` over all [`E2eStatus::Lost`] frames.
+    pub missed: u64,
+    /// Frames classified [`E2eStatus::WrongLength`].
+    pub wrong_length: u64,
+    /// Frames classified [`E2eStatus::UnknownId`].
+    pub unknown_id: u64,
+    /// Error frames reported by the transport.
+    pub error_frames: u64,
+    /// Transitions into timeout.
+    pub timeouts: u64,
+}
+
+impl RxStats {
+    /// Frames whose contents were accepted (`ok + lost`).
+    pub fn accepted(&self) -> u64 {
+        self.ok + self.lost
+    }
+
+    fn count(&mut self, status: E2eStatus) {
+        match status {
+            E2eStatus::Ok => self.ok += 1,
+            E2eStatus::WrongCrc => self.wrong_crc += 1,
+            E2eStatus::RepeatedCounter => self.repeated_counter += 1,
+            E2eStatus::Lost { missed } => {
+                self.lost += 1;
+                self.missed += u64::from(missed);
+            }
+            E2eStatus::WrongLength => self.wrong_length += 1,
+            E2eStatus::UnknownId => self.unknown_id += 1,
+            E2eStatus::ErrorFrame => self.error_frames += 1,
+        }
+    }
+}
+
+/// Checks the alive counter, CRC and timing of every received frame of one message.
+///
+/// Time is whatever monotonic clock the node runs on, in seconds, passed in by the caller: the
+/// receiver reads no clock itself.
+#[derive(Clone, Debug)]
+pub struct E2eReceiver {
+    kind: MessageKind,
+    id: u32,
+    size: u8,
+    counter: SignalLayout,
+    timeout_s: f64,
+    /// Counter of the last accepted frame; `None` after start and after a timeout.
+    last_counter: Option<u8>,
+    /// Time the timeout is measured from: the last accepted frame, or when the receiver was
+    /// armed; `None` until the first call that gives a time.
+    reference_s: Option<f64>,
+    timed_out: bool,
+    stats: RxStats,
+}
+
+impl E2eReceiver {
+    /// A receiver for the message of `layout` that times out `timeout_s` seconds after the last
+    /// accepted frame. Its timer starts at the first time it is given (a frame or
+    /// [`E2eReceiver::check_timeout`]); [`E2eReceiver::reset`] restarts it.
+    pub fn new(layout: &MessageLayout, timeout_s: f64) -> Self {
+        Self {
+            kind: layout.kind(),
+            id: layout.id(),
+            size: layout.size(),
+            counter: *layout.counter(),
+            timeout_s,
+            last_counter: None,
+            reference_s: None,
+            timed_out: false,
+            stats: RxStats::default(),
+        }
+    }
+
+    /// The message this receiver checks.
+    pub fn kind(&self) -> MessageKind {
+        self.kind
+    }
+
+    /// The configured timeout (s).
+    pub fn timeout_s(&self) -> f64 {
+        self.timeout_s
+    }
+
+    /// The counts so far.
+    pub fn stats(&self) -> &RxStats {
+        &self.stats
+    }
+
+    /// Whether the receiver is in timeout (no accepted frame since it timed out).
+    pub fn is_timed_out(&self) -> bool {
+        self.timed_out
+    }
+
+    /// Forgets the last counter and restarts the timer at `now_s`, as at start-up; the counts stay.
+    pub fn reset(&mut self, now_s: f64) {
+        self.last_counter = None;
+        self.reference_s = Some(now_s);
+        self.timed_out = false;
+    }
+
+    /// Classifies a frame received at `now_s` (s) and counts it. Decode the frame only if the
+    /// status [is accepted](E2eStatus::is_accepted).
+    pub fn check(&mut self, frame: &Frame, now_s: f64) -> E2eStatus {
+        self.check_timeout(now_s);
+        let status = self.classify(frame);
+        if status.is_accepted() {
+            self.last_counter = Some(self.counter.extract(u64::from_le_bytes(frame.data)) as u8);
+            self.reference_s = Some(now_s);
+            self.timed_out = false;
+        }
+        self.stats.count(status);
+        status
+    }
+
+    fn classify(&self, frame: &Frame) -> E2eStatus {
+        if frame.id != self.id {
+            return E2eStatus::UnknownId;
+        }
+        if frame.len != self.size {
+            return E2eStatus::WrongLength;
+        }
+        if frame.data[CRC_BYTE] != frame_crc(self.id, frame) {
+            return E2eStatus::WrongCrc;
+        }
+        let counter = self.counter.extract(u64::from_le_bytes(frame.data)) as u8;
+        let Some(last) = self.last_counter else {
+            return E2eStatus::Ok;
+        };
+        let m = modulus(&self.counter);
+        match (counter + m - last) % m {
+            0 => E2eStatus::RepeatedCounter,
+            1 => E2eStatus::Ok,
+            delta => E2eStatus::Lost { missed: delta - 1 },
+        }
+    }
+
+    /// Counts an error frame reported by the transport; returns [`E2eStatus::ErrorFrame`].
+    pub fn report_error_frame(&mut self) -> E2eStatus {
+        self.stats.count(E2eStatus::ErrorFrame);
+        E2eStatus::ErrorFrame
+    }
+
+    /// Whether more than the timeout has passed at `now_s` (s) since the last accepted frame.
+    ///
+    /// The transition into timeout is counted once in [`RxStats::timeouts`]; the receiver stays in
+    /// timeout until a frame is accepted, and that frame may carry any counter. Before any frame
+    /// the timer runs from the first time the receiver was given.
+    pub fn check_timeout(&mut self, now_s: f64) -> bool {
+        let Some(reference) = self.reference_s else {
+            self.reference_s = Some(now_s);
+            return false;
+        };
+        if !self.timed_out && now_s - reference > self.timeout_s {
+            self.timed_out = true;
+            self.last_counter = None;
+            self.stats.timeouts += 1;
+        }
+        self.timed_out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::codec::Codec;
+    use crate::message::{CurrentCommand, Message};
+
+    const PERIOD: f64 = 0.001;
+    const TIMEOUT: f64 = 0.005;
+
+    fn command(codec: &Codec, slip: f64) -> Frame {
+        codec
+            .encode(&Message::CurrentCommand(CurrentCommand {
+                slip,
+                id: 4.0,
+                iq: 1.5,
+            }))
+            .frame
+    }
+
+    /// A sender, a receiver and a stream of stamped command frames.
+    fn link() -> (Codec, E2eSender, E2eReceiver) {
+        let codec = Codec::new();
+        let tx = codec.sender(MessageKind::CurrentCommand);
+        let rx = codec.receiver(MessageKind::CurrentCommand, TIMEOUT);
+        (codec, tx, rx)
+    }
+
+    fn stamped(codec: &Codec, tx: &mut E2eSender, slip: f64) -> Frame {
+        let mut frame = command(codec, slip);
+        tx.stamp(&mut frame).unwrap();
+        frame
+    }
+
+    #[test]
+    fn sender_counts_0_to_15_and_wraps() {
+        let (codec, mut tx, _) = link();
+        let counter = *codec.layout(MessageKind::CurrentCommand).counter();
+        for i in 0..40u8 {
+            let frame = stamped(&codec, &mut tx, 1.0);
+            assert_eq!(
+                counter.extract(u64::from_le_bytes(frame.data)),
+                i64::from(i % 16)
+            );
+            assert_eq!(frame.data[7], frame_crc(frame.id, &frame));
+        }
+    }
+
+    #[test]
+    fn stamp_rejects_a_frame_of_another_message_or_length() {
+        let (codec, mut tx, _) = link();
+        let mut other = Frame::new(codec.id(MessageKind::SpeedFeedback), [0; 8]);
+        assert_eq!(
+            tx.stamp(&mut other),
+            Err(StampError::WrongId {
+                expected: 0x100,
+                found: 0x101
+            })
+        );
+        let mut short = command(&codec, 0.0);
+        short.len = 7;
+        assert!(matches!(
+            tx.stamp(&mut short),
+            Err(StampError::WrongLength { .. })
+        ));
+        assert_eq!(tx.next_counter(), 0, "a rejected frame uses no counter");
+    }
+
+    #[test]
+    fn in_order_stream_is_ok_across_counter_wrap_15_to_0() {
+        let (codec, mut tx, mut rx) = link();
+        for i in 0..48 {
+            let frame = stamped(&codec, &mut tx, 1.0);
+            assert_eq!(
+                rx.check(&frame, f64::from(i) * PERIOD),
+                E2eStatus::Ok,
+                "frame {i}"
+            );
+        }
+        assert_eq!(rx.stats().ok, 48);
+        assert_eq!(rx.stats().accepted(), 48);
+        assert_eq!(
+            *rx.stats(),
+            RxStats {
+                ok: 48,
+                ..RxStats::default()
+            }
+        );
+    }
+
+    #[test]
+    fn counter_wrap_15_to_0_is_ok_explicitly() {
+        let (codec, mut tx, mut rx) = link();
+        for i in 0..16 {
+            rx.check(&stamped(&codec, &mut tx, 1.0), f64::from(i) * PERIOD);
+        }
+        assert_eq!(rx.last_counter, Some(15));
+        let wrapped = stamped(&codec, &mut tx, 1.0);
+        assert_eq!(rx.check(&wrapped, 0.016), E2eStatus::Ok);
+        assert_eq!(rx.last_counter, Some(0));
+    }
+
+    #[test]
+    fn wrong_crc_is_rejected_and_counted() {
+        let (codec, mut tx, mut rx) = link();
+        rx.check(&stamped(&codec, &mut tx, 1.0), 0.0);
+        let mut bad = stamped(&codec, &mut tx, 1.0);
+        bad.data[2] ^= 0x10;
+        assert_eq!(rx.check(&bad, PERIOD), E2eStatus::WrongCrc);
+        let mut bad_crc = stamped(&codec, &mut tx, 1.0);
+        bad_crc.data[7] ^= 0x01;
+        assert_eq!(rx.check(&bad_crc, 2.0 * PERIOD), E2eStatus::WrongCrc);
+        assert_eq!(rx.stats().wrong_crc, 2);
+        // The right frame under another id fails too: the id is part of the CRC.
+        let mut moved = stamped(&codec, &mut tx, 1.0);
+        moved.id = codec.id(MessageKind::SpeedFeedback);
+        let mut fb_rx = codec.receiver(MessageKind::SpeedFeedback, TIMEOUT);
+        assert_eq!(fb_rx.check(&moved, 0.0), E2eStatus::WrongCrc);
+    }
+
+    #[test]
+    fn repeated_counter_is_rejected_and_counted() {
+        let (codec, mut tx, mut rx) = link();
+        let frame = stamped(&codec, &mut tx, 1.0);
+        assert_eq!(rx.check(&frame, 0.0), E2eStatus::Ok);
+        assert_eq!(rx.check(&frame, PERIOD), E2eStatus::RepeatedCounter);
+        assert_eq!(rx.check(&frame, 2.0 * PERIOD), E2eStatus::RepeatedCounter);
+        assert_eq!(rx.stats().repeated_counter, 2);
+        let next = stamped(&codec, &mut tx, 1.0);
+        assert_eq!(rx.check(&next, 3.0 * PERIOD), E2eStatus::Ok);
+    }
+
+    #[test]
+    fn lost_frames_are_counted_and_the_frame_accepted() {
+        let (codec, mut tx, mut rx) = link();
+        assert_eq!(rx.check(&stamped(&codec, &mut tx, 1.0), 0.0), E2eStatus::Ok);
+        // Drop one frame (counter 1), receive 2.
+        stamped(&codec, &mut tx, 1.0);
+        assert_eq!(
+            rx.check(&stamped(&codec, &mut tx, 1.0), 0.002),
+            E2eStatus::Lost { missed: 1 }
+        );
+        // Drop 3 frames (counters 3, 4, 5), receive 6.
+        for _ in 0..3 {
+            stamped(&codec, &mut tx, 1.0);
+        }
+        let after_gap = stamped(&codec, &mut tx, 1.0);
+        let status = rx.check(&after_gap, 0.004);
+        assert_eq!(status, E2eStatus::Lost { missed: 3 });
+        assert!(status.is_accepted());
+        // Across the wrap: last 6, drop 7..=15 and 0..=2 (12 frames), receive 3.
+        for _ in 0..12 {
+            stamped(&codec, &mut tx, 1.0);
+        }
+        assert_eq!(
+            rx.check(&stamped(&codec, &mut tx, 1.0), 0.005),
+            E2eStatus::Lost { missed: 12 }
+        );
+        assert_eq!(rx.last_counter, Some(3));
+        assert_eq!(
+            rx.check(&stamped(&codec, &mut tx, 1.0), 0.006),
+            E2eStatus::Ok
+        );
+        let stats = rx.stats();
+        assert_eq!((stats.lost, stats.missed, stats.ok), (3, 16, 2));
+    }
+
+    #[test]
+    fn wrong_length_unknown_id_and_error_frames_are_counted() {
+        let (codec, mut tx, mut rx) = link();
+        let mut short = stamped(&codec, &mut tx, 1.0);
+        short.len = 6;
+        assert_eq!(rx.check(&short, 0.0), E2eStatus::WrongLength);
+        let mut long = short;
+        long.len = 255;
+        assert_eq!(rx.check(&long, 0.0), E2eStatus::WrongLength);
+        let mut other = stamped(&codec, &mut tx, 1.0);
+        other.id = 0x7FF;
+        assert_eq!(rx.check(&other, 0.0), E2eStatus::UnknownId);
+        assert_eq!(rx.report_error_frame(), E2eStatus::ErrorFrame);
+        let stats = rx.stats();
+        assert_eq!(
+            (
+                stats.wrong_length,
+                stats.unknown_id,
+                stats.error_frames,
+                stats.accepted()
+            ),
+            (2, 1, 1, 0)
+        );
+    }
+
+    #[test]
+    fn first_frame_is_accepted_with_any_counter() {
+        let (codec, mut tx, mut rx) = link();
+        for _ in 0..9 {
+            stamped(&codec, &mut tx, 1.0);
+        }
+        assert_eq!(rx.check(&stamped(&codec, &mut tx, 1.0), 0.0), E2eStatus::Ok);
+        assert_eq!(rx.last_counter, Some(9));
+    }
+
+    #[test]
+    fn timeout_is_detected_and_counted_once_per_outage() {
+        let (codec, mut tx, mut rx) = link();
+        assert!(!rx.check_timeout(0.0), "the first call arms the timer");
+        assert!(!rx.check_timeout(0.004));
+        assert!(
+            rx.check_timeout(0.0051),
+            "no frame at all for longer than the timeout"
+        );
+        assert_eq!(rx.stats().timeouts, 1);
+
+        assert_eq!(
+            rx.check(&stamped(&codec, &mut tx, 1.0), 0.006),
+            E2eStatus::Ok
+        );
+        assert!(!rx.check_timeout(0.010));
+        assert!(!rx.is_timed_out());
+        assert!(rx.check_timeout(0.0111));
+        assert!(rx.check_timeout(0.02), "still in timeout");
+        assert!(rx.check_timeout(0.5));
+        assert_eq!(rx.stats().timeouts, 2, "one count per outage, not per poll");
+
+        // Bad frames do not end a timeout.
+        let mut bad = stamped(&codec, &mut tx, 1.0);
+        bad.data[0] ^= 1;
+        assert_eq!(rx.check(&bad, 0.6), E2eStatus::WrongCrc);
+        assert!(rx.is_timed_out());
+    }
+
+    #[test]
+    fn first_frame_after_timeout_is_accepted_with_any_counter() {
+        let (codec, mut tx, mut rx) = link();
+        assert_eq!(rx.check(&stamped(&codec, &mut tx, 1.0), 0.0), E2eStatus::Ok);
+        let repeat_after_outage = {
+            // Sender jumps by exactly 16: the counter is back where it was.
+            for _ in 0..15 {
+                stamped(&codec, &mut tx, 1.0);
+            }
+            stamped(&codec, &mut tx, 1.0)
+        };
+        assert!(rx.check_timeout(0.1));
+        assert_eq!(rx.check(&repeat_after_outage, 0.1), E2eStatus::Ok);
+        assert!(!rx.is_timed_out());
+    }
+
+    #[test]
+    fn a_late_frame_counts_the_timeout_it_ended() {
+        let (codec, mut tx, mut rx) = link();
+        rx.check(&stamped(&codec, &mut tx, 1.0), 0.0);
+        for _ in 0..4 {
+            stamped(&codec, &mut tx, 1.0);
+        }
+        // Nobody polled check_timeout, but the gap was longer than the timeout.
+        assert_eq!(
+            rx.check(&stamped(&codec, &mut tx, 1.0), 0.02),
+            E2eStatus::Ok
+        );
+        assert_eq!(rx.stats().timeouts, 1);
+        assert_eq!(rx.stats().lost, 0);
+    }
+
+    #[test]
+    fn reset_forgets_the_counter_and_restarts_the_timer() {
+        let (codec, mut tx, mut rx) = link();
+        let frame = stamped(&codec, &mut tx, 1.0);
+        rx.check(&frame, 0.0);
+        rx.reset(1.0);
+        assert!(!rx.check_timeout(1.004));
+        assert_eq!(
+            rx.check(&frame, 1.004),
+            E2eStatus::Ok,
+            "any counter after reset"
+        );
+    }
+}
