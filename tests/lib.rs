@@ -1,1 +1,51 @@
-//! Helpers for the end-to-end tests.
+//! Helpers for the end-to-end tests: the real `rig` binary, built once per test run.
+
+use std::path::PathBuf;
+use std::process::{Command, Output};
+use std::sync::OnceLock;
+
+/// Path to the `rig` binary of this workspace, built with the same profile as the tests.
+///
+/// Cargo does not build a dependency's binaries for another package's tests, so the first call
+/// runs `cargo build --bin rig` (a no-op when it is up to date).
+pub fn rig_bin() -> PathBuf {
+    static BIN: OnceLock<PathBuf> = OnceLock::new();
+    BIN.get_or_init(|| {
+        let exe = std::env::current_exe().expect("test executable path");
+        // target/<profile>/deps/integration-… → target/<profile>
+        let profile_dir = exe
+            .parent()
+            .and_then(|p| p.parent())
+            .expect("target dir")
+            .to_path_buf();
+        let release = profile_dir.file_name().is_some_and(|n| n == "release");
+        let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+        let mut cmd = Command::new(cargo);
+        cmd.args(["build", "--quiet", "-p", "ifoc-rig", "--bin", "rig"]);
+        if release {
+            cmd.arg("--release");
+        }
+        let status = cmd.status().expect("run cargo build for the rig binary");
+        assert!(status.success(), "building the rig binary failed");
+        let bin = profile_dir.join("rig");
+        assert!(bin.exists(), "no rig binary at {}", bin.display());
+        bin
+    })
+    .clone()
+}
+
+/// Runs `rig` with `args` and returns its output.
+pub fn rig(args: &[&str]) -> Output {
+    Command::new(rig_bin())
+        .args(args)
+        .output()
+        .expect("run rig")
+}
+
+/// A fresh, empty folder under the system temp dir for one test.
+pub fn temp_dir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("ifoc-tests-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).expect("create temp dir");
+    d
+}

@@ -1,6 +1,18 @@
 //! The IFOC rig: the theory engine and everything around the `rig` command.
 //!
 //! [`theory`] is pure and I/O-free; the other modules are the rig's edges (scenario files, plots,
-//! the command line).
+//! reports, the command line).
 
+pub mod analysis;
+pub mod cli;
+pub mod experiment;
+pub mod nodes;
+pub mod output;
+pub mod parallel;
+pub mod plot;
+pub mod report;
+pub mod scenario;
+pub mod sim;
+pub mod sweep;
 pub mod theory;
+pub mod trace;

@@ -1,1 +1,171 @@
-fn main() {}
+//! The `rig` command.
+//!
+//! Two steps, as in ripgrep: clap parses and validates what the user typed (every number is
+//! checked where it is read, so an error names the flag), then the real objects are built from
+//! it and the subcommand runs. Library errors are typed; this file turns them into messages and
+//! exit codes (0 success, 1 a check failed, 2 bad input).
+
+use anyhow::{Context, Result};
+use clap::{Args, Parser, Subcommand};
+use ifoc_rig::cli::{self, SystemArgs};
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+#[derive(Parser)]
+#[command(
+    name = "rig",
+    version,
+    about = "IFOC hardware-in-the-loop rig: theory, simulation and checks"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Predict equilibria, folds, the Theorem-1 certificate and Hopf points for one drive.
+    Predict {
+        #[command(flatten)]
+        system: SystemArgs,
+        /// Print JSON (schema in docs/predict-schema.md) instead of a table.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Write SVG plots: fold locus (Fig. 1), branch diagram (Fig. 2), certified region, Hopf locus.
+    Plot(PlotArgs),
+    /// Run a scenario in-process (plant and controller in lockstep, codec in the loop), detect
+    /// jumps, check its expectations and write a report folder.
+    Sim(SimArgs),
+    /// Run one scenario at several load-ramp rates, fit the slow-passage delay law and
+    /// extrapolate the jump load to zero rate.
+    Sweep(SweepArgs),
+}
+
+#[derive(Args)]
+struct SweepArgs {
+    /// Scenario file (TOML) with a load ramp through a fold.
+    scenario: PathBuf,
+    /// Ramp rates (N·m/s), comma-separated.
+    #[arg(long, value_delimiter = ',', default_values_t = [0.4, 0.2, 0.1, 0.05, 0.025, 0.0125], value_parser = cli::positive)]
+    rates: Vec<f64>,
+    /// Which jump to follow: the first jump up (rising load) or down (falling load).
+    #[arg(long, value_enum, default_value_t = JumpDirection::Up)]
+    direction: JumpDirection,
+    /// Worker threads [default: all cores].
+    #[arg(long)]
+    threads: Option<usize>,
+    /// Print JSON instead of a table.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum JumpDirection {
+    Up,
+    Down,
+}
+
+#[derive(Args)]
+struct SimArgs {
+    /// Scenario file (TOML).
+    scenario: PathBuf,
+    /// Folder for the run's files [default: out/<scenario name>].
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Trace one row every N plant steps.
+    #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u32).range(1..))]
+    decimation: u32,
+}
+
+#[derive(Args)]
+struct PlotArgs {
+    #[command(flatten)]
+    system: SystemArgs,
+    /// Folder to write the SVG files into (created if missing).
+    #[arg(long, default_value = "out/plots")]
+    out: PathBuf,
+    /// Upper end of κ in the fold-locus and region plots.
+    #[arg(long, default_value_t = 10.0, value_parser = cli::positive)]
+    kappa_max: f64,
+    /// Grid points per axis of the certified-region and Hopf-locus plots.
+    #[arg(long, default_value_t = 120, value_parser = clap::value_parser!(u32).range(4..=2000))]
+    grid: u32,
+}
+
+fn main() -> ExitCode {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn")),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    let cli = Cli::parse();
+    match run(cli) {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::from(2)
+        }
+    }
+}
+
+fn run(cli: Cli) -> Result<ExitCode> {
+    match cli.command {
+        Command::Predict { system, json } => {
+            let setup = system.resolve()?;
+            let p = ifoc_rig::theory::predict(&setup.system, setup.load_nm, setup.load_max_nm);
+            if json {
+                println!("{}", serde_json::to_string_pretty(&p)?);
+            } else {
+                print!("{}", ifoc_rig::report::prediction_table(&p));
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Plot(args) => {
+            let setup = args.system.resolve()?;
+            std::fs::create_dir_all(&args.out)
+                .with_context(|| format!("cannot create {}", args.out.display()))?;
+            let written = cli::write_plots(&setup, &args.out, args.kappa_max, args.grid as usize)?;
+            for f in written {
+                println!("{}", f.display());
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Sim(args) => {
+            let scenario = ifoc_rig::scenario::Scenario::from_file(&args.scenario)?;
+            let dir = args
+                .out
+                .unwrap_or_else(|| PathBuf::from("out").join(&scenario.name));
+            let report = ifoc_rig::output::run_sim(&scenario, args.decimation, &dir)?;
+            print!("{}", ifoc_rig::output::summary_markdown(&report));
+            println!("\nwritten to {}", dir.display());
+            Ok(if report.passed {
+                ExitCode::SUCCESS
+            } else {
+                ExitCode::from(1)
+            })
+        }
+        Command::Sweep(args) => {
+            let scenario = ifoc_rig::scenario::Scenario::from_file(&args.scenario)?;
+            let direction = match args.direction {
+                JumpDirection::Up => ifoc_rig::analysis::Direction::Up,
+                JumpDirection::Down => ifoc_rig::analysis::Direction::Down,
+            };
+            let threads = args
+                .threads
+                .unwrap_or_else(ifoc_rig::parallel::default_threads);
+            let r = ifoc_rig::sweep::sweep(&scenario, &args.rates, direction, threads);
+            if args.json {
+                println!("{}", serde_json::to_string_pretty(&r)?);
+            } else {
+                print!("{}", ifoc_rig::report::sweep_table(&r));
+            }
+            Ok(match r.extrapolation_error {
+                Some(e) if e <= ifoc_rig::sweep::EXTRAPOLATION_TOLERANCE => ExitCode::SUCCESS,
+                _ => ExitCode::from(1),
+            })
+        }
+    }
+}

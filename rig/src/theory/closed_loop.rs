@@ -12,6 +12,10 @@
 //! what (8)–(11) follow from (checked by `rhs_matches_plant_and_controller` below).
 //!
 //! Equilibria are parameterised by the dimensionless current `r = x4 / u2⁰` (the paper's (39)).
+//! Correction: (32) prints the right-hand side of the flux equations as `[r/(c2 u2⁰), c2 u2⁰]`;
+//! from (28)–(29) it is `[c2 u2⁰ r, c2 u2⁰]`. With that, (33)–(34) follow as printed (checked by
+//! `closed_form_equilibrium_zeroes_the_rhs`).
+//!
 //! This module holds the closed forms in r — equilibrium (33)–(35), Jacobian (49), determinant
 //! (50) — and the raw right-hand side they are checked against.
 
@@ -295,6 +299,23 @@ pub(crate) mod tests {
                     (num - cf).abs() < 1e-5 * cf.abs().max(1.0),
                     "κ={} r={r}: {num} vs {cf}",
                     cl.kappa
+                );
+            }
+        }
+    }
+
+    /// The paper: det J(1, r) > 0 for all r (tuned: the quartic is (r² + 1)²), checked on the
+    /// numerical determinant too.
+    #[test]
+    fn tuned_determinant_is_positive_for_all_r() {
+        for cl in parameter_sets() {
+            let cl = ClosedLoop { kappa: 1.0, ..cl };
+            for i in 0..400 {
+                let r = -10.0 + 0.05 * i as f64;
+                assert!(cl.det_jacobian(r) > 0.0);
+                assert!(
+                    cl.jacobian_fd(&cl.equilibrium(r), 0.0).determinant() > 0.0,
+                    "r={r}"
                 );
             }
         }

@@ -98,14 +98,16 @@ pub fn hopf_points(cl: &ClosedLoop, r_max: f64, n: usize) -> Vec<HopfPoint> {
         let a = char_poly(&cl.jacobian(r));
         (hurwitz_h3(&a), a)
     };
+    // A zero of H3 is a crossing of a complex pair ±iω only where ω² = a3/a1 > 0 and det J > 0;
+    // checked at the located zero, since a3 may change sign within the scan step itself.
     let admissible = |a: &[f64; 4]| a[0] > 0.0 && a[2] > 0.0 && a[3] > 0.0;
     let mut out = Vec::new();
     let mut r_prev = r_max * 1e-6;
-    let (mut h_prev, mut a_prev) = h3_at(r_prev);
+    let mut h_prev = h3_at(r_prev).0;
     for i in 1..=n {
         let r = r_max * i as f64 / n as f64;
-        let (h, a) = h3_at(r);
-        if h.signum() != h_prev.signum() && admissible(&a) && admissible(&a_prev) {
+        let (h, _) = h3_at(r);
+        if h.signum() != h_prev.signum() {
             let (mut lo, mut hi, h_lo) = (r_prev, r, h_prev);
             for _ in 0..200 {
                 let mid = 0.5 * (lo + hi);
@@ -120,6 +122,10 @@ pub fn hopf_points(cl: &ClosedLoop, r_max: f64, n: usize) -> Vec<HopfPoint> {
             }
             let rc = 0.5 * (lo + hi);
             let (_, ac) = h3_at(rc);
+            if !admissible(&ac) {
+                (r_prev, h_prev) = (r, h);
+                continue;
+            }
             let omega = (ac[2] / ac[0]).sqrt();
             let ev = eigenvalues(&cl.jacobian(rc));
             // The eigenvalue closest to iω confirms the crossing.
@@ -143,7 +149,7 @@ pub fn hopf_points(cl: &ClosedLoop, r_max: f64, n: usize) -> Vec<HopfPoint> {
                 residual_re: residual,
             });
         }
-        (r_prev, h_prev, a_prev) = (r, h, a);
+        (r_prev, h_prev) = (r, h);
     }
     out
 }
@@ -221,6 +227,29 @@ mod tests {
             };
             assert_eq!(classify(&cl.jacobian(r)), want, "r={r}");
         }
+    }
+
+    /// Hopf points where a3 changes sign within the same scan step are found (default drive at
+    /// κ = 16 has one just above the lower fold current r2).
+    #[test]
+    fn hopf_point_next_to_the_lower_fold_is_found() {
+        let cl = ClosedLoop {
+            motor: MotorParams::PAPER_1CV,
+            drive: DriveSettings::DEFAULT,
+            w_ref: 100.0,
+            kappa: 16.0,
+        };
+        let (_, r2) = super::super::branch::fold_currents(16.0).unwrap();
+        let h = hopf_points(&cl, 3.0, 4000);
+        assert!(
+            h.iter().any(|h| h.r > r2 && h.r < r2 + 0.1),
+            "{h:?} (r2 = {r2})"
+        );
+        // Between r2 and that point the branch is unstable by its eigenvalues, beyond it stable.
+        let hp = h.iter().find(|h| h.r > r2).unwrap();
+        let mid = 0.5 * (r2 + hp.r);
+        assert!(eigenvalues(&cl.jacobian(mid))[0].re > 0.0);
+        assert!(eigenvalues(&cl.jacobian(hp.r + 0.05))[0].re < 0.0);
     }
 
     /// A Hopf point found by the scan is a true crossing: just before it all eigenvalues are in

@@ -1,0 +1,288 @@
+//! One experiment: a scenario's trace checked against the theory, whatever mode produced it.
+//!
+//! [`evaluate`] turns a trace (and the run's counters) into a [`RunReport`]: the jumps found in
+//! the trace, the predicted folds at the κ and speed reference in force at each jump, and every
+//! `[[expect]]` of the scenario with measured and predicted values side by side.
+
+use crate::analysis::{detect_jumps, hysteresis_width, Direction, Jump, JumpConfig};
+use crate::scenario::{ExpectKind, Scenario};
+use crate::theory::{fold_loads, ClosedLoop};
+use crate::trace::TraceRow;
+use serde::Serialize;
+
+/// Bumped when a field of `report.json` changes meaning or is removed.
+pub const REPORT_SCHEMA_VERSION: u32 = 1;
+
+/// Default relative tolerance of a jump expectation.
+pub const DEFAULT_JUMP_TOLERANCE: f64 = 0.02;
+
+/// The predicted folds at one κ and speed reference.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct PredictedFolds {
+    /// κ.
+    pub kappa: f64,
+    /// Load of the jump up (N·m).
+    pub load_up_nm: f64,
+    /// Load of the jump down (N·m).
+    pub load_down_nm: f64,
+    /// How far codec quantization can move the upper fold (N·m): the tolerance for "not
+    /// before the fold".
+    pub quantization_nm: f64,
+}
+
+/// The folds of `s` at κ `kappa` and speed reference `w_ref`, or `None` for κ ≤ 3.
+pub fn predicted_folds(s: &Scenario, kappa: f64, w_ref: f64) -> Option<PredictedFolds> {
+    let cl = ClosedLoop {
+        motor: s.motor,
+        drive: s.drive,
+        w_ref,
+        kappa,
+    };
+    let (down, up) = fold_loads(kappa)?;
+    let (r1, _) = crate::theory::fold_currents(kappa)?;
+    // The codec rounds slip and q-current to their steps; the plant then runs with an effective
+    // κ_eff = κ (1 + δslip/slip)/(1 + δiq/iq). Bound |Δκ|/κ by half a step of each, and map it to a
+    // load shift through dT_up/dκ (central difference).
+    let codec = ifoc_protocol::Codec::new();
+    let layout = codec.layout(ifoc_protocol::MessageKind::CurrentCommand);
+    let q_slip = layout.signal("Slip").map_or(0.0, |s| s.factor());
+    let q_iq = layout.signal("Iq").map_or(0.0, |s| s.factor());
+    let slip = kappa * s.motor.c1 * r1;
+    let iq = s.drive.u2_0 * r1;
+    let rel = 0.5 * q_slip / slip + 0.5 * q_iq / iq;
+    let dk = 1e-4 * kappa;
+    let up_at = |k: f64| fold_loads(k).map_or(up, |(_, u)| u);
+    let d_up_dk = (up_at(kappa + dk) - up_at(kappa - dk)) / (2.0 * dk) * cl.torque_scale();
+    Some(PredictedFolds {
+        kappa,
+        load_up_nm: cl.load_for_r_star(up),
+        load_down_nm: cl.load_for_r_star(down),
+        quantization_nm: (d_up_dk * kappa * rel).abs(),
+    })
+}
+
+/// One checked expectation.
+#[derive(Debug, Clone, Serialize)]
+pub struct ExpectOutcome {
+    /// The expectation's kind.
+    pub kind: ExpectKind,
+    /// Whether it held.
+    pub pass: bool,
+    /// Measured value (a load in N·m, a speed error in rad/s, a current in A), if any.
+    pub measured: Option<f64>,
+    /// Predicted or required value, if any.
+    pub predicted: Option<f64>,
+    /// The accepted interval for `measured`.
+    pub accepted: Option<[f64; 2]>,
+    /// What was compared, in words.
+    pub detail: String,
+}
+
+/// Measurements taken from the trace alone.
+#[derive(Debug, Clone, Serialize)]
+pub struct Measurements {
+    /// Jumps found, in time order.
+    pub jumps: Vec<Jump>,
+    /// First jump up's load minus the next jump down's (N·m).
+    pub hysteresis_nm: Option<f64>,
+    /// Largest |w_ref − w| over the trace after 1 s (rad/s).
+    pub max_speed_error: f64,
+    /// Largest |u3| over the trace (A).
+    pub max_iq: f64,
+    /// Rows in the trace.
+    pub rows: usize,
+}
+
+/// A run's report: `report.json`.
+#[derive(Debug, Clone, Serialize)]
+pub struct RunReport {
+    /// [`REPORT_SCHEMA_VERSION`].
+    pub schema_version: u32,
+    /// Which mode produced the trace: `sim`, `vcan` or `bus`.
+    pub mode: String,
+    /// The scenario as run.
+    pub scenario: Scenario,
+    /// Predicted folds at the scenario's κ at t = 0 (none for κ ≤ 3).
+    pub prediction: Option<PredictedFolds>,
+    /// What the trace shows.
+    pub measurements: Measurements,
+    /// Every expectation with its outcome.
+    pub expectations: Vec<ExpectOutcome>,
+    /// All expectations held.
+    pub passed: bool,
+    /// Mode-specific figures (counters, timing), free-form.
+    pub extra: serde_json::Value,
+}
+
+fn max_abs_after(rows: &[TraceRow], after: f64, f: impl Fn(&TraceRow) -> f64) -> f64 {
+    rows.iter()
+        .filter(|r| r.t >= after)
+        .map(|r| f(r).abs())
+        .fold(0.0, f64::max)
+}
+
+fn check_jump(
+    s: &Scenario,
+    e: &crate::scenario::Expect,
+    jumps: &[Jump],
+    rows: &[TraceRow],
+) -> ExpectOutcome {
+    let dir = if e.kind == ExpectKind::JumpUp {
+        Direction::Up
+    } else {
+        Direction::Down
+    };
+    let tol = e.tolerance.unwrap_or(DEFAULT_JUMP_TOLERANCE);
+    let Some(j) = jumps.iter().find(|j| j.direction == dir) else {
+        return ExpectOutcome {
+            kind: e.kind,
+            pass: false,
+            measured: None,
+            predicted: None,
+            accepted: None,
+            detail: format!(
+                "no jump {} found in the trace",
+                if dir == Direction::Up { "up" } else { "down" }
+            ),
+        };
+    };
+    let at = rows
+        .iter()
+        .find(|r| r.t >= j.t_jump)
+        .unwrap_or(&rows[rows.len() - 1]);
+    let folds = predicted_folds(s, at.kappa, at.w_ref);
+    let (predicted, q) = match (e.load, folds) {
+        (Some(l), f) => (Some(l), f.map_or(0.0, |f| f.quantization_nm)),
+        (None, Some(f)) => (
+            Some(if dir == Direction::Up {
+                f.load_up_nm
+            } else {
+                f.load_down_nm
+            }),
+            f.quantization_nm,
+        ),
+        (None, None) => (None, 0.0),
+    };
+    let Some(p) = predicted else {
+        return ExpectOutcome {
+            kind: e.kind,
+            pass: false,
+            measured: Some(j.load_nm),
+            predicted: None,
+            accepted: None,
+            detail: format!(
+                "a jump at {:.4} N·m, but κ = {} has no fold to compare with",
+                j.load_nm, at.kappa
+            ),
+        };
+    };
+    // A delayed jump comes after the fold in the direction the load moves: above it on a rising
+    // load, below it on a falling one; never before it by more than the quantization shift.
+    let accepted = if dir == Direction::Up {
+        [p - q, p * (1.0 + tol)]
+    } else {
+        [p * (1.0 - tol), p + q]
+    };
+    let pass = j.load_nm >= accepted[0] && j.load_nm <= accepted[1];
+    ExpectOutcome {
+        kind: e.kind,
+        pass,
+        measured: Some(j.load_nm),
+        predicted: Some(p),
+        accepted: Some(accepted),
+        detail: format!(
+            "jump {} at t = {:.3} s, T_m = {:.4} N·m (load rate {:.4} N·m/s); predicted fold {:.4} N·m at κ = {}; accepted [{:.4}, {:.4}] (tolerance {:.1} %, quantization {:.2e} N·m)",
+            if dir == Direction::Up { "up" } else { "down" },
+            j.t_jump,
+            j.load_nm,
+            j.load_rate_nm_s,
+            p,
+            at.kappa,
+            accepted[0],
+            accepted[1],
+            tol * 100.0,
+            q
+        ),
+    }
+}
+
+/// Evaluates a trace of scenario `s` produced in `mode`.
+pub fn evaluate(
+    s: &Scenario,
+    mode: &str,
+    rows: &[TraceRow],
+    extra: serde_json::Value,
+) -> RunReport {
+    let cl = ClosedLoop {
+        motor: s.motor,
+        drive: s.drive,
+        w_ref: s.speed_ref.initial,
+        kappa: s.kappa.initial,
+    };
+    let jumps = detect_jumps(rows, cl.torque_scale(), &JumpConfig::default());
+    let measurements = Measurements {
+        hysteresis_nm: hysteresis_width(&jumps),
+        max_speed_error: max_abs_after(rows, 1.0, |r| r.w_ref - r.w),
+        max_iq: max_abs_after(rows, 0.0, |r| r.u3),
+        rows: rows.len(),
+        jumps,
+    };
+    let expectations: Vec<ExpectOutcome> = s
+        .expect
+        .iter()
+        .map(|e| match e.kind {
+            ExpectKind::JumpUp | ExpectKind::JumpDown => {
+                check_jump(s, e, &measurements.jumps, rows)
+            }
+            ExpectKind::NoJump => ExpectOutcome {
+                kind: e.kind,
+                pass: measurements.jumps.is_empty(),
+                measured: Some(measurements.jumps.len() as f64),
+                predicted: Some(0.0),
+                accepted: Some([0.0, 0.0]),
+                detail: match measurements.jumps.first() {
+                    None => "no jump in the trace".into(),
+                    Some(j) => format!(
+                        "{} jump(s); the first at t = {:.3} s, T_m = {:.4} N·m",
+                        measurements.jumps.len(),
+                        j.t_jump,
+                        j.load_nm
+                    ),
+                },
+            },
+            ExpectKind::SpeedError | ExpectKind::IqBound => {
+                let after = e.after.unwrap_or(0.0);
+                let max = e.max.unwrap_or(0.0);
+                let (what, unit, m) = if e.kind == ExpectKind::SpeedError {
+                    (
+                        "|w_ref − w|",
+                        "rad/s",
+                        max_abs_after(rows, after, |r| r.w_ref - r.w),
+                    )
+                } else {
+                    ("|u3|", "A", max_abs_after(rows, after, |r| r.u3))
+                };
+                ExpectOutcome {
+                    kind: e.kind,
+                    pass: m <= max,
+                    measured: Some(m),
+                    predicted: Some(max),
+                    accepted: Some([0.0, max]),
+                    detail: format!(
+                        "max {what} after t = {after} s is {m:.4} {unit}; bound {max} {unit}"
+                    ),
+                }
+            }
+        })
+        .collect();
+    RunReport {
+        schema_version: REPORT_SCHEMA_VERSION,
+        mode: mode.into(),
+        prediction: predicted_folds(s, s.kappa.initial, s.speed_ref.initial),
+        passed: expectations.iter().all(|e| e.pass),
+        scenario: s.clone(),
+        measurements,
+        expectations,
+        extra,
+    }
+}

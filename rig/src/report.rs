@@ -1,0 +1,232 @@
+//! Human-readable renderings of the rig's results.
+
+use crate::theory::hopf::Stability;
+use crate::theory::Prediction;
+use std::fmt::Write;
+
+fn stability_word(s: Stability) -> &'static str {
+    match s {
+        Stability::Stable => "stable",
+        Stability::Unstable => "UNSTABLE",
+        Stability::Critical => "critical",
+    }
+}
+
+/// The table `rig predict` prints.
+pub fn prediction_table(p: &Prediction) -> String {
+    let cl = &p.system;
+    let m = &cl.motor;
+    let d = &cl.drive;
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "IFOC prediction (Bazanella & Reginatto 2000, corrected where noted)"
+    );
+    let _ = writeln!(
+        s,
+        "motor   c1 = {} 1/s  c2 = {} H/s  c3 = {} 1/s  c4 = {} 1/(kg m²)  c5 = {}",
+        m.c1, m.c2, m.c3, m.c4, m.c5
+    );
+    let _ = writeln!(
+        s,
+        "drive   u2⁰ = {} A  kp = {} A·s/rad  ki = {} A/rad  w_ref = {} rad/s  κ = {}  (ĉ1 = {:.4} 1/s)",
+        d.u2_0,
+        d.kp,
+        d.ki,
+        cl.w_ref,
+        cl.kappa,
+        cl.kappa * m.c1
+    );
+    let _ = writeln!(
+        s,
+        "load    T_m = {:.4} N·m   T_e = {:.4} N·m   r* = {:.6}   (1 unit of r* = {:.4} N·m)",
+        p.load_nm, p.electrical_torque_nm, p.r_star, p.torque_scale_nm
+    );
+    let _ = writeln!(s);
+    let _ = writeln!(s, "equilibria ({}):", p.equilibria.len());
+    let _ = writeln!(
+        s,
+        "  {:>3} {:>10} {:>10} {:>10} {:>9} {:>10}  {:<9} {:<11}",
+        "#", "r", "u3 (A)", "slip r/s", "|ψ| (Wb)", "max Re λ", "local", "Theorem 1"
+    );
+    for (i, e) in p.equilibria.iter().enumerate() {
+        let op = if p.operating_point == Some(i) {
+            "← operating point"
+        } else {
+            ""
+        };
+        let cert = if e.certificate.holds {
+            "certified"
+        } else {
+            "no"
+        };
+        let _ = writeln!(
+            s,
+            "  {:>3} {:>10.6} {:>10.4} {:>10.4} {:>9.5} {:>10.4}  {:<9} {:<11} {}",
+            i,
+            e.r,
+            e.iq,
+            e.slip,
+            e.flux,
+            e.eigenvalues[0][0],
+            stability_word(e.stability),
+            cert,
+            op
+        );
+    }
+    let _ = writeln!(s);
+    match &p.folds {
+        Some(f) => {
+            let _ = writeln!(s, "saddle-node folds (κ > 3):");
+            let _ = writeln!(
+                s,
+                "  jump UP   on a rising load at  T_m = {:>9.4} N·m   (r* = {:.6}, r1 = {:.6})",
+                f.load_up_nm, f.r_star_up, f.r[0]
+            );
+            let _ = writeln!(
+                s,
+                "  jump DOWN on a falling load at T_m = {:>9.4} N·m   (r* = {:.6}, r2 = {:.6})",
+                f.load_down_nm, f.r_star_down, f.r[1]
+            );
+            let _ = writeln!(s, "  hysteresis width {:.4} N·m", f.hysteresis_nm);
+        }
+        None => {
+            let _ = writeln!(
+                s,
+                "saddle-node folds: none (κ ≤ 3: a unique equilibrium at every load)"
+            );
+        }
+    }
+    let _ = writeln!(s);
+    match p.operating_point.map(|i| &p.equilibria[i]) {
+        Some(e) if e.certificate.holds => {
+            let (lo, hi) = e.certificate.m_interval.unwrap_or((f64::NAN, f64::NAN));
+            let _ = writeln!(
+                s,
+                "Theorem 1: globally asymptotically stable (Q(m) ≻ 0 for m in ({lo:.4e}, {hi:.4e}); m0 = {:.4e})",
+                e.certificate.m0
+            );
+        }
+        Some(_) => {
+            let _ = writeln!(
+                s,
+                "Theorem 1: no certificate at the operating point (test inconclusive)"
+            );
+        }
+        None => {
+            let _ = writeln!(s, "Theorem 1: no stable operating point");
+        }
+    }
+    match &p.margin {
+        Some(mg) => {
+            let _ = writeln!(
+                s,
+                "robustness margin at this load: κ in [{:.4}, {:.4}]{}",
+                mg.kappa_low,
+                mg.kappa_high,
+                if mg.kappa_low <= mg.kappa_search[0] || mg.kappa_high >= mg.kappa_search[1] {
+                    format!(
+                        " (search limited to [{}, {}])",
+                        mg.kappa_search[0], mg.kappa_search[1]
+                    )
+                } else {
+                    String::new()
+                }
+            );
+        }
+        None => {
+            let _ = writeln!(
+                s,
+                "robustness margin at this load: none (κ = 1 not certified)"
+            );
+        }
+    }
+    let _ = writeln!(s);
+    if p.hopf.is_empty() {
+        let _ = writeln!(
+            s,
+            "Hopf bifurcations: none on this branch for loads up to {:.3} N·m",
+            p.load_max_nm
+        );
+    } else {
+        let _ = writeln!(
+            s,
+            "Hopf bifurcations on this branch (loads up to {:.3} N·m):",
+            p.load_max_nm
+        );
+        for h in &p.hopf {
+            let _ = writeln!(
+                s,
+                "  T_m = {:>9.4} N·m  r* = {:.6}  r = {:.6}  ω = {:.3} rad/s ({:.3} Hz)  {}",
+                h.load_nm,
+                h.r_star,
+                h.r,
+                h.omega,
+                h.omega / std::f64::consts::TAU,
+                if h.loses_stability_with_rising_r {
+                    "stability lost as the current rises"
+                } else {
+                    "stability regained as the current rises"
+                }
+            );
+        }
+    }
+    s
+}
+
+/// The table `rig sweep` prints.
+pub fn sweep_table(r: &crate::sweep::SweepReport) -> String {
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "slow passage through the {} fold of {}: static fold at T_m = {:.4} N·m",
+        match r.direction {
+            crate::analysis::Direction::Up => "upper",
+            crate::analysis::Direction::Down => "lower",
+        },
+        r.scenario,
+        r.static_fold_nm
+    );
+    let _ = writeln!(
+        s,
+        "  {:>12} {:>14} {:>12}",
+        "rate N·m/s", "jump T_m N·m", "delay N·m"
+    );
+    for p in &r.points {
+        match (p.jump_load_nm, p.delay_nm) {
+            (Some(l), Some(d)) => {
+                let _ = writeln!(s, "  {:>12.5} {:>14.5} {:>12.5}", p.rate_nm_s, l, d);
+            }
+            _ => {
+                let _ = writeln!(s, "  {:>12.5} {:>14} {:>12}", p.rate_nm_s, "no jump", "–");
+            }
+        }
+    }
+    match (&r.fit, r.extrapolation_error) {
+        (Some(f), Some(e)) => {
+            let _ = writeln!(
+                s,
+                "fit T_jump = T0 + a·rate^p: T0 = {:.5} N·m, a = {:.4}, p = {:.3} (rms {:.2e} N·m)",
+                f.t0_nm, f.a, f.exponent, f.rms_nm
+            );
+            let _ = writeln!(
+                s,
+                "zero-rate extrapolation vs static fold: {:.3} % ({}; tolerance {:.1} %)",
+                e * 100.0,
+                if e <= crate::sweep::EXTRAPOLATION_TOLERANCE {
+                    "pass"
+                } else {
+                    "FAIL"
+                },
+                crate::sweep::EXTRAPOLATION_TOLERANCE * 100.0
+            );
+        }
+        _ => {
+            let _ = writeln!(s, "too few jumps to fit the delay law (need three)");
+        }
+    }
+    if let Some(p) = r.loglog_exponent {
+        let _ = writeln!(s, "log–log slope of the delay against the rate: {p:.3} (slow-passage theory: 2/3 as rate → 0)");
+    }
+    s
+}

@@ -1,0 +1,984 @@
+//! Scenario files: one TOML description of an experiment for every mode of the rig (theory,
+//! in-process simulation, vcan, a real bus).
+//!
+//! ```toml
+//! name = "fig4"
+//! description = "κ = 4, load ramp 0 → 4 N·m"
+//! duration = 30.0            # s
+//! seed = 1
+//! kappa = 4.0                # a constant, or a profile table (below)
+//! speed_ref = 100.0          # rad/s, constant or profile
+//! load = { initial = 0.0, segment = [
+//!   { from = 0.0, until = 2.0, kind = "hold" },
+//!   { from = 2.0, until = 30.0, kind = "ramp", to = 4.0 },
+//! ] }                        # N·m
+//!
+//! [motor]                    # optional: the paper's 1-cv motor by default
+//! c1 = 13.67                 # 1/s
+//! c2 = 1.56                  # H/s
+//! c3 = 0.59                  # 1/s
+//! c4 = 1176.0                # 1/(kg m²)
+//! c5 = 2.86
+//!
+//! [drive]                    # optional: DriveSettings::DEFAULT
+//! u2_0 = 4.0                 # A
+//! kp = 0.1                   # A s/rad
+//! ki = 2.0                   # A/rad
+//! iq_limit = 40.0            # A, optional
+//!
+//! [rates]                    # optional: 10 kHz plant, 1 kHz control and feedback
+//! plant_hz = 10000.0
+//! control_hz = 1000.0
+//! feedback_hz = 1000.0
+//!
+//! [safety]                   # optional: receive timeouts (s)
+//! command_timeout = 0.02     # plant: no valid command → currents zero (safe state)
+//! feedback_timeout = 0.02    # controller: no valid feedback → safe stop
+//!
+//! [initial]                  # optional: the operating point at t = 0 by default
+//! x1 = 0.0                   # Wb
+//! x2 = 0.4565                # Wb
+//! w = 100.0                  # rad/s
+//! iq = 0.0                   # A (sets the PI integral)
+//!
+//! [[fault]]                  # fault injection, see FaultKind
+//! kind = "drop_frames"
+//! target = "command"
+//! at = 12.0
+//! duration = 0.05
+//!
+//! [[expect]]                 # checks on the run, see ExpectKind
+//! kind = "jump_up"
+//! tolerance = 0.01
+//! ```
+//!
+//! A profile is piecewise: segments tile time from 0 to at least `duration` with no gap and no
+//! overlap; `hold` keeps the value, `ramp` moves linearly to `to` at `until`, `step` jumps to `to`
+//! at `from` and holds it. Every error names the file, line and column. Unknown keys are errors.
+
+use ifoc_controller::DriveSettings;
+use ifoc_plant::MotorParams;
+use serde::de::{self, Deserializer, MapAccess, Visitor};
+use serde::{Deserialize, Serialize};
+use std::fmt;
+use std::ops::Range;
+use std::path::{Path, PathBuf};
+use toml::Spanned;
+
+/// A scenario file that cannot be used, with where and why.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{}:{line}:{column}: {message}", file.display())]
+pub struct ScenarioError {
+    /// The file (or `<string>`).
+    pub file: PathBuf,
+    /// 1-based line.
+    pub line: usize,
+    /// 1-based column.
+    pub column: usize,
+    /// What is wrong.
+    pub message: String,
+}
+
+impl ScenarioError {
+    fn at(file: &Path, src: &str, span: Option<Range<usize>>, message: impl Into<String>) -> Self {
+        let offset = span.map_or(0, |s| s.start.min(src.len()));
+        let before = &src[..offset];
+        let line = before.matches('\n').count() + 1;
+        let column = before.rsplit('\n').next().map_or(0, |l| l.chars().count()) + 1;
+        Self {
+            file: file.to_path_buf(),
+            line,
+            column,
+            message: message.into(),
+        }
+    }
+}
+
+fn positive<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+    let v = f64::deserialize(d)?;
+    if v.is_finite() && v > 0.0 {
+        Ok(v)
+    } else {
+        Err(de::Error::custom(format!(
+            "must be a finite number > 0, got {v}"
+        )))
+    }
+}
+
+fn positive_opt<'de, D: Deserializer<'de>>(d: D) -> Result<Option<f64>, D::Error> {
+    positive(d).map(Some)
+}
+
+fn non_negative<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+    let v = f64::deserialize(d)?;
+    if v.is_finite() && v >= 0.0 {
+        Ok(v)
+    } else {
+        Err(de::Error::custom(format!(
+            "must be a finite number ≥ 0, got {v}"
+        )))
+    }
+}
+
+fn finite<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+    let v = f64::deserialize(d)?;
+    if v.is_finite() {
+        Ok(v)
+    } else {
+        Err(de::Error::custom(format!(
+            "must be a finite number, got {v}"
+        )))
+    }
+}
+
+fn fraction<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+    let v = f64::deserialize(d)?;
+    if v.is_finite() && v > 0.0 && v < 1.0 {
+        Ok(v)
+    } else {
+        Err(de::Error::custom(format!(
+            "must be a fraction in (0, 1), e.g. 0.01 for 1 %, got {v}"
+        )))
+    }
+}
+
+/// `[motor]`: the motor's true parameters (known to the plant only).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MotorSection {
+    /// c1 (1/s).
+    #[serde(deserialize_with = "positive")]
+    pub c1: f64,
+    /// c2 (H/s).
+    #[serde(deserialize_with = "positive")]
+    pub c2: f64,
+    /// c3 (1/s).
+    #[serde(deserialize_with = "positive")]
+    pub c3: f64,
+    /// c4 (1/(kg m²)).
+    #[serde(deserialize_with = "positive")]
+    pub c4: f64,
+    /// c5.
+    #[serde(deserialize_with = "positive")]
+    pub c5: f64,
+}
+
+impl From<MotorSection> for MotorParams {
+    fn from(m: MotorSection) -> Self {
+        MotorParams {
+            c1: m.c1,
+            c2: m.c2,
+            c3: m.c3,
+            c4: m.c4,
+            c5: m.c5,
+        }
+    }
+}
+
+impl From<MotorParams> for MotorSection {
+    fn from(m: MotorParams) -> Self {
+        MotorSection {
+            c1: m.c1,
+            c2: m.c2,
+            c3: m.c3,
+            c4: m.c4,
+            c5: m.c5,
+        }
+    }
+}
+
+/// `[drive]`: flux current, PI gains and the optional current limit.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DriveSection {
+    /// u2⁰ (A).
+    #[serde(deserialize_with = "positive")]
+    pub u2_0: f64,
+    /// kp (A s/rad).
+    #[serde(deserialize_with = "positive")]
+    pub kp: f64,
+    /// ki (A/rad).
+    #[serde(deserialize_with = "positive")]
+    pub ki: f64,
+    /// |u3| limit (A).
+    #[serde(default, deserialize_with = "positive_opt")]
+    pub iq_limit: Option<f64>,
+}
+
+impl From<DriveSection> for DriveSettings {
+    fn from(d: DriveSection) -> Self {
+        DriveSettings {
+            u2_0: d.u2_0,
+            kp: d.kp,
+            ki: d.ki,
+            iq_limit: d.iq_limit,
+        }
+    }
+}
+
+impl From<DriveSettings> for DriveSection {
+    fn from(d: DriveSettings) -> Self {
+        DriveSection {
+            u2_0: d.u2_0,
+            kp: d.kp,
+            ki: d.ki,
+            iq_limit: d.iq_limit,
+        }
+    }
+}
+
+/// `[rates]`: sampling of the plant integrator, the controller and the speed feedback.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Rates {
+    /// Plant integration rate (Hz).
+    #[serde(deserialize_with = "positive")]
+    pub plant_hz: f64,
+    /// Control rate (Hz).
+    #[serde(deserialize_with = "positive")]
+    pub control_hz: f64,
+    /// Speed feedback rate (Hz).
+    #[serde(deserialize_with = "positive")]
+    pub feedback_hz: f64,
+}
+
+impl Default for Rates {
+    fn default() -> Self {
+        Rates {
+            plant_hz: 10_000.0,
+            control_hz: 1_000.0,
+            feedback_hz: 1_000.0,
+        }
+    }
+}
+
+/// `[safety]`: receive timeouts after which a node goes to its safe state.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Safety {
+    /// The plant zeroes its currents if no valid command arrived for this long (s).
+    #[serde(deserialize_with = "positive")]
+    pub command_timeout: f64,
+    /// The controller stops the drive if no valid feedback arrived for this long (s).
+    #[serde(deserialize_with = "positive")]
+    pub feedback_timeout: f64,
+}
+
+impl Default for Safety {
+    fn default() -> Self {
+        Safety {
+            command_timeout: 0.02,
+            feedback_timeout: 0.02,
+        }
+    }
+}
+
+/// `[initial]`: the state at t = 0.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct InitialState {
+    /// q-axis rotor flux (Wb).
+    #[serde(deserialize_with = "finite")]
+    pub x1: f64,
+    /// d-axis rotor flux (Wb).
+    #[serde(deserialize_with = "finite")]
+    pub x2: f64,
+    /// Rotor speed (rad/s).
+    #[serde(deserialize_with = "finite")]
+    pub w: f64,
+    /// q-axis current the PI integral starts at (A).
+    #[serde(deserialize_with = "finite")]
+    pub iq: f64,
+}
+
+/// What a profile segment does.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SegmentKind {
+    /// Keep the value.
+    Hold,
+    /// Move linearly to `to`, reached at `until`.
+    Ramp,
+    /// Jump to `to` at `from` and hold it.
+    Step,
+}
+
+/// One piece of a profile.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Segment {
+    /// Start time (s).
+    #[serde(deserialize_with = "non_negative")]
+    pub from: f64,
+    /// End time (s).
+    #[serde(deserialize_with = "non_negative")]
+    pub until: f64,
+    /// What it does.
+    pub kind: SegmentKind,
+    /// Target value for `ramp` and `step`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub to: Option<f64>,
+}
+
+/// A signal over time: a constant, or an initial value and segments tiling time.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Profile {
+    /// Value at t = 0.
+    pub initial: f64,
+    /// Segments in time order (empty for a constant).
+    pub segments: Vec<Segment>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ProfileTable {
+    #[serde(deserialize_with = "finite")]
+    initial: f64,
+    #[serde(default)]
+    segment: Vec<Spanned<Segment>>,
+}
+
+/// A profile as read, with the spans of its segments for later checks.
+#[derive(Debug, Clone)]
+pub struct RawProfile {
+    initial: f64,
+    segments: Vec<Spanned<Segment>>,
+}
+
+impl<'de> Deserialize<'de> for RawProfile {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct V;
+        impl<'de> Visitor<'de> for V {
+            type Value = RawProfile;
+            fn expecting(&self, f: &mut fmt::Formatter) -> fmt::Result {
+                f.write_str("a number or a profile table { initial = …, segment = [ … ] }")
+            }
+            fn visit_f64<E: de::Error>(self, v: f64) -> Result<RawProfile, E> {
+                if !v.is_finite() {
+                    return Err(E::custom(format!("must be a finite number, got {v}")));
+                }
+                Ok(RawProfile {
+                    initial: v,
+                    segments: Vec::new(),
+                })
+            }
+            fn visit_i64<E: de::Error>(self, v: i64) -> Result<RawProfile, E> {
+                self.visit_f64(v as f64)
+            }
+            fn visit_u64<E: de::Error>(self, v: u64) -> Result<RawProfile, E> {
+                self.visit_f64(v as f64)
+            }
+            fn visit_map<A: MapAccess<'de>>(self, map: A) -> Result<RawProfile, A::Error> {
+                let t = ProfileTable::deserialize(de::value::MapAccessDeserializer::new(map))?;
+                Ok(RawProfile {
+                    initial: t.initial,
+                    segments: t.segment,
+                })
+            }
+        }
+        d.deserialize_any(V)
+    }
+}
+
+impl Profile {
+    /// A constant.
+    pub fn constant(v: f64) -> Self {
+        Profile {
+            initial: v,
+            segments: Vec::new(),
+        }
+    }
+
+    /// The same profile with every value multiplied by `k`.
+    pub fn scaled(&self, k: f64) -> Profile {
+        Profile {
+            initial: self.initial * k,
+            segments: self
+                .segments
+                .iter()
+                .map(|s| Segment {
+                    to: s.to.map(|v| v * k),
+                    ..*s
+                })
+                .collect(),
+        }
+    }
+
+    /// The same profile with every ramp running at `rate` (units per second) and every hold and
+    /// step as long as before; later segments shift in time. Returns the profile and how much
+    /// longer it became (s).
+    pub fn with_ramp_rate(&self, rate: f64) -> (Profile, f64) {
+        let mut out = Vec::with_capacity(self.segments.len());
+        let mut v = self.initial;
+        let mut shift = 0.0;
+        for seg in &self.segments {
+            let mut s = *seg;
+            s.from += shift;
+            if seg.kind == SegmentKind::Ramp {
+                let to = seg.to.unwrap_or(v);
+                let len = (to - v).abs() / rate;
+                shift += len - (seg.until - seg.from);
+                s.until = s.from + len;
+            } else {
+                s.until += shift;
+            }
+            v = match seg.kind {
+                SegmentKind::Hold => v,
+                _ => seg.to.unwrap_or(v),
+            };
+            out.push(s);
+        }
+        (
+            Profile {
+                initial: self.initial,
+                segments: out,
+            },
+            shift,
+        )
+    }
+
+    /// Value at time `t` (s). After the last segment the last value holds.
+    pub fn value(&self, t: f64) -> f64 {
+        let mut v = self.initial;
+        for s in &self.segments {
+            if t < s.from {
+                break;
+            }
+            let to = s.to.unwrap_or(v);
+            v = match s.kind {
+                SegmentKind::Hold => v,
+                SegmentKind::Step => to,
+                SegmentKind::Ramp if t >= s.until => to,
+                SegmentKind::Ramp => v + (to - v) * (t - s.from) / (s.until - s.from),
+            };
+            if t < s.until {
+                break;
+            }
+        }
+        v
+    }
+
+    /// Every value the profile holds at a segment boundary, in time order (for prediction).
+    pub fn breakpoints(&self) -> Vec<(f64, f64)> {
+        let mut out = vec![(0.0, self.initial)];
+        for s in &self.segments {
+            out.push((s.until, self.value(s.until)));
+        }
+        out
+    }
+
+    /// Smallest and largest value over the run.
+    pub fn range(&self) -> (f64, f64) {
+        self.breakpoints()
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &(_, v)| {
+                (lo.min(v), hi.max(v))
+            })
+    }
+}
+
+/// Kinds of fault the rig can inject, as scenario data.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FaultKind {
+    /// Frames of `target` are not delivered for `duration`.
+    DropFrames,
+    /// Frames of `target` arrive `delay` seconds late for `duration`.
+    DelayFrames,
+    /// Frames of `target` carry a wrong CRC for `duration`.
+    CorruptCrc,
+    /// Frames of `target` repeat their alive counter for `duration`.
+    RepeatCounter,
+    /// The bus is silent for everyone for `duration`.
+    BusOff,
+    /// The process `target` ("plant" or "controller") is killed at `at`.
+    KillProcess,
+}
+
+/// One `[[fault]]` entry.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Fault {
+    /// What happens.
+    pub kind: FaultKind,
+    /// Message ("command", "feedback", "status") or process ("plant", "controller").
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub target: Option<String>,
+    /// When it starts (s).
+    #[serde(deserialize_with = "non_negative")]
+    pub at: f64,
+    /// How long it lasts (s).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub duration: Option<f64>,
+    /// Extra latency for `delay_frames` (s).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub delay: Option<f64>,
+}
+
+/// Kinds of check on a run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ExpectKind {
+    /// A jump to the upper branch on a rising load near the predicted upper fold.
+    JumpUp,
+    /// A jump back to the lower branch on a falling load near the predicted lower fold.
+    JumpDown,
+    /// No jump at all during the run.
+    NoJump,
+    /// |w_ref − w| stays below `max` (rad/s) after `after` seconds.
+    SpeedError,
+    /// |u3| stays below `max` (A) after `after` seconds.
+    IqBound,
+}
+
+/// One `[[expect]]` entry.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Expect {
+    /// The check.
+    pub kind: ExpectKind,
+    /// Relative tolerance on a jump load (fraction of the predicted fold load).
+    #[serde(
+        default,
+        deserialize_with = "fraction_opt",
+        skip_serializing_if = "Option::is_none"
+    )]
+    pub tolerance: Option<f64>,
+    /// Expected jump load (N·m); the predicted fold by default.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub load: Option<f64>,
+    /// Bound for `speed_error` (rad/s) or `iq_bound` (A).
+    #[serde(
+        default,
+        deserialize_with = "positive_opt",
+        skip_serializing_if = "Option::is_none"
+    )]
+    pub max: Option<f64>,
+    /// Start of the window a bound applies to (s).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub after: Option<f64>,
+}
+
+fn fraction_opt<'de, D: Deserializer<'de>>(d: D) -> Result<Option<f64>, D::Error> {
+    fraction(d).map(Some)
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawScenario {
+    #[serde(default)]
+    name: Option<String>,
+    #[serde(default)]
+    description: Option<String>,
+    #[serde(deserialize_with = "positive")]
+    duration: f64,
+    #[serde(default)]
+    seed: u64,
+    kappa: Spanned<RawProfile>,
+    speed_ref: Spanned<RawProfile>,
+    load: Spanned<RawProfile>,
+    #[serde(default)]
+    motor: Option<MotorSection>,
+    #[serde(default)]
+    drive: Option<DriveSection>,
+    #[serde(default)]
+    rates: Option<Spanned<Rates>>,
+    #[serde(default)]
+    safety: Option<Safety>,
+    #[serde(default)]
+    initial: Option<InitialState>,
+    #[serde(default)]
+    fault: Vec<Spanned<Fault>>,
+    #[serde(default)]
+    expect: Vec<Spanned<Expect>>,
+}
+
+/// A validated scenario.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Scenario {
+    /// Short name (the file stem by default).
+    pub name: String,
+    /// What the experiment shows.
+    pub description: String,
+    /// Run length (s).
+    pub duration: f64,
+    /// Seed for everything random in a run.
+    pub seed: u64,
+    /// Degree of tuning κ over time.
+    pub kappa: Profile,
+    /// Speed reference (rad/s) over time.
+    pub speed_ref: Profile,
+    /// Load torque (N·m) over time.
+    pub load: Profile,
+    /// True motor parameters.
+    pub motor: MotorParams,
+    /// Drive settings.
+    pub drive: DriveSettings,
+    /// Rates.
+    pub rates: Rates,
+    /// Receive timeouts.
+    pub safety: Safety,
+    /// Initial state; `None` means the operating point at the loads of t = 0.
+    pub initial: Option<InitialState>,
+    /// Faults to inject.
+    pub faults: Vec<Fault>,
+    /// Checks on the run.
+    pub expect: Vec<Expect>,
+}
+
+impl Scenario {
+    /// Reads and validates a scenario file.
+    pub fn from_file(path: &Path) -> Result<Scenario, ScenarioError> {
+        let src = std::fs::read_to_string(path).map_err(|e| ScenarioError {
+            file: path.to_path_buf(),
+            line: 0,
+            column: 0,
+            message: format!("cannot read: {e}"),
+        })?;
+        Self::from_str_at(&src, path)
+    }
+
+    /// Parses and validates scenario text; `path` is used in messages and for the default name.
+    pub fn from_str_at(src: &str, path: &Path) -> Result<Scenario, ScenarioError> {
+        let raw: RawScenario = toml::from_str(src)
+            .map_err(|e| ScenarioError::at(path, src, e.span(), e.message().trim().to_string()))?;
+        let err = |span: Range<usize>, msg: String| ScenarioError::at(path, src, Some(span), msg);
+        let duration = raw.duration;
+        let profile = |name: &str, p: &Spanned<RawProfile>, positive: bool| {
+            let raw = p.get_ref();
+            let mut t = 0.0;
+            let mut segments = Vec::with_capacity(raw.segments.len());
+            for s in &raw.segments {
+                let seg = *s.get_ref();
+                let span = s.span();
+                if seg.from > t + 1e-12 {
+                    return Err(err(
+                        span,
+                        format!(
+                            "{name}: gap from {t} s to {} s; segments must tile time without gaps",
+                            seg.from
+                        ),
+                    ));
+                }
+                if seg.from < t - 1e-12 {
+                    return Err(err(span, format!("{name}: segment from {} s overlaps the previous one, which ends at {t} s", seg.from)));
+                }
+                if seg.until <= seg.from && seg.kind != SegmentKind::Step {
+                    return Err(err(
+                        span,
+                        format!(
+                            "{name}: segment ends at {} s, not after its start {} s",
+                            seg.until, seg.from
+                        ),
+                    ));
+                }
+                if seg.until < seg.from {
+                    return Err(err(
+                        span,
+                        format!(
+                            "{name}: segment ends at {} s, before its start {} s",
+                            seg.until, seg.from
+                        ),
+                    ));
+                }
+                match (seg.kind, seg.to) {
+                    (SegmentKind::Hold, Some(_)) => {
+                        return Err(err(span, format!("{name}: a `hold` segment takes no `to`")))
+                    }
+                    (SegmentKind::Ramp | SegmentKind::Step, None) => {
+                        return Err(err(
+                            span,
+                            format!(
+                                "{name}: a `{}` segment needs `to`",
+                                if seg.kind == SegmentKind::Ramp {
+                                    "ramp"
+                                } else {
+                                    "step"
+                                }
+                            ),
+                        ))
+                    }
+                    (_, Some(v)) if !v.is_finite() => {
+                        return Err(err(span, format!("{name}: `to` must be finite")))
+                    }
+                    _ => {}
+                }
+                t = seg.until;
+                segments.push(seg);
+            }
+            if !segments.is_empty() && t < duration - 1e-12 {
+                return Err(err(p.span(), format!("{name}: segments end at {t} s, before the run's duration {duration} s; add a `hold` segment")));
+            }
+            let prof = Profile {
+                initial: raw.initial,
+                segments,
+            };
+            if positive {
+                let (lo, _) = prof.range();
+                if lo <= 0.0 {
+                    return Err(err(
+                        p.span(),
+                        format!("{name}: must stay > 0, but reaches {lo}"),
+                    ));
+                }
+            }
+            Ok(prof)
+        };
+        let kappa = profile("kappa", &raw.kappa, true)?;
+        let speed_ref = profile("speed_ref", &raw.speed_ref, false)?;
+        let load = profile("load", &raw.load, false)?;
+        let rates = raw.rates.map(|r| {
+            let span = r.span();
+            (r.into_inner(), span)
+        });
+        if let Some((r, span)) = &rates {
+            let ratio = r.plant_hz / r.control_hz;
+            if (ratio - ratio.round()).abs() > 1e-9 || ratio < 1.0 {
+                return Err(err(
+                    span.clone(),
+                    format!(
+                        "rates: plant_hz {} must be an integer multiple of control_hz {}",
+                        r.plant_hz, r.control_hz
+                    ),
+                ));
+            }
+            let ratio = r.plant_hz / r.feedback_hz;
+            if (ratio - ratio.round()).abs() > 1e-9 || ratio < 1.0 {
+                return Err(err(
+                    span.clone(),
+                    format!(
+                        "rates: plant_hz {} must be an integer multiple of feedback_hz {}",
+                        r.plant_hz, r.feedback_hz
+                    ),
+                ));
+            }
+        }
+        let mut faults = Vec::new();
+        for f in raw.fault {
+            let span = f.span();
+            let f = f.into_inner();
+            if f.at > duration {
+                return Err(err(
+                    span,
+                    format!(
+                        "fault at {} s is after the end of the run ({duration} s)",
+                        f.at
+                    ),
+                ));
+            }
+            let needs_duration = !matches!(f.kind, FaultKind::KillProcess);
+            match (needs_duration, f.duration) {
+                (true, None) => {
+                    return Err(err(span, "this fault kind needs `duration` (s)".into()))
+                }
+                (_, Some(d)) if !(d.is_finite() && d > 0.0) => {
+                    return Err(err(span, format!("fault duration must be > 0, got {d}")))
+                }
+                (false, Some(_)) => {
+                    return Err(err(span, "kill_process takes no `duration`".into()))
+                }
+                _ => {}
+            }
+            let targets: &[&str] = match f.kind {
+                FaultKind::KillProcess => &["plant", "controller"],
+                FaultKind::BusOff => &[],
+                _ => &["command", "feedback", "status"],
+            };
+            match (&f.target, targets.is_empty()) {
+                (Some(t), true) => {
+                    return Err(err(span, format!("bus_off takes no `target`, got {t:?}")))
+                }
+                (None, false) => {
+                    return Err(err(
+                        span,
+                        format!("this fault kind needs `target`, one of {targets:?}"),
+                    ))
+                }
+                (Some(t), false) if !targets.contains(&t.as_str()) => {
+                    return Err(err(
+                        span,
+                        format!("unknown target {t:?}; expected one of {targets:?}"),
+                    ))
+                }
+                _ => {}
+            }
+            match (f.kind, f.delay) {
+                (FaultKind::DelayFrames, None) => {
+                    return Err(err(span, "delay_frames needs `delay` (s)".into()))
+                }
+                (FaultKind::DelayFrames, Some(d)) if !(d.is_finite() && d > 0.0) => {
+                    return Err(err(span, format!("delay must be > 0, got {d}")))
+                }
+                (k, Some(_)) if k != FaultKind::DelayFrames => {
+                    return Err(err(span, "only delay_frames takes `delay`".into()))
+                }
+                _ => {}
+            }
+            faults.push(f);
+        }
+        let mut expect = Vec::new();
+        for e in raw.expect {
+            let span = e.span();
+            let e = e.into_inner();
+            let is_jump = matches!(e.kind, ExpectKind::JumpUp | ExpectKind::JumpDown);
+            let is_bound = matches!(e.kind, ExpectKind::SpeedError | ExpectKind::IqBound);
+            if is_bound && e.max.is_none() {
+                return Err(err(span, "this expectation needs `max`".into()));
+            }
+            if !is_bound && (e.max.is_some() || e.after.is_some()) {
+                return Err(err(
+                    span,
+                    "`max` and `after` belong to speed_error and iq_bound".into(),
+                ));
+            }
+            if !is_jump && (e.tolerance.is_some() || e.load.is_some()) {
+                return Err(err(
+                    span,
+                    "`tolerance` and `load` belong to jump_up and jump_down".into(),
+                ));
+            }
+            expect.push(e);
+        }
+        let name = raw.name.unwrap_or_else(|| {
+            path.file_stem()
+                .map_or_else(|| "scenario".into(), |s| s.to_string_lossy().into_owned())
+        });
+        Ok(Scenario {
+            name,
+            description: raw.description.unwrap_or_default(),
+            duration,
+            seed: raw.seed,
+            kappa,
+            speed_ref,
+            load,
+            motor: raw.motor.map_or(MotorParams::PAPER_1CV, Into::into),
+            drive: raw.drive.map_or(DriveSettings::DEFAULT, Into::into),
+            rates: rates.map_or_else(Rates::default, |(r, _)| r),
+            safety: raw.safety.unwrap_or_default(),
+            initial: raw.initial,
+            faults,
+            expect,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const GOOD: &str = r#"
+name = "t"
+duration = 10.0
+kappa = 4
+speed_ref = 100.0
+load = { initial = 0.0, segment = [
+  { from = 0.0, until = 2.0, kind = "hold" },
+  { from = 2.0, until = 8.0, kind = "ramp", to = 3.0 },
+  { from = 8.0, until = 10.0, kind = "step", to = 1.0 },
+] }
+
+[drive]
+u2_0 = 3.0
+kp = 0.2
+ki = 4.0
+
+[[fault]]
+kind = "drop_frames"
+target = "command"
+at = 5.0
+duration = 0.1
+
+[[expect]]
+kind = "jump_up"
+tolerance = 0.01
+"#;
+
+    fn parse(s: &str) -> Result<Scenario, ScenarioError> {
+        Scenario::from_str_at(s, Path::new("s.toml"))
+    }
+
+    #[test]
+    fn a_good_file_parses_with_defaults() {
+        let s = parse(GOOD).unwrap();
+        assert_eq!(s.kappa.value(3.0), 4.0);
+        assert_eq!(s.motor, MotorParams::PAPER_1CV);
+        assert_eq!(s.drive.u2_0, 3.0);
+        assert_eq!(s.rates, Rates::default());
+        assert_eq!(s.load.value(1.0), 0.0);
+        assert!((s.load.value(5.0) - 1.5).abs() < 1e-12);
+        assert_eq!(s.load.value(8.0), 1.0);
+        assert_eq!(s.load.value(20.0), 1.0);
+        assert_eq!(s.faults.len(), 1);
+        assert_eq!(s.expect[0].kind, ExpectKind::JumpUp);
+    }
+
+    fn err_of(s: &str) -> ScenarioError {
+        parse(s).unwrap_err()
+    }
+
+    #[test]
+    fn unknown_key_is_an_error_with_line_and_column() {
+        let e = err_of(&GOOD.replace("ki = 4.0", "ki = 4.0\nkd = 1.0"));
+        assert!(e.message.contains("kd"), "{e}");
+        assert_eq!(e.line, 16, "{e}");
+        assert_eq!(e.column, 1, "{e}");
+        assert!(e.to_string().starts_with("s.toml:16:1:"), "{e}");
+    }
+
+    #[test]
+    fn impossible_values_name_the_field() {
+        let e = err_of(&GOOD.replace("u2_0 = 3.0", "u2_0 = 0.0"));
+        assert!(e.message.contains("> 0"), "{e}");
+        assert_eq!(e.line, 13);
+        let e = err_of(&GOOD.replace("kappa = 4", "kappa = -1"));
+        assert!(
+            e.message.contains("kappa") && e.message.contains("> 0"),
+            "{e}"
+        );
+        let e = err_of(&GOOD.replace("kappa = 4", "kappa = \"four\""));
+        assert!(e.message.contains("a number or a profile table"), "{e}");
+    }
+
+    #[test]
+    fn gaps_and_overlaps_are_errors() {
+        let e = err_of(&GOOD.replace("{ from = 2.0, until = 8.0", "{ from = 2.5, until = 8.0"));
+        assert!(e.message.contains("gap"), "{e}");
+        assert_eq!(e.line, 8);
+        let e = err_of(&GOOD.replace("{ from = 2.0, until = 8.0", "{ from = 1.5, until = 8.0"));
+        assert!(e.message.contains("overlaps"), "{e}");
+        let e = err_of(&GOOD.replace("until = 10.0, kind", "until = 9.0, kind"));
+        assert!(e.message.contains("before the run's duration"), "{e}");
+        let e = err_of(&GOOD.replace("kind = \"ramp\", to = 3.0", "kind = \"ramp\""));
+        assert!(e.message.contains("needs `to`"), "{e}");
+    }
+
+    #[test]
+    fn unknown_fault_kind_is_an_error() {
+        let e = err_of(&GOOD.replace("drop_frames", "melt_down"));
+        assert!(e.message.contains("melt_down"), "{e}");
+        assert_eq!(e.line, 18);
+        let e = err_of(&GOOD.replace("target = \"command\"", "target = \"engine\""));
+        assert!(e.message.contains("unknown target"), "{e}");
+    }
+
+    #[test]
+    fn ramp_rate_rescaling_keeps_values_and_holds() {
+        let s = parse(GOOD).unwrap();
+        let (p, extra) = s.load.with_ramp_rate(0.25);
+        // The 0 → 3 N·m ramp over 6 s becomes 12 s.
+        assert!((extra - 6.0).abs() < 1e-12);
+        assert_eq!(p.value(1.0), 0.0);
+        assert!((p.value(2.0 + 6.0) - 1.5).abs() < 1e-12);
+        assert!((p.value(14.0 - 1e-9) - 3.0).abs() < 1e-6);
+        assert_eq!(p.value(14.0), 1.0);
+        assert_eq!(p.segments.last().unwrap().until, 16.0);
+    }
+
+    #[test]
+    fn rates_must_divide() {
+        let e = err_of(&format!(
+            "{GOOD}\n[rates]\nplant_hz = 10000\ncontrol_hz = 3000\nfeedback_hz = 1000\n"
+        ));
+        assert!(e.message.contains("integer multiple"), "{e}");
+    }
+}

@@ -1,0 +1,163 @@
+//! `rig predict`: the table, the JSON schema, and errors for bad input.
+
+use ifoc_tests::{rig, temp_dir};
+use serde_json::Value;
+
+fn json(args: &[&str]) -> Value {
+    let mut all = vec!["predict", "--json"];
+    all.extend_from_slice(args);
+    let out = rig(&all);
+    assert!(
+        out.status.success(),
+        "rig {all:?}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).expect("valid JSON")
+}
+
+#[test]
+fn json_for_kappa_4_has_three_equilibria_and_both_folds() {
+    let v = json(&["--kappa", "4", "--load", "2.5"]);
+    assert_eq!(v["schema_version"], 1);
+    let eq = v["equilibria"].as_array().unwrap();
+    assert_eq!(eq.len(), 3);
+    let stab: Vec<&str> = eq
+        .iter()
+        .map(|e| e["stability"].as_str().unwrap())
+        .collect();
+    assert_eq!(stab, ["stable", "unstable", "stable"]);
+    assert_eq!(v["operating_point"], 0);
+    // Folds against the closed forms of the library (and the paper's κ = 4 values of f(r1), f(r2)).
+    let (down, up) = ifoc_rig::theory::fold_loads(4.0).unwrap();
+    let f = &v["folds"];
+    assert!((f["r_star_up"].as_f64().unwrap() - up).abs() < 1e-12);
+    assert!((f["r_star_down"].as_f64().unwrap() - down).abs() < 1e-12);
+    assert!((up - 0.536158).abs() < 1e-6 && (down - 0.466281).abs() < 1e-6);
+    let load_up = f["load_up_nm"].as_f64().unwrap();
+    // T_m = r* c5 c2 u2⁰² / c1 − (c3/c4) w_ref with the defaults.
+    let want = up * 2.86 * 1.56 * 16.0 / 13.67 - 0.59 / 1176.0 * 100.0;
+    assert!((load_up - want).abs() < 1e-9, "{load_up} vs {want}");
+    // No certificate where three equilibria exist.
+    assert!(eq.iter().all(|e| e["certificate"]["holds"] == false));
+}
+
+#[test]
+fn json_for_tuned_drive_is_certified_with_a_margin_around_one() {
+    let v = json(&["--load", "1.0"]);
+    assert_eq!(v["equilibria"].as_array().unwrap().len(), 1);
+    assert!(v["folds"].is_null());
+    assert_eq!(v["equilibria"][0]["certificate"]["holds"], true);
+    let lo = v["margin"]["kappa_low"].as_f64().unwrap();
+    let hi = v["margin"]["kappa_high"].as_f64().unwrap();
+    assert!(lo < 1.0 && hi > 1.0, "{lo} {hi}");
+    // Tuned: r equals r* (the paper's remark after (37)).
+    let r = v["equilibria"][0]["r"].as_f64().unwrap();
+    assert!((r - v["r_star"].as_f64().unwrap()).abs() < 1e-12);
+}
+
+#[test]
+fn table_names_the_jump_loads() {
+    let out = rig(&["predict", "--kappa", "4"]);
+    assert!(out.status.success());
+    let text = String::from_utf8(out.stdout).unwrap();
+    assert!(text.contains("jump UP"), "{text}");
+    assert!(text.contains("2.7497 N·m"), "{text}");
+    assert!(text.contains("2.3848 N·m"), "{text}");
+}
+
+#[test]
+fn hopf_point_is_reported_for_a_slow_speed_loop() {
+    let v = json(&["--kappa", "2", "--kp", "0.005", "--ki", "2"]);
+    let h = v["hopf"].as_array().unwrap();
+    assert_eq!(h.len(), 1, "{h:?}");
+    let load = h[0]["load_nm"].as_f64().unwrap();
+    assert!(load > 0.0 && load < 10.0);
+    // Below the Hopf load the operating point is unstable, above it stable.
+    let below = json(&[
+        "--kappa",
+        "2",
+        "--kp",
+        "0.005",
+        "--ki",
+        "2",
+        "--load",
+        &format!("{}", load - 0.2),
+    ]);
+    let above = json(&[
+        "--kappa",
+        "2",
+        "--kp",
+        "0.005",
+        "--ki",
+        "2",
+        "--load",
+        &format!("{}", load + 0.2),
+    ]);
+    assert_eq!(below["equilibria"][0]["stability"], "unstable");
+    assert_eq!(above["equilibria"][0]["stability"], "stable");
+}
+
+fn fails_with(args: &[&str], needle: &str) {
+    let out = rig(args);
+    assert_eq!(
+        out.status.code(),
+        Some(2),
+        "rig {args:?} should fail with exit code 2"
+    );
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains(needle),
+        "rig {args:?}: stderr lacks {needle:?}:\n{err}"
+    );
+}
+
+#[test]
+fn bad_flags_are_rejected_naming_the_flag() {
+    fails_with(&["predict", "--kappa", "0"], "--kappa");
+    fails_with(&["predict", "--kappa=-2"], "must be a finite number > 0");
+    fails_with(&["predict", "--u2-0", "0"], "--u2-0");
+    fails_with(&["predict", "--c3", "-0.5"], "--c3");
+    fails_with(&["predict", "--ki", "abc"], "is not a number");
+    fails_with(&["predict", "--kappa", "inf"], "--kappa");
+}
+
+#[test]
+fn bad_scenario_files_are_rejected_with_file_line_and_column() {
+    let dir = temp_dir("predict-bad-scenario");
+    let good = "duration = 10.0\nkappa = 4.0\nspeed_ref = 100.0\nload = 0.0\n\n[drive]\nu2_0 = 4.0\nkp = 0.1\nki = 2.0\n";
+    let path = dir.join("s.toml");
+    std::fs::write(&path, good).unwrap();
+    let p = path.to_str().unwrap();
+    let v = json(&["--scenario", p]);
+    assert_eq!(v["system"]["kappa"], 4.0);
+    // A flag overrides the file.
+    let v = json(&["--scenario", p, "--kappa", "2"]);
+    assert_eq!(v["system"]["kappa"], 2.0);
+
+    std::fs::write(&path, good.replace("ki = 2.0", "ki = 2.0\nkd = 0.1")).unwrap();
+    fails_with(
+        &["predict", "--scenario", p],
+        "s.toml:10:1: unknown field `kd`",
+    );
+    std::fs::write(&path, good.replace("u2_0 = 4.0", "u2_0 = 0")).unwrap();
+    fails_with(&["predict", "--scenario", p], "s.toml:7:8:");
+    std::fs::write(&path, good.replace("kappa = 4.0", "kappa = -4.0")).unwrap();
+    fails_with(&["predict", "--scenario", p], "kappa: must stay > 0");
+    std::fs::write(&path, good.replace("kp = 0.1", "kp = \"fast\"")).unwrap();
+    fails_with(&["predict", "--scenario", p], "s.toml:8:6:");
+    fails_with(
+        &[
+            "predict",
+            "--scenario",
+            dir.join("missing.toml").to_str().unwrap(),
+        ],
+        "cannot read",
+    );
+}
+
+#[test]
+fn a_generating_load_is_accepted() {
+    let v = json(&["--load", "-1.5", "--kappa", "0.8"]);
+    let r = v["equilibria"][0]["r"].as_f64().unwrap();
+    assert!(r < 0.0, "negative torque, negative current: {r}");
+}
