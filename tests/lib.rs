@@ -49,3 +49,26 @@ pub fn temp_dir(name: &str) -> PathBuf {
     std::fs::create_dir_all(&d).expect("create temp dir");
     d
 }
+
+/// The workspace root.
+pub fn repo_root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .expect("workspace root")
+        .to_path_buf()
+}
+
+/// The Python interpreter with scipy and cantools: `IFOC_PYTHON`, or the venv that
+/// `scripts/pyenv.sh` makes. A missing interpreter fails the test: the cross-checks are not
+/// optional.
+pub fn python() -> PathBuf {
+    if let Some(p) = std::env::var_os("IFOC_PYTHON") {
+        return PathBuf::from(p);
+    }
+    let venv = repo_root().join(".ci-cache/venv/bin/python");
+    assert!(
+        venv.exists(),
+        "no Python with scipy: run `bash scripts/pyenv.sh` (scripts/test.sh does) or set IFOC_PYTHON"
+    );
+    venv
+}

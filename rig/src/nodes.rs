@@ -10,7 +10,7 @@
 //! - the controller computes a command from the latest valid speed feedback; if none arrived
 //!   within `feedback_timeout`, it enters safe stop and from then on commands zero current.
 
-use crate::scenario::{Profile, Scenario};
+use crate::scenario::{Profile, ProfileCursor, Scenario};
 use crate::theory::{equilibrium_currents, ClosedLoop};
 use ifoc_controller::{DriveSettings, Ifoc};
 use ifoc_plant::{Motor, MotorInputs, MotorParams, MotorState};
@@ -18,6 +18,12 @@ use ifoc_protocol::{
     Codec, CurrentCommand, E2eReceiver, E2eSender, FaultCode, Frame, Message, MessageKind,
     NodeState, RxStats, SpeedFeedback,
 };
+
+/// The codec of the bundled DBC, parsed once per process.
+pub fn codec() -> &'static Codec {
+    static CODEC: std::sync::OnceLock<Codec> = std::sync::OnceLock::new();
+    CODEC.get_or_init(Codec::new)
+}
 
 /// What the controller process is allowed to know: its drive settings, its own estimate ĉ1 over
 /// time, the speed reference and its rates. No motor parameter.
@@ -152,12 +158,13 @@ pub struct PlantNode {
     state: NodeState,
     fault: FaultCode,
     load_now: f64,
+    load_cursor: ProfileCursor,
 }
 
 impl PlantNode {
     /// A plant at its initial state, running, with the command clock started at `t0`.
     pub fn new(cfg: PlantConfig, t0: f64) -> Self {
-        let codec = Codec::new();
+        let codec = codec().clone();
         let mut command_rx = codec.receiver(MessageKind::CurrentCommand, cfg.command_timeout);
         command_rx.reset(t0);
         Self {
@@ -169,6 +176,7 @@ impl PlantNode {
             state: NodeState::Running,
             fault: FaultCode::None,
             load_now: cfg.load.value(t0),
+            load_cursor: ProfileCursor::default(),
             codec,
             cfg,
         }
@@ -215,7 +223,7 @@ impl PlantNode {
             self.applied = MotorInputs::ZERO;
             event = Some(NodeEvent::PlantSafeState);
         }
-        self.load_now = self.cfg.load.value(now);
+        self.load_now = self.cfg.load.value_at(now, &mut self.load_cursor);
         self.motor.step(&self.applied, self.load_now, self.cfg.step);
         event
     }
@@ -235,9 +243,9 @@ impl PlantNode {
         self.load_now
     }
 
-    /// Load torque the plant's profile gives at `t` (N·m).
-    pub fn load_at(&self, t: f64) -> f64 {
-        self.cfg.load.value(t)
+    /// Load torque the plant's profile gives at `t` (N·m), resuming from `cursor`.
+    pub fn load_at(&self, t: f64, cursor: &mut ProfileCursor) -> f64 {
+        self.cfg.load.value_at(t, cursor)
     }
 
     /// Node state and fault code.
@@ -274,7 +282,7 @@ impl ControllerNode {
     pub fn new(cfg: ControllerConfig, t0: f64) -> Self {
         let mut ifoc = Ifoc::new(cfg.drive, cfg.c1_hat.value(t0), cfg.period);
         ifoc.set_integral(cfg.initial_integral);
-        let codec = Codec::new();
+        let codec = codec().clone();
         let mut feedback_rx = codec.receiver(MessageKind::SpeedFeedback, cfg.feedback_timeout);
         feedback_rx.reset(t0);
         let w_ref = cfg.speed_ref.value(t0);

@@ -1,9 +1,10 @@
-//! SVG plots of the theory engine ([`crate::theory`]), drawn with `plotters`.
+//! SVG plots of the theory engine ([`crate::theory`]) and of run traces, drawn with `plotters`.
 //!
-//! Each public function computes what it draws from the closed forms of the theory engine, renders
+//! Each theory plot computes what it draws from the closed forms of the theory engine, renders
 //! an 800 × 600 SVG in memory and writes it to the given path; writing the file is the only side
-//! effect. Text is written as SVG `<text>` elements, so no font files are needed. The legend of
-//! every plot sits in a strip under the chart, so it never hides data.
+//! effect (the same holds for the 900 × 900 time series of a run). Text is written as SVG
+//! `<text>` elements, so no font files are needed. The legend of every plot sits in a strip under
+//! its chart, so it never hides data.
 //!
 //! - [`fold_locus`]: the paper's Fig. 1, the fold curves in the (κ, r*) plane (and, for a given
 //!   drive, in the (κ, T_m) plane).
@@ -11,6 +12,8 @@
 //!   local stability, folds and Hopf points.
 //! - [`certified_region`]: where Theorem 1 certifies global stability in the (κ, T_m) plane.
 //! - [`hopf_locus`]: the Hopf points of the branch in the (κ, T_m) plane.
+//! - [`run_timeseries`]: the paper's Figs. 3–4, speed, currents and torques of a run against
+//!   time, with the predicted folds and the detected jumps.
 
 use crate::theory::branch::{equilibrium_currents, f, fold_currents, fold_loads};
 use crate::theory::closed_loop::ClosedLoop;
@@ -24,9 +27,9 @@ use plotters::prelude::*;
 use plotters::style::text_anchor::{HPos, Pos, VPos};
 use std::path::{Path, PathBuf};
 
-/// Width of every plot (pixels).
+/// Width of every theory plot (pixels).
 pub const WIDTH: u32 = 800;
-/// Height of every plot (pixels).
+/// Height of every theory plot (pixels).
 pub const HEIGHT: u32 = 600;
 
 /// Why a plot could not be written. Every variant names the file concerned.
@@ -1295,6 +1298,9 @@ const TS_WIDTH: u32 = 900;
 const TS_HEIGHT: u32 = 900;
 /// Height of the figure's title band (pixels).
 const TS_CAPTION: u32 = 36;
+/// Width of the value-label area left of each panel: wider than [`Y_AREA`], as a speed held
+/// near its reference gets tick labels such as "99.965".
+const TS_Y_AREA: u32 = 82;
 /// Space above each panel's plotting area, and the tick-mark strip under the upper two panels.
 const TS_GAP: u32 = 8;
 /// At most this many points are drawn per series (see [`min_max_indices`]).
@@ -1318,10 +1324,12 @@ const TORQUE_DESC: &str = "torque (N·m)";
 /// Indices of the samples of `ys` to draw, in increasing order, so that at most about
 /// `max_points` remain: every finite sample if there are few enough; otherwise the first and the
 /// last finite sample and, in each of `max_points / 2` runs of consecutive samples of (nearly)
-/// equal length, the one with the smallest and the one with the largest value. Extremes are kept,
-/// so a spike or a jump narrower than a run is drawn at its full height. Non-finite samples are
-/// never picked.
-fn min_max_indices(ys: &[f64], max_points: usize) -> Vec<usize> {
+/// equal length, the one with the smallest and the one with the largest value, or only the first
+/// finite one if they differ by no more than `tol` (less than a pixel: drawing both would only
+/// add a zigzag whose line joins stick out as spikes). Extremes further apart are kept, so a
+/// spike or a jump narrower than a run is drawn at its full height. Non-finite samples are never
+/// picked.
+fn min_max_indices(ys: &[f64], max_points: usize, tol: f64) -> Vec<usize> {
     let finite = |i: &usize| ys[*i].is_finite();
     if ys.len() <= max_points.max(2) {
         return (0..ys.len()).filter(finite).collect();
@@ -1331,33 +1339,29 @@ fn min_max_indices(ys: &[f64], max_points: usize) -> Vec<usize> {
     out.extend((0..ys.len()).find(finite));
     for b in 0..buckets {
         let (lo, hi) = (b * ys.len() / buckets, (b + 1) * ys.len() / buckets);
-        let mut extremes: Option<(usize, usize)> = None;
+        let mut extremes: Option<(usize, usize, usize)> = None;
         for i in (lo..hi).filter(finite) {
             extremes = Some(match extremes {
-                None => (i, i),
-                Some((mn, mx)) => (
+                None => (i, i, i),
+                Some((first, mn, mx)) => (
+                    first,
                     if ys[i] < ys[mn] { i } else { mn },
                     if ys[i] > ys[mx] { i } else { mx },
                 ),
             });
         }
-        if let Some((mn, mx)) = extremes {
-            out.push(mn.min(mx));
-            out.push(mn.max(mx));
+        match extremes {
+            Some((first, mn, mx)) if ys[mx] - ys[mn] <= tol => out.push(first),
+            Some((_, mn, mx)) => {
+                out.push(mn.min(mx));
+                out.push(mn.max(mx));
+            }
+            None => {}
         }
     }
     out.extend((0..ys.len()).rev().find(finite));
     out.dedup();
     out
-}
-
-/// The `(t, y)` points of one series to draw (see [`min_max_indices`]).
-fn decimated(rows: &[crate::trace::TraceRow], y: impl Fn(&crate::trace::TraceRow) -> f64) -> Vec<(f64, f64)> {
-    let ys: Vec<f64> = rows.iter().map(&y).collect();
-    min_max_indices(&ys, MAX_SERIES_POINTS)
-        .into_iter()
-        .map(|i| (rows[i].t, ys[i]))
-        .collect()
 }
 
 /// A value range holding every finite value, padded by 6 % of its span (or ±0.5 around a
@@ -1434,7 +1438,10 @@ pub fn run_timeseries(
         return Err(invalid(path, "the trace has no rows"));
     };
     if let Some(i) = rows.iter().position(|r| !r.t.is_finite()) {
-        return Err(invalid(path, format!("row {i}: time t = {} is not finite", rows[i].t)));
+        return Err(invalid(
+            path,
+            format!("row {i}: time t = {} is not finite", rows[i].t),
+        ));
     }
     if let Some(i) = rows.windows(2).position(|w| w[1].t < w[0].t) {
         return Err(invalid(
@@ -1472,55 +1479,31 @@ pub fn run_timeseries(
                 Direction::Up => "up",
                 Direction::Down => "down",
             };
-            (j.t_jump, format!("jump {dir} at T_m = {:.3} N·m", j.load_nm))
+            (
+                j.t_jump,
+                format!("jump {dir} at T_m = {:.3} N·m", j.load_nm),
+            )
         })
         .collect();
     if shown.len() > MAX_JUMP_LABELS {
         notes.push((
             f64::NAN,
-            format!("… and {} more jumps (lines only)", shown.len() - MAX_JUMP_LABELS),
+            format!(
+                "… and {} more jumps (lines only)",
+                shown.len() - MAX_JUMP_LABELS
+            ),
         ));
     }
 
-    let curve = |y: fn(&crate::trace::TraceRow) -> f64, colour, width, dashed| Curve {
-        points: decimated(rows, y),
-        colour,
-        width,
-        dashed,
-    };
-    let range_of = |fs: &[fn(&crate::trace::TraceRow) -> f64]| {
-        padded_range(rows.iter().flat_map(|r| fs.iter().map(move |f| f(r))))
-    };
+    type Field = fn(&crate::trace::TraceRow) -> f64;
 
     let mut speed_legend = Legend::default();
     speed_legend.add(Swatch::Line(SPEED, 3), "rotor speed w");
     speed_legend.add(Swatch::Dashed(BLACK, 2), "speed reference w_ref");
-    let speed = Panel {
-        y_desc: SPEED_DESC,
-        y_range: range_of(&[|r| r.w, |r| r.w_ref]),
-        curves: vec![
-            curve(|r| r.w, SPEED, 3, false),
-            curve(|r| r.w_ref, BLACK, 2, true),
-        ],
-        levels: Vec::new(),
-        legend: speed_legend,
-        jump_labels: false,
-    };
 
     let mut current_legend = Legend::default();
     current_legend.add(Swatch::Line(IQ, 2), "q-axis current u3 (torque)");
     current_legend.add(Swatch::Line(ID, 2), "d-axis current u2 (flux)");
-    let currents = Panel {
-        y_desc: CURRENT_DESC,
-        y_range: range_of(&[|r| r.u3, |r| r.u2]),
-        curves: vec![
-            curve(|r| r.u2, ID, 2, false),
-            curve(|r| r.u3, IQ, 2, false),
-        ],
-        levels: Vec::new(),
-        legend: current_legend,
-        jump_labels: false,
-    };
 
     let mut levels: Vec<(f64, RGBColor)> = Vec::new();
     let mut torque_legend = Legend::default();
@@ -1538,45 +1521,91 @@ pub fn run_timeseries(
             levels.push((f.load_down_nm, LOWER));
             torque_legend.add(
                 Swatch::Dashed(LOWER, 2),
-                format!("predicted lower fold, jump down ({:.3} N·m)", f.load_down_nm),
+                format!(
+                    "predicted lower fold, jump down ({:.3} N·m)",
+                    f.load_down_nm
+                ),
             );
         }
     }
     if !shown.is_empty() {
         torque_legend.add(Swatch::Line(JUMP, 2), "detected jump (current halfway)");
     }
-    let (y0, y1) = padded_range(
-        rows.iter()
-            .flat_map(|r| [r.t_m, r.t_e])
-            .chain(levels.iter().map(|l| l.0)),
-    );
-    let torque = Panel {
-        y_desc: TORQUE_DESC,
-        y_range: (y0, y1),
-        curves: vec![
-            curve(|r| r.t_e, TORQUE_E, 3, false),
-            curve(|r| r.t_m, BLACK, 2, false),
-        ],
-        levels,
-        legend: torque_legend,
-        jump_labels: true,
-    };
-    let mut panels = [speed, currents, torque];
 
     // Equal plotting heights: what is left after the title, the gaps, the time axis and the
     // legend strips, shared by three.
-    let strips: u32 = panels.iter().map(|p| p.legend.height(TS_WIDTH)).sum();
+    let strips: u32 = [&speed_legend, &current_legend, &torque_legend]
+        .iter()
+        .map(|l| l.height(TS_WIDTH))
+        .sum();
     let fixed = TS_CAPTION + 3 * TS_GAP + 2 * TS_GAP + X_AREA + strips;
     let plot_h = TS_HEIGHT.saturating_sub(fixed) / 3;
+
+    // A panel's value range holds all its samples (and levels); its curves are decimated with a
+    // tolerance of about a pixel of that range.
+    let panel =
+        |y_desc, legend, fields: &[(Field, RGBColor, u32, bool)], levels: Vec<(f64, RGBColor)>| {
+            let y_range = padded_range(
+                rows.iter()
+                    .flat_map(|r| fields.iter().map(move |f| (f.0)(r)))
+                    .chain(levels.iter().map(|l| l.0)),
+            );
+            let tol = 0.8 * (y_range.1 - y_range.0) / f64::from(plot_h.max(1));
+            let curves = fields
+                .iter()
+                .map(|&(y, colour, width, dashed)| {
+                    let ys: Vec<f64> = rows.iter().map(y).collect();
+                    Curve {
+                        points: min_max_indices(&ys, MAX_SERIES_POINTS, tol)
+                            .into_iter()
+                            .map(|i| (rows[i].t, ys[i]))
+                            .collect(),
+                        colour,
+                        width,
+                        dashed,
+                    }
+                })
+                .collect();
+            Panel {
+                y_desc,
+                y_range,
+                curves,
+                levels,
+                legend,
+                jump_labels: false,
+            }
+        };
+    let speed = panel(
+        SPEED_DESC,
+        speed_legend,
+        &[(|r| r.w, SPEED, 3, false), (|r| r.w_ref, BLACK, 2, true)],
+        Vec::new(),
+    );
+    let currents = panel(
+        CURRENT_DESC,
+        current_legend,
+        &[(|r| r.u2, ID, 2, false), (|r| r.u3, IQ, 2, false)],
+        Vec::new(),
+    );
+    let mut torque = panel(
+        TORQUE_DESC,
+        torque_legend,
+        &[
+            (|r| r.t_e, TORQUE_E, 3, false),
+            (|r| r.t_m, BLACK, 2, false),
+        ],
+        levels,
+    );
     // Headroom in the torque panel for the jump annotations, so they never cover a curve.
     if !notes.is_empty() {
+        torque.jump_labels = true;
         let band = 6 + JUMP_LABEL_ROW * notes.len() as u32;
-        let p = &mut panels[2];
-        let (lo, hi) = p.y_range;
+        let (lo, hi) = torque.y_range;
         let frac = f64::from(band) / f64::from(plot_h.max(band + 40) - band);
-        p.y_range = (lo, hi + (hi - lo) * frac);
+        torque.y_range = (lo, hi + (hi - lo) * frac);
     }
-    let plot_w = f64::from(TS_WIDTH - 2 * MARGIN - Y_AREA);
+    let panels = [speed, currents, torque];
+    let plot_w = f64::from(TS_WIDTH - 2 * MARGIN - TS_Y_AREA);
 
     write_svg(path, (TS_WIDTH, TS_HEIGHT), |root| {
         let (head, mut rest) = root.split_vertically(TS_CAPTION);
@@ -1601,7 +1630,7 @@ pub fn run_timeseries(
                 .margin_left(MARGIN)
                 .margin_right(MARGIN)
                 .x_label_area_size(x_area)
-                .y_label_area_size(Y_AREA)
+                .y_label_area_size(TS_Y_AREA)
                 .build_cartesian_2d(t0..t1, ya..yb)?;
             let mut mesh = chart.configure_mesh();
             mesh.y_desc(panel.y_desc)
@@ -1650,6 +1679,8 @@ pub fn run_timeseries(
                 for (i, (t, note)) in notes.iter().enumerate() {
                     let dy = 4 + (JUMP_LABEL_ROW * i as u32) as i32;
                     let w = text_px(note, NOTE_SIZE);
+                    // The backdrop: a narrower estimate than `text_px`, which errs wide.
+                    let bw = (note.chars().count() as f64 * f64::from(NOTE_SIZE) * 0.5) as i32;
                     // Beside its line, on the side with room; the summary line at the left.
                     let (at, dx, anchor) = if !t.is_finite() {
                         (t0, 6, HPos::Left)
@@ -1659,9 +1690,9 @@ pub fn run_timeseries(
                         (*t, 6, HPos::Left)
                     };
                     let (x0, x1) = if matches!(anchor, HPos::Right) {
-                        (dx - w - 3, dx + 3)
+                        (dx - bw - 3, dx + 3)
                     } else {
-                        (dx - 3, dx + w + 3)
+                        (dx - 3, dx + bw + 3)
                     };
                     let label = EmptyElement::at((at, yb))
                         + Rectangle::new(
@@ -2166,7 +2197,10 @@ mod tests {
 
     /// How many `<polyline>`/`<line>` elements are stroked in `colour`.
     fn stroked(svg: &str, colour: RGBColor) -> usize {
-        let hex = format!("stroke=\"#{:02X}{:02X}{:02X}\"", colour.0, colour.1, colour.2);
+        let hex = format!(
+            "stroke=\"#{:02X}{:02X}{:02X}\"",
+            colour.0, colour.1, colour.2
+        );
         svg.split('<')
             .filter(|e| (e.starts_with("polyline") || e.starts_with("line")) && e.contains(&hex))
             .count()
@@ -2207,14 +2241,21 @@ mod tests {
         assert_eq!(stroked(&svg, JUMP), 3 + 1);
         // Each fold: a dashed level line (several dashes) plus its dashed legend swatch.
         assert!(stroked(&svg, UPPER) >= 10, "{}", stroked(&svg, UPPER));
-        // 40 001 rows are decimated: six series of at most ~4000 points each.
+        // 40 001 rows are decimated: six series of at most ~4000 points each, these smooth
+        // ones mostly one point per run (2000 runs); w_ref is drawn as separate dashes.
         let points: usize = svg
             .split("points=\"")
             .skip(1)
             .map(|p| p[..p.find('"').unwrap()].split_whitespace().count())
             .sum();
-        assert!(points < 6 * (MAX_SERIES_POINTS + 2) + 2000, "{points} points drawn");
-        assert!(points > 4 * MAX_SERIES_POINTS, "{points} points drawn");
+        assert!(
+            points < 6 * (MAX_SERIES_POINTS + 2) + 2000,
+            "{points} points drawn"
+        );
+        assert!(
+            points >= 5 * (MAX_SERIES_POINTS / 2),
+            "{points} points drawn"
+        );
         std::fs::remove_dir_all(dir).unwrap();
     }
 
@@ -2227,8 +2268,14 @@ mod tests {
         let outside = [jump_at(99.0, Direction::Down, 1.0)];
         run_timeseries(&path, &rows, None, &outside, "plain").unwrap();
         let svg = read_svg(&path);
-        assert_texts(&svg, &[SPEED_DESC, CURRENT_DESC, TORQUE_DESC, "load torque T_m"]);
-        assert!(!svg.contains("predicted") && !svg.contains("jump"), "fold or jump drawn");
+        assert_texts(
+            &svg,
+            &[SPEED_DESC, CURRENT_DESC, TORQUE_DESC, "load torque T_m"],
+        );
+        assert!(
+            !svg.contains("predicted") && !svg.contains("jump"),
+            "fold or jump drawn"
+        );
         assert_eq!(stroked(&svg, JUMP), 0);
         std::fs::remove_dir_all(dir).unwrap();
     }
@@ -2299,17 +2346,25 @@ mod tests {
         ys[123_457] = 50.0;
         ys[765_433] = -50.0;
         ys[10] = f64::NAN;
-        let idx = min_max_indices(&ys, 4000);
+        let idx = min_max_indices(&ys, 4000, 0.0);
         assert!(idx.len() <= 4002, "{}", idx.len());
         assert!(idx.len() >= 3000, "{}", idx.len());
         assert!(idx.windows(2).all(|w| w[0] < w[1]), "in order, no repeats");
         assert_eq!((idx[0], *idx.last().unwrap()), (0, n - 1));
         assert!(idx.contains(&123_457) && idx.contains(&765_433));
         assert!(!idx.contains(&10));
+        // Runs whose extremes are within `tol` give one point, the others still two.
+        let ramp: Vec<f64> = (0..n).map(|i| i as f64 * 1e-6).collect();
+        assert!(min_max_indices(&ramp, 4000, 0.0).len() > 3900);
+        let mut ramp_spike = ramp.clone();
+        ramp_spike[500_001] = 3.0;
+        let idx = min_max_indices(&ramp_spike, 4000, 0.01);
+        assert!(idx.len() <= 2003, "{}", idx.len());
+        assert!(idx.contains(&500_001));
         // Short series are drawn whole (less the non-finite samples).
         let short = [1.0, f64::NAN, 3.0, 2.0];
-        assert_eq!(min_max_indices(&short, 4000), vec![0, 2, 3]);
-        assert!(min_max_indices(&[f64::NAN; 5000], 4000).is_empty());
+        assert_eq!(min_max_indices(&short, 4000, 0.0), vec![0, 2, 3]);
+        assert!(min_max_indices(&[f64::NAN; 5000], 4000, 0.0).is_empty());
         assert_eq!(padded_range([2.0, 2.0]), (1.5, 2.5));
         assert_eq!(padded_range([f64::NAN]), (-1.0, 1.0));
         let (lo, hi) = padded_range([0.0, 10.0, f64::INFINITY]);

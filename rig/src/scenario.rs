@@ -338,6 +338,13 @@ struct ProfileTable {
     segment: Vec<Spanned<Segment>>,
 }
 
+/// Where [`Profile::value_at`] resumes: the first segment not yet over and the value before it.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct ProfileCursor {
+    index: usize,
+    value: f64,
+}
+
 /// A profile as read, with the spans of its segments for later checks.
 #[derive(Debug, Clone)]
 pub struct RawProfile {
@@ -439,8 +446,21 @@ impl Profile {
 
     /// Value at time `t` (s). After the last segment the last value holds.
     pub fn value(&self, t: f64) -> f64 {
-        let mut v = self.initial;
-        for s in &self.segments {
+        self.value_at(t, &mut ProfileCursor::default())
+    }
+
+    /// Value at time `t` (s), resuming the segment search from `cursor`: for times that only
+    /// increase, each call costs O(1) instead of a walk over all segments.
+    pub fn value_at(&self, t: f64, cursor: &mut ProfileCursor) -> f64 {
+        if cursor.index > 0 && t < self.segments[cursor.index - 1].until {
+            *cursor = ProfileCursor::default();
+        }
+        let mut v = if cursor.index == 0 {
+            self.initial
+        } else {
+            cursor.value
+        };
+        for (i, s) in self.segments.iter().enumerate().skip(cursor.index) {
             if t < s.from {
                 break;
             }
@@ -454,6 +474,9 @@ impl Profile {
             if t < s.until {
                 break;
             }
+            // Segment i is over for good: later calls start after it, from its end value.
+            cursor.index = i + 1;
+            cursor.value = v;
         }
         v
     }
@@ -959,6 +982,19 @@ tolerance = 0.01
         assert_eq!(e.line, 18);
         let e = err_of(&GOOD.replace("target = \"command\"", "target = \"engine\""));
         assert!(e.message.contains("unknown target"), "{e}");
+    }
+
+    #[test]
+    fn cursor_evaluation_equals_plain_evaluation() {
+        let s = parse(GOOD).unwrap();
+        let mut c = ProfileCursor::default();
+        for i in 0..=2400 {
+            let t = i as f64 * 0.005;
+            assert_eq!(s.load.value_at(t, &mut c), s.load.value(t), "t = {t}");
+        }
+        // Going back in time restarts the search.
+        assert_eq!(s.load.value_at(1.0, &mut c), 0.0);
+        assert!((s.load.value_at(5.0, &mut c) - 1.5).abs() < 1e-12);
     }
 
     #[test]

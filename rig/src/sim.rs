@@ -86,7 +86,7 @@ impl<'a> InProcessBus<'a> {
     fn new(faults: &'a [Fault]) -> Self {
         Self {
             faults,
-            codec: Codec::new(),
+            codec: crate::nodes::codec().clone(),
             queue: VecDeque::with_capacity(64),
             last: [None; 2],
             counters: BusCounters::default(),
@@ -205,6 +205,9 @@ pub fn simulate(s: &Scenario, opts: &SimOptions, mut sink: impl FnMut(&TraceRow)
     let mut steps = 0;
     let mut t = 0.0;
     let mut controller_alive = true;
+    // Countdowns instead of `k % n`: a division per step costs as much as half an RK4 stage.
+    let (mut fb_countdown, mut ctrl_countdown, mut trace_countdown) = (0, 0, 0);
+    let mut trace_cursor = crate::scenario::ProfileCursor::default();
     for k in 0..=n_steps {
         t = k as f64 * h;
         if t >= kill_plant {
@@ -221,14 +224,32 @@ pub fn simulate(s: &Scenario, opts: &SimOptions, mut sink: impl FnMut(&TraceRow)
                 what: "controller process killed",
             });
         }
-        if k % feedback_every == 0 {
+        let feedback_now = fb_countdown == 0;
+        fb_countdown = if feedback_now {
+            feedback_every - 1
+        } else {
+            fb_countdown - 1
+        };
+        let control_now = ctrl_countdown == 0;
+        ctrl_countdown = if control_now {
+            control_every - 1
+        } else {
+            ctrl_countdown - 1
+        };
+        let trace_now = trace_countdown == 0;
+        trace_countdown = if trace_now {
+            decimation - 1
+        } else {
+            trace_countdown - 1
+        };
+        if feedback_now {
             let f = plant.feedback();
             bus.send(f, t);
         }
         if controller_alive {
             bus.deliver(t, |f| ctrl.on_frame(f, t));
         }
-        if controller_alive && k % control_every == 0 {
+        if controller_alive && control_now {
             let (frame, ev) = ctrl.tick(t);
             if let Some(NodeEvent::ControllerSafeStop) = ev {
                 events.push(Event {
@@ -239,10 +260,10 @@ pub fn simulate(s: &Scenario, opts: &SimOptions, mut sink: impl FnMut(&TraceRow)
             bus.send(frame, t);
         }
         bus.deliver(t, |f| plant.on_frame(f, t));
-        if k % decimation == 0 {
+        if trace_now {
             let x = plant.motor().state;
             let u = *plant.applied();
-            let load = plant.load_at(t);
+            let load = plant.load_at(t, &mut trace_cursor);
             sink(&TraceRow {
                 t,
                 x1: x.x1,

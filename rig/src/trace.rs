@@ -73,3 +73,117 @@ pub fn write_csv(rows: &[TraceRow], w: &mut impl Write) -> io::Result<()> {
     }
     Ok(())
 }
+
+/// Why a trace CSV could not be read.
+#[derive(Debug, thiserror::Error)]
+pub enum ReadCsvError {
+    /// The file could not be read.
+    #[error("cannot read trace: {0}")]
+    Io(#[from] io::Error),
+    /// The header is not [`CSV_HEADER`].
+    #[error("line 1: expected the header `{CSV_HEADER}`")]
+    Header,
+    /// A line does not hold 14 numbers.
+    #[error("line {line}: {reason}")]
+    Row {
+        /// 1-based line number.
+        line: usize,
+        /// What is wrong.
+        reason: String,
+    },
+}
+
+/// Reads a trace written by [`write_csv`] (or by any tool writing the same columns).
+pub fn read_csv(text: &str) -> Result<Vec<TraceRow>, ReadCsvError> {
+    let mut lines = text.lines();
+    if lines.next().map(str::trim) != Some(CSV_HEADER) {
+        return Err(ReadCsvError::Header);
+    }
+    let mut rows = Vec::new();
+    for (i, line) in lines.enumerate() {
+        if line.trim().is_empty() {
+            continue;
+        }
+        let mut v = [0.0; 14];
+        let mut n = 0;
+        for (k, field) in line.split(',').enumerate() {
+            if k >= 14 {
+                return Err(ReadCsvError::Row {
+                    line: i + 2,
+                    reason: "more than 14 columns".into(),
+                });
+            }
+            v[k] = field.trim().parse().map_err(|_| ReadCsvError::Row {
+                line: i + 2,
+                reason: format!("column {} is not a number: {field:?}", k + 1),
+            })?;
+            n = k + 1;
+        }
+        if n != 14 {
+            return Err(ReadCsvError::Row {
+                line: i + 2,
+                reason: format!("{n} columns, expected 14"),
+            });
+        }
+        rows.push(TraceRow {
+            t: v[0],
+            x1: v[1],
+            x2: v[2],
+            w: v[3],
+            w_ref: v[4],
+            speed_error: v[5],
+            integral: v[6],
+            u1: v[7],
+            u2: v[8],
+            u3: v[9],
+            t_m: v[10],
+            t_e: v[11],
+            kappa: v[12],
+            r: v[13],
+        });
+    }
+    Ok(rows)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn csv_round_trips_exactly() {
+        let rows: Vec<TraceRow> = (0..50)
+            .map(|i| {
+                let x = i as f64 * 0.1234567891;
+                TraceRow {
+                    t: x,
+                    x1: -x,
+                    x2: x.sin(),
+                    w: 1e3 * x,
+                    w_ref: 100.0,
+                    speed_error: 1e-9 * x,
+                    integral: x.exp(),
+                    u1: 3.0,
+                    u2: 4.0,
+                    u3: x / 7.0,
+                    t_m: 2.0,
+                    t_e: 2.1,
+                    kappa: 4.0,
+                    r: x / 28.0,
+                }
+            })
+            .collect();
+        let mut buf = Vec::new();
+        write_csv(&rows, &mut buf).unwrap();
+        let back = read_csv(std::str::from_utf8(&buf).unwrap()).unwrap();
+        assert_eq!(back, rows);
+    }
+
+    #[test]
+    fn bad_lines_are_named() {
+        let e = read_csv(&format!("{CSV_HEADER}\n1,2,3\n")).unwrap_err();
+        assert!(e.to_string().starts_with("line 2: 3 columns"), "{e}");
+        let e = read_csv(&format!("{CSV_HEADER}\n1,2,3,4,5,6,7,8,9,10,11,12,13,x\n")).unwrap_err();
+        assert!(e.to_string().contains("column 14"), "{e}");
+        assert!(matches!(read_csv("t,x\n"), Err(ReadCsvError::Header)));
+    }
+}

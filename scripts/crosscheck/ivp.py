@@ -133,7 +133,9 @@ def main():
         if hi == t_end:
             mask |= t_eval == t_eval[-1]
         # Evaluate at the output times of this piece and at its end, which starts the next one.
-        times = np.append(t_eval[mask], hi)
+        times = t_eval[mask]
+        if times.size == 0 or times[-1] < hi:
+            times = np.append(times, hi)
         sol = solve_ivp(rhs, (lo, hi), y, method=a.method, rtol=a.rtol, atol=a.atol,
                         max_step=a.max_step, t_eval=times)
         if not sol.success:
@@ -151,7 +153,8 @@ def main():
             kap = kappa(t)
             u1 = kap * c1 * u3 / u2
             te = c5 * (x2 * u3 - x1 * u2)
-            f.write(f"{t!r},{x1!r},{x2!r},{w!r},{w_ref(t)!r},{e!r},{integ!r},{u1!r},{u2!r},{u3!r},{load(t)!r},{te!r},{kap!r},{u3 / u2!r}\n")
+            row = (t, x1, x2, w, w_ref(t), e, integ, u1, u2, u3, load(t), te, kap, u3 / u2)
+            f.write(",".join(repr(float(v)) for v in row) + "\n")
     print(json.dumps({"method": a.method, "rtol": a.rtol, "max_step": a.max_step, "wall_s": wall,
                       "sim_s": t_end, "nfev": nfev[0]}))
 

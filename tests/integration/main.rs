@@ -1,3 +1,5 @@
 //! End-to-end tests of the rig: one test binary made of modules.
 
+mod crosscheck;
 mod predict_cli;
+mod scenarios;
