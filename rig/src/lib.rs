@@ -4,6 +4,7 @@
 //! reports, the command line).
 
 pub mod analysis;
+pub mod campaign;
 pub mod cli;
 pub mod experiment;
 pub mod nodes;

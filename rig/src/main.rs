@@ -40,6 +40,27 @@ enum Command {
     /// Run one scenario at several load-ramp rates, fit the slow-passage delay law and
     /// extrapolate the jump load to zero rate.
     Sweep(SweepArgs),
+    /// Run a campaign (a grid or list of variations of a base scenario) in parallel; write
+    /// campaign.json, summary.md and junit.xml. Exit code 1 if any expectation fails.
+    Campaign(CampaignArgs),
+}
+
+#[derive(Args)]
+struct CampaignArgs {
+    /// Campaign file (TOML).
+    campaign: PathBuf,
+    /// Output folder [default: out/campaign/<name>].
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Worker threads [default: all cores].
+    #[arg(long)]
+    threads: Option<usize>,
+    /// Trace one row every N plant steps (the jump detector needs ≤ 10 at 10 kHz).
+    #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u32).range(1..))]
+    decimation: u32,
+    /// No progress bar.
+    #[arg(long)]
+    quiet: bool,
 }
 
 #[derive(Args)]
@@ -142,6 +163,35 @@ fn run(cli: Cli) -> Result<ExitCode> {
             print!("{}", ifoc_rig::output::summary_markdown(&report));
             println!("\nwritten to {}", dir.display());
             Ok(if report.passed {
+                ExitCode::SUCCESS
+            } else {
+                ExitCode::from(1)
+            })
+        }
+        Command::Campaign(args) => {
+            let c = ifoc_rig::campaign::Campaign::from_file(&args.campaign)?;
+            let dir = args
+                .out
+                .unwrap_or_else(|| PathBuf::from("out/campaign").join(&c.name));
+            let threads = args
+                .threads
+                .unwrap_or_else(ifoc_rig::parallel::default_threads);
+            let bar = if args.quiet {
+                indicatif::ProgressBar::hidden()
+            } else {
+                indicatif::ProgressBar::new(c.cases.len() as u64).with_style(
+                    indicatif::ProgressStyle::with_template(
+                        "{bar:40} {pos}/{len} cases  {elapsed} elapsed, {eta} left",
+                    )
+                    .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+                )
+            };
+            let r = ifoc_rig::campaign::run(&c, threads, args.decimation, || bar.inc(1));
+            bar.finish_and_clear();
+            ifoc_rig::campaign::write(&dir, &r)?;
+            print!("{}", ifoc_rig::campaign::summary_markdown(&r));
+            println!("\nwritten to {}", dir.display());
+            Ok(if r.passed == r.cases {
                 ExitCode::SUCCESS
             } else {
                 ExitCode::from(1)
