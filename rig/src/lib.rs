@@ -4,7 +4,9 @@
 //! reports, the command line).
 
 pub mod analysis;
+pub mod bus;
 pub mod campaign;
+pub mod cantool;
 pub mod cli;
 pub mod experiment;
 pub mod nodes;

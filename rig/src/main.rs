@@ -43,6 +43,75 @@ enum Command {
     /// Run a campaign (a grid or list of variations of a base scenario) in parallel; write
     /// campaign.json, summary.md and junit.xml. Exit code 1 if any expectation fails.
     Campaign(CampaignArgs),
+    /// Create or delete a local vcan interface (needs root).
+    Vcan {
+        #[command(subcommand)]
+        action: VcanAction,
+    },
+    /// Talk to a CAN bus with the rig's message set: listen and decode, send, decode a log.
+    Can {
+        #[command(subcommand)]
+        action: CanAction,
+    },
+}
+
+#[derive(Subcommand)]
+enum VcanAction {
+    /// Create the interface (if missing) and bring it up.
+    Up {
+        /// Interface name.
+        #[arg(default_value = "vcan0")]
+        name: String,
+    },
+    /// Delete the interface.
+    Down {
+        /// Interface name.
+        #[arg(default_value = "vcan0")]
+        name: String,
+    },
+}
+
+#[derive(Subcommand)]
+enum CanAction {
+    /// Receive frames, check their E2E protection and print the decoded physical values.
+    Listen {
+        /// Interface.
+        #[arg(long, default_value = "vcan0")]
+        bus: String,
+        /// Stop after this many frames.
+        #[arg(long)]
+        count: Option<u64>,
+        /// Stop when no frame arrived for this long (s).
+        #[arg(long, default_value_t = 5.0, value_parser = cli::positive)]
+        timeout: f64,
+        /// One JSON object per line instead of text.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Encode one message (values in SI units, by DBC signal name), protect it and send it.
+    Send {
+        /// Interface.
+        #[arg(long, default_value = "vcan0")]
+        bus: String,
+        /// Message name as in the DBC: CurrentCommand, SpeedFeedback, RigControl.
+        message: String,
+        /// Signal values, e.g. Slip=1.5 Id=4 Iq=0.7.
+        values: Vec<String>,
+        /// Send this many frames (alive counter 0, 1, 2, …), one per `period`.
+        #[arg(long, default_value_t = 1)]
+        count: u64,
+        /// Time between frames (s).
+        #[arg(long, default_value_t = 0.001, value_parser = cli::positive)]
+        period: f64,
+    },
+    /// Decode a candump log (`candump -l`) with the rig's codec and E2E checks.
+    Decode {
+        /// The log file.
+        log: PathBuf,
+        /// One JSON object per line instead of text.
+        #[arg(long)]
+        json: bool,
+    },
 }
 
 #[derive(Args)]
@@ -197,6 +266,43 @@ fn run(cli: Cli) -> Result<ExitCode> {
                 ExitCode::from(1)
             })
         }
+        Command::Vcan { action } => {
+            let msg = match action {
+                VcanAction::Up { name } => ifoc_rig::bus::socketcan::vcan(&name, true)?,
+                VcanAction::Down { name } => ifoc_rig::bus::socketcan::vcan(&name, false)?,
+            };
+            println!("{msg}");
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Can { action } => match action {
+            CanAction::Listen {
+                bus,
+                count,
+                timeout,
+                json,
+            } => {
+                ifoc_rig::cantool::listen(&bus, count, timeout, json)?;
+                Ok(ExitCode::SUCCESS)
+            }
+            CanAction::Send {
+                bus,
+                message,
+                values,
+                count,
+                period,
+            } => {
+                ifoc_rig::cantool::send(&bus, &message, &values, count, period)?;
+                Ok(ExitCode::SUCCESS)
+            }
+            CanAction::Decode { log, json } => {
+                let bad = ifoc_rig::cantool::decode_log(&log, json)?;
+                Ok(if bad == 0 {
+                    ExitCode::SUCCESS
+                } else {
+                    ExitCode::from(1)
+                })
+            }
+        },
         Command::Sweep(args) => {
             let scenario = ifoc_rig::scenario::Scenario::from_file(&args.scenario)?;
             let direction = match args.direction {

@@ -125,6 +125,18 @@ pub fn write_run(dir: &Path, report: &RunReport, rows: &[TraceRow]) -> Result<Ru
         .with_context(|| format!("cannot write {}", files.report.display()))?;
     std::fs::write(&files.summary, summary_markdown(report))
         .with_context(|| format!("cannot write {}", files.summary.display()))?;
+    // Last: a plot that cannot be drawn loses nothing already written.
+    let title = format!(
+        "{} ({}): κ = {}",
+        report.scenario.name, report.mode, report.scenario.kappa.initial
+    );
+    crate::plot::run_timeseries(
+        &files.plot,
+        rows,
+        report.prediction.as_ref(),
+        &report.measurements.jumps,
+        &title,
+    )?;
     Ok(files)
 }
 

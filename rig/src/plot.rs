@@ -1419,8 +1419,9 @@ struct Panel {
 /// Each panel has its own legend under it; `title` is the figure's title.
 ///
 /// Long traces are decimated: each series is drawn with at most about 4000 points, keeping the
-/// smallest and largest sample of every run of consecutive samples, so fast transients such as
-/// jumps keep their full height. Non-finite values are left out. The value ranges hold all
+/// smallest and largest sample of every run of consecutive samples (only one where they are less
+/// than a pixel apart), so fast transients such as jumps keep their full height. Non-finite
+/// values are left out. The value ranges hold all
 /// samples, so nothing is cut off.
 ///
 /// Needs at least two rows, with finite non-decreasing times spanning a positive interval;

@@ -8,13 +8,13 @@
 //! The same scenario and seed always give the same trace: nothing here reads a clock or an
 //! unseeded random source.
 
+use crate::bus::inproc::{BusCounters, InProcessBus};
+use crate::bus::Transport;
 use crate::nodes::{ControllerConfig, ControllerNode, NodeEvent, PlantConfig, PlantNode};
-use crate::scenario::{Fault, FaultKind, Scenario};
+use crate::scenario::{FaultKind, Scenario};
 use crate::trace::TraceRow;
 use ifoc_plant::electrical_torque;
-use ifoc_protocol::{Codec, Frame, MessageKind};
 use serde::Serialize;
-use std::collections::VecDeque;
 
 /// How a simulation records.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -38,19 +38,6 @@ pub struct Event {
     pub what: &'static str,
 }
 
-/// Bus and node counters at the end of a run.
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
-pub struct BusCounters {
-    /// Frames offered to the bus.
-    pub sent: u64,
-    /// Frames dropped by an injected fault.
-    pub dropped: u64,
-    /// Frames altered by an injected fault.
-    pub corrupted: u64,
-    /// Frames delayed by an injected fault.
-    pub delayed: u64,
-}
-
 /// What a simulation returns besides its trace.
 #[derive(Debug, Clone, Serialize)]
 pub struct SimOutcome {
@@ -69,101 +56,6 @@ pub struct SimOutcome {
     pub controller_rx: [u64; 6],
     /// Command frames with a value clipped to its signal range.
     pub saturated_commands: u64,
-}
-
-/// The in-process bus: a queue with injected faults. Delivery is instantaneous unless a
-/// `delay_frames` fault holds a frame back.
-struct InProcessBus<'a> {
-    faults: &'a [Fault],
-    codec: Codec,
-    queue: VecDeque<(f64, Frame)>,
-    /// The last frame of each message as sent, for `repeat_counter`.
-    last: [Option<Frame>; 2],
-    counters: BusCounters,
-}
-
-impl<'a> InProcessBus<'a> {
-    fn new(faults: &'a [Fault]) -> Self {
-        Self {
-            faults,
-            codec: crate::nodes::codec().clone(),
-            queue: VecDeque::with_capacity(64),
-            last: [None; 2],
-            counters: BusCounters::default(),
-        }
-    }
-
-    fn send(&mut self, mut frame: Frame, now: f64) {
-        self.counters.sent += 1;
-        let kind = self.codec.kind_of(frame.id);
-        let (slot, target) = match kind {
-            Some(MessageKind::CurrentCommand) => (Some(0), "command"),
-            Some(MessageKind::SpeedFeedback) => (Some(1), "feedback"),
-            _ => (None, "status"),
-        };
-        let original = frame;
-        let mut release = now;
-        for f in self.faults {
-            let active = now >= f.at && now < f.at + f.duration.unwrap_or(0.0);
-            if !active {
-                continue;
-            }
-            let hits = f.target.as_deref().is_none_or(|t| t == target);
-            match f.kind {
-                FaultKind::BusOff => {
-                    self.counters.dropped += 1;
-                    return;
-                }
-                FaultKind::DropFrames if hits => {
-                    self.counters.dropped += 1;
-                    return;
-                }
-                FaultKind::CorruptCrc if hits => {
-                    frame.data[7] ^= 0x5A;
-                    self.counters.corrupted += 1;
-                }
-                FaultKind::RepeatCounter if hits => {
-                    // The previous frame again: valid CRC, the same alive counter, stale data.
-                    if let Some(prev) = slot.and_then(|s| self.last[s]) {
-                        frame = prev;
-                        self.counters.corrupted += 1;
-                    }
-                }
-                FaultKind::DelayFrames if hits => {
-                    release = now + f.delay.unwrap_or(0.0);
-                    self.counters.delayed += 1;
-                }
-                _ => {}
-            }
-        }
-        if let Some(s) = slot {
-            if self.last[s].is_none() || original != frame {
-                // Keep the first frame repeated for the whole fault window.
-                if self.last[s].is_none() {
-                    self.last[s] = Some(original);
-                }
-            } else {
-                self.last[s] = Some(original);
-            }
-        }
-        // Keep the queue ordered by release time (stable for equal times).
-        let pos = self
-            .queue
-            .iter()
-            .rposition(|(t, _)| *t <= release)
-            .map_or(0, |p| p + 1);
-        self.queue.insert(pos, (release, frame));
-    }
-
-    fn deliver(&mut self, now: f64, mut to: impl FnMut(&Frame)) {
-        while let Some((t, _)) = self.queue.front() {
-            if *t > now + 1e-12 {
-                break;
-            }
-            let (_, f) = self.queue.pop_front().expect("front exists");
-            to(&f);
-        }
-    }
 }
 
 fn rx_counts(s: &ifoc_protocol::RxStats) -> [u64; 6] {
@@ -199,7 +91,9 @@ pub fn simulate(s: &Scenario, opts: &SimOptions, mut sink: impl FnMut(&TraceRow)
 
     let mut plant = PlantNode::new(pcfg, 0.0);
     let mut ctrl = ControllerNode::new(ccfg, 0.0);
-    let mut bus = InProcessBus::new(&s.faults);
+    let bus = InProcessBus::new(&s.faults);
+    let mut plant_port = bus.endpoint();
+    let mut ctrl_port = bus.endpoint();
     let mut events = Vec::new();
     let decimation = u64::from(opts.decimation.max(1));
     let mut steps = 0;
@@ -242,12 +136,15 @@ pub fn simulate(s: &Scenario, opts: &SimOptions, mut sink: impl FnMut(&TraceRow)
         } else {
             trace_countdown - 1
         };
+        bus.set_time(t);
         if feedback_now {
-            let f = plant.feedback();
-            bus.send(f, t);
+            // The in-process transport cannot fail for a frame the codec built.
+            let _ = plant_port.send(&plant.feedback());
         }
-        if controller_alive {
-            bus.deliver(t, |f| ctrl.on_frame(f, t));
+        while let Some(f) = ctrl_port.poll() {
+            if controller_alive {
+                ctrl.on_frame(&f, t);
+            }
         }
         if controller_alive && control_now {
             let (frame, ev) = ctrl.tick(t);
@@ -257,9 +154,11 @@ pub fn simulate(s: &Scenario, opts: &SimOptions, mut sink: impl FnMut(&TraceRow)
                     what: "controller: feedback timeout, safe stop",
                 });
             }
-            bus.send(frame, t);
+            let _ = ctrl_port.send(&frame);
         }
-        bus.deliver(t, |f| plant.on_frame(f, t));
+        while let Some(f) = plant_port.poll() {
+            plant.on_frame(&f, t);
+        }
         if trace_now {
             let x = plant.motor().state;
             let u = *plant.applied();
@@ -296,7 +195,7 @@ pub fn simulate(s: &Scenario, opts: &SimOptions, mut sink: impl FnMut(&TraceRow)
         steps,
         t_end: t,
         events,
-        bus: bus.counters,
+        bus: bus.counters(),
         plant_rx: rx_counts(plant.rx_stats()),
         controller_rx: rx_counts(ctrl.rx_stats()),
         saturated_commands: ctrl.saturated_frames(),

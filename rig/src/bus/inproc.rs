@@ -1,0 +1,254 @@
+//! The in-process bus: a broadcast medium between endpoints of one process, on a clock the
+//! caller sets (simulated time). Faults of the scenario — dropped, delayed, corrupted or repeated
+//! frames, the bus going silent — are applied as frames are sent, by time window.
+//!
+//! Like CAN, a frame one endpoint sends reaches every other endpoint, not the sender itself.
+
+use super::{BusEvent, Transport, TransportError};
+use crate::scenario::{Fault, FaultKind};
+use ifoc_protocol::{Codec, Frame, MessageKind};
+use serde::Serialize;
+use std::cell::RefCell;
+use std::collections::VecDeque;
+use std::rc::Rc;
+use std::time::Duration;
+
+/// What the bus did to the traffic.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
+pub struct BusCounters {
+    /// Frames offered to the bus.
+    pub sent: u64,
+    /// Frames dropped by a fault.
+    pub dropped: u64,
+    /// Frames altered by a fault (CRC corrupted, or replaced by the previous frame).
+    pub corrupted: u64,
+    /// Frames delayed by a fault.
+    pub delayed: u64,
+}
+
+struct Core {
+    now: f64,
+    faults: Vec<Fault>,
+    codec: Codec,
+    queues: Vec<VecDeque<(f64, Frame)>>,
+    /// The frame of each message sent before a `repeat_counter` window opened.
+    last: [Option<Frame>; 2],
+    counters: BusCounters,
+}
+
+/// The bus itself: set its clock, make endpoints, read its counters.
+#[derive(Clone)]
+pub struct InProcessBus {
+    core: Rc<RefCell<Core>>,
+}
+
+/// One node's connection to an [`InProcessBus`].
+pub struct Endpoint {
+    core: Rc<RefCell<Core>>,
+    index: usize,
+}
+
+impl InProcessBus {
+    /// A bus that applies `faults` (only their bus-level kinds; `kill_process` is not a bus fault).
+    pub fn new(faults: &[Fault]) -> Self {
+        Self {
+            core: Rc::new(RefCell::new(Core {
+                now: 0.0,
+                faults: faults.to_vec(),
+                codec: crate::nodes::codec().clone(),
+                queues: Vec::new(),
+                last: [None; 2],
+                counters: BusCounters::default(),
+            })),
+        }
+    }
+
+    /// A new endpoint.
+    pub fn endpoint(&self) -> Endpoint {
+        let mut c = self.core.borrow_mut();
+        c.queues.push(VecDeque::with_capacity(64));
+        Endpoint {
+            core: Rc::clone(&self.core),
+            index: c.queues.len() - 1,
+        }
+    }
+
+    /// Sets the bus clock (s): frames are sent at this time and delivered once due.
+    pub fn set_time(&self, t: f64) {
+        self.core.borrow_mut().now = t;
+    }
+
+    /// The counters so far.
+    pub fn counters(&self) -> BusCounters {
+        self.core.borrow().counters
+    }
+}
+
+impl Core {
+    fn send_from(&mut self, from: usize, frame: &Frame) {
+        let now = self.now;
+        self.counters.sent += 1;
+        let (slot, target) = match self.codec.kind_of(frame.id) {
+            Some(MessageKind::CurrentCommand) => (Some(0), "command"),
+            Some(MessageKind::SpeedFeedback) => (Some(1), "feedback"),
+            _ => (None, "status"),
+        };
+        let mut out = *frame;
+        let mut release = now;
+        let mut repeating = false;
+        for f in &self.faults {
+            if !(now >= f.at && now < f.at + f.duration.unwrap_or(0.0)) {
+                continue;
+            }
+            let hits = f.target.as_deref().is_none_or(|t| t == target);
+            match f.kind {
+                FaultKind::BusOff => {
+                    self.counters.dropped += 1;
+                    return;
+                }
+                FaultKind::DropFrames if hits => {
+                    self.counters.dropped += 1;
+                    return;
+                }
+                FaultKind::CorruptCrc if hits => {
+                    out.data[7] ^= 0x5A;
+                    self.counters.corrupted += 1;
+                }
+                FaultKind::RepeatCounter if hits => {
+                    // The frame from before the window again: valid CRC, the same alive counter.
+                    if let Some(prev) = slot.and_then(|s| self.last[s]) {
+                        out = prev;
+                        repeating = true;
+                        self.counters.corrupted += 1;
+                    }
+                }
+                FaultKind::DelayFrames if hits => {
+                    release = now + f.delay.unwrap_or(0.0);
+                    self.counters.delayed += 1;
+                }
+                _ => {}
+            }
+        }
+        if let (Some(s), false) = (slot, repeating) {
+            self.last[s] = Some(*frame);
+        }
+        for (i, q) in self.queues.iter_mut().enumerate() {
+            if i == from {
+                continue;
+            }
+            // Ordered by release time, stable for equal times.
+            let pos = q
+                .iter()
+                .rposition(|(t, _)| *t <= release)
+                .map_or(0, |p| p + 1);
+            q.insert(pos, (release, out));
+        }
+    }
+}
+
+impl Endpoint {
+    /// Takes the next frame already due at the bus clock, if any.
+    pub fn poll(&mut self) -> Option<Frame> {
+        let mut c = self.core.borrow_mut();
+        let now = c.now;
+        let q = &mut c.queues[self.index];
+        match q.front() {
+            Some((t, _)) if *t <= now + 1e-12 => q.pop_front().map(|(_, f)| f),
+            _ => None,
+        }
+    }
+}
+
+impl Transport for Endpoint {
+    fn send(&mut self, frame: &Frame) -> Result<(), TransportError> {
+        if frame.len > 8 {
+            return Err(TransportError::BadFrame {
+                id: frame.id,
+                len: frame.len,
+            });
+        }
+        self.core.borrow_mut().send_from(self.index, frame);
+        Ok(())
+    }
+
+    /// Simulated time does not pass while waiting: only frames already due are returned.
+    fn recv(&mut self, _timeout: Duration) -> Result<Option<BusEvent>, TransportError> {
+        Ok(self.poll().map(BusEvent::Frame))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn frame(id: u32, b: u8) -> Frame {
+        Frame::new(id, [b; 8])
+    }
+
+    #[test]
+    fn frames_reach_every_other_endpoint_in_order() {
+        let bus = InProcessBus::new(&[]);
+        let (mut a, mut b, mut c) = (bus.endpoint(), bus.endpoint(), bus.endpoint());
+        a.send(&frame(0x100, 1)).unwrap();
+        a.send(&frame(0x100, 2)).unwrap();
+        assert_eq!(a.poll(), None, "no loopback to the sender");
+        assert_eq!(b.poll().unwrap().data[0], 1);
+        assert_eq!(b.poll().unwrap().data[0], 2);
+        assert_eq!(
+            c.recv(Duration::ZERO).unwrap(),
+            Some(BusEvent::Frame(frame(0x100, 1)))
+        );
+        assert_eq!(bus.counters().sent, 2);
+    }
+
+    #[test]
+    fn faults_apply_within_their_window() {
+        let faults = vec![
+            Fault {
+                kind: FaultKind::DropFrames,
+                target: Some("command".into()),
+                at: 1.0,
+                duration: Some(0.5),
+                delay: None,
+            },
+            Fault {
+                kind: FaultKind::DelayFrames,
+                target: Some("feedback".into()),
+                at: 2.0,
+                duration: Some(1.0),
+                delay: Some(0.25),
+            },
+        ];
+        let bus = InProcessBus::new(&faults);
+        let (mut a, mut b) = (bus.endpoint(), bus.endpoint());
+        bus.set_time(1.2);
+        a.send(&frame(0x100, 1)).unwrap();
+        a.send(&frame(0x101, 2)).unwrap();
+        assert_eq!(
+            b.poll().unwrap().id,
+            0x101,
+            "the command was dropped, feedback passed"
+        );
+        bus.set_time(2.0);
+        a.send(&frame(0x101, 3)).unwrap();
+        assert_eq!(b.poll(), None, "delayed");
+        bus.set_time(2.25);
+        assert_eq!(b.poll().unwrap().data[0], 3);
+        bus.set_time(1.6);
+        a.send(&frame(0x100, 4)).unwrap();
+        assert_eq!(
+            b.poll().unwrap().data[0],
+            4,
+            "after the window commands pass again"
+        );
+        assert_eq!(
+            bus.counters(),
+            BusCounters {
+                sent: 4,
+                dropped: 1,
+                corrupted: 0,
+                delayed: 1
+            }
+        );
+    }
+}
