@@ -6,11 +6,18 @@ use std::sync::OnceLock;
 
 /// Path to the `rig` binary of this workspace, built with the same profile as the tests.
 ///
-/// Cargo does not build a dependency's binaries for another package's tests, so the first call
-/// runs `cargo build --bin rig` (a no-op when it is up to date).
+/// `IFOC_RIG_BIN` if set; otherwise, since Cargo does not build a dependency's binaries for
+/// another package's tests, the first call runs `cargo build --bin rig` (a no-op when it is up
+/// to date).
 pub fn rig_bin() -> PathBuf {
     static BIN: OnceLock<PathBuf> = OnceLock::new();
     BIN.get_or_init(|| {
+        // A prebuilt binary (the vcan suite runs inside a VM, where cargo must not build).
+        if let Some(p) = std::env::var_os("IFOC_RIG_BIN") {
+            let p = PathBuf::from(p);
+            assert!(p.exists(), "IFOC_RIG_BIN={} does not exist", p.display());
+            return p;
+        }
         let exe = std::env::current_exe().expect("test executable path");
         // target/<profile>/deps/integration-… → target/<profile>
         let profile_dir = exe

@@ -1,0 +1,454 @@
+//! The SocketCAN suite: real sockets on vcan0, can-utils and cantools as witnesses.
+//!
+//! Every test opens vcan0 and fails if it cannot: there is no skip. `scripts/test.sh` runs this
+//! binary natively where the kernel has vcan, otherwise inside the VM of `scripts/vm/run.sh`,
+//! one test at a time (they share the bus).
+
+use ifoc_protocol::{
+    CurrentCommand, E2eStatus, FaultCode, Frame, Message, MessageKind, Node, NodeState, NodeStatus,
+    RigCommand, RigControl, SpeedFeedback,
+};
+use ifoc_rig::bus::socketcan::SocketCanBus;
+use ifoc_rig::bus::{BusEvent, Transport};
+use ifoc_rig::nodes::codec;
+use ifoc_tests::{python, repo_root, rig_bin, temp_dir};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+const BUS: &str = "vcan0";
+
+fn open() -> SocketCanBus {
+    SocketCanBus::open(BUS).unwrap_or_else(|e| panic!("the SocketCAN suite needs {BUS}: {e}"))
+}
+
+/// Receives the next data frame within 2 s, skipping nothing else.
+fn next_frame(port: &mut SocketCanBus) -> Frame {
+    match port.recv(Duration::from_secs(2)).expect("recv") {
+        Some(BusEvent::Frame(f)) => f,
+        other => panic!("expected a frame, got {other:?}"),
+    }
+}
+
+fn messages() -> Vec<Message> {
+    vec![
+        Message::CurrentCommand(CurrentCommand {
+            slip: 16.04,
+            id: 4.0,
+            iq: 1.173,
+        }),
+        Message::CurrentCommand(CurrentCommand {
+            slip: -250.5,
+            id: 0.0,
+            iq: -31.9,
+        }),
+        Message::SpeedFeedback(SpeedFeedback {
+            speed: 99.987,
+            plant_time: 30.4002,
+        }),
+        Message::SpeedFeedback(SpeedFeedback {
+            speed: -1234.567,
+            plant_time: 0.0,
+        }),
+        Message::Status {
+            node: Node::Plant,
+            status: NodeStatus {
+                state: NodeState::SafeStop,
+                fault: FaultCode::CommandTimeout,
+                crc_errors: 3,
+                lost_frames: 7,
+                timeouts: 1,
+                overruns: 250,
+            },
+        },
+        Message::Status {
+            node: Node::Controller,
+            status: NodeStatus {
+                state: NodeState::Running,
+                fault: FaultCode::None,
+                crc_errors: 0,
+                lost_frames: 0,
+                timeouts: 0,
+                overruns: 0,
+            },
+        },
+        Message::RigControl(RigControl {
+            command: RigCommand::Start,
+            run_id: 4242,
+            time_scale: 0.125,
+        }),
+    ]
+}
+
+fn close(a: &Message, b: &Message) -> bool {
+    let near = |x: f64, y: f64, step: f64| (x - y).abs() <= 0.5 * step + 1e-12;
+    match (a, b) {
+        (Message::CurrentCommand(x), Message::CurrentCommand(y)) => {
+            near(x.slip, y.slip, 0.01) && near(x.id, y.id, 0.001) && near(x.iq, y.iq, 0.001)
+        }
+        (Message::SpeedFeedback(x), Message::SpeedFeedback(y)) => {
+            near(x.speed, y.speed, 0.001) && near(x.plant_time, y.plant_time, 1e-4)
+        }
+        (Message::RigControl(x), Message::RigControl(y)) => {
+            x.command == y.command
+                && x.run_id == y.run_id
+                && near(x.time_scale, y.time_scale, 0.001)
+        }
+        _ => a == b,
+    }
+}
+
+#[test]
+fn every_message_round_trips_over_vcan() {
+    let (mut tx, mut rx) = (open(), open());
+    let c = codec();
+    for m in messages() {
+        let mut sender = c.sender(m.kind());
+        let mut receiver = c.receiver(m.kind(), 1.0);
+        let mut f = c.encode(&m).frame;
+        sender.stamp(&mut f).unwrap();
+        tx.send(&f).unwrap();
+        let got = next_frame(&mut rx);
+        assert_eq!(got, f, "the frame arrives bit for bit");
+        assert_eq!(receiver.check(&got, 0.0), E2eStatus::Ok);
+        let back = c.decode(&got).unwrap();
+        assert!(close(&m, &back), "{m:?} came back as {back:?}");
+    }
+}
+
+#[test]
+fn injected_bad_frames_are_classified() {
+    let (mut tx, mut rx) = (open(), open());
+    let c = codec();
+    let kind = MessageKind::CurrentCommand;
+    let mut sender = c.sender(kind);
+    let mut receiver = c.receiver(kind, 10.0);
+    let cmd = c
+        .encode(&Message::CurrentCommand(CurrentCommand {
+            slip: 1.0,
+            id: 4.0,
+            iq: 0.5,
+        }))
+        .frame;
+    let stamped = |s: &mut ifoc_protocol::E2eSender| {
+        let mut f = cmd;
+        s.stamp(&mut f).unwrap();
+        f
+    };
+    let good0 = stamped(&mut sender);
+    let good1 = stamped(&mut sender);
+    let mut bad_crc = stamped(&mut sender); // counter 2
+    bad_crc.data[7] ^= 0x01;
+    let _skipped = stamped(&mut sender); // counter 3, never sent
+    let good4 = stamped(&mut sender); // counter 4: after 2 was rejected and 3 lost
+    let short = Frame::from_payload(c.id(kind), &good4.data[..7]).unwrap();
+    let unknown = Frame::new(0x555, [0; 8]);
+    let plan: Vec<(Frame, E2eStatus)> = vec![
+        (good0, E2eStatus::Ok),
+        (good1, E2eStatus::Ok),
+        (good1, E2eStatus::RepeatedCounter),
+        (bad_crc, E2eStatus::WrongCrc),
+        (good4, E2eStatus::Lost { missed: 2 }),
+        (short, E2eStatus::WrongLength),
+        (unknown, E2eStatus::UnknownId),
+    ];
+    for (f, _) in &plan {
+        tx.send(f).unwrap();
+    }
+    for (i, (sent, want)) in plan.iter().enumerate() {
+        let got = next_frame(&mut rx);
+        assert_eq!(&got, sent, "frame {i}");
+        assert_eq!(receiver.check(&got, i as f64 * 1e-3), *want, "frame {i}");
+    }
+    let s = receiver.stats();
+    assert_eq!(
+        (
+            s.ok,
+            s.repeated_counter,
+            s.wrong_crc,
+            s.lost,
+            s.missed,
+            s.wrong_length,
+            s.unknown_id
+        ),
+        (2, 1, 1, 1, 2, 1, 1)
+    );
+}
+
+#[test]
+fn receive_timeout_is_detected_once() {
+    let (mut tx, mut rx) = (open(), open());
+    let c = codec();
+    let kind = MessageKind::SpeedFeedback;
+    let mut sender = c.sender(kind);
+    let timeout = 0.05;
+    let mut receiver = c.receiver(kind, timeout);
+    let start = Instant::now();
+    let now = || start.elapsed().as_secs_f64();
+    receiver.reset(now());
+    for _ in 0..5 {
+        let mut f = c
+            .encode(&Message::SpeedFeedback(SpeedFeedback {
+                speed: 100.0,
+                plant_time: 0.0,
+            }))
+            .frame;
+        sender.stamp(&mut f).unwrap();
+        tx.send(&f).unwrap();
+        let got = next_frame(&mut rx);
+        assert!(receiver.check(&got, now()).is_accepted());
+        assert!(!receiver.check_timeout(now()));
+    }
+    // Silence on the bus: nothing arrives, and the receiver times out.
+    assert!(rx
+        .recv(Duration::from_secs_f64(3.0 * timeout))
+        .unwrap()
+        .is_none());
+    assert!(receiver.check_timeout(now()));
+    assert!(receiver.check_timeout(now()));
+    assert_eq!(receiver.stats().timeouts, 1);
+}
+
+/// Runs `cmd` in the background and keeps sending `frame` every 20 ms until it exits (so no
+/// sleep has to guess when a listener is ready); returns its output.
+fn send_until_exit(mut child: std::process::Child, frames: &[Frame]) -> std::process::Output {
+    let mut tx = open();
+    let deadline = Instant::now() + Duration::from_secs(60);
+    let mut i = 0;
+    while child.try_wait().expect("try_wait").is_none() {
+        assert!(Instant::now() < deadline, "the listener never finished");
+        tx.send(&frames[i % frames.len()]).unwrap();
+        i += 1;
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    child.wait_with_output().expect("output")
+}
+
+fn protected(m: &Message, counter_from: u8, n: usize) -> Vec<Frame> {
+    let c = codec();
+    let mut s = c.sender(m.kind());
+    let base = c.encode(m).frame;
+    let mut out = Vec::new();
+    for k in 0..(counter_from as usize + n) {
+        let mut f = base;
+        s.stamp(&mut f).unwrap();
+        if k >= counter_from as usize {
+            out.push(f);
+        }
+    }
+    out
+}
+
+#[test]
+fn candump_records_what_the_rig_sends_and_the_rig_reads_it_back() {
+    let dir = temp_dir("vcan-candump");
+    let m = Message::CurrentCommand(CurrentCommand {
+        slip: 16.04,
+        id: 4.0,
+        iq: 1.173,
+    });
+    let frames = protected(&m, 0, 16);
+    let candump = Command::new("candump")
+        .args(["-L", "-n", "8", BUS])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("candump (can-utils)");
+    let out = send_until_exit(candump, &frames);
+    assert!(
+        out.status.success(),
+        "candump: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let log = dir.join("rig.log");
+    std::fs::write(&log, &out.stdout).unwrap();
+    let lines = String::from_utf8_lossy(&out.stdout).lines().count();
+    assert_eq!(lines, 8, "candump logged 8 frames");
+
+    // The rig's decoder reads candump's log with the values sent.
+    let dec = Command::new(rig_bin())
+        .args(["can", "decode", log.to_str().unwrap(), "--json"])
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&dec.stdout);
+    let objs: Vec<serde_json::Value> = text
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(objs.len(), 8);
+    for o in &objs {
+        assert_eq!(o["message"], "CurrentCommand");
+        assert_eq!(o["values"]["Slip"], 16.04);
+        assert_eq!(o["values"]["Id"], 4.0);
+        assert_eq!(o["values"]["Iq"], 1.173);
+    }
+    // The frames candump saw in a row passed the E2E check (the first may start anywhere).
+    assert!(objs.iter().all(|o| o["e2e"] == "Ok"), "{text}");
+
+    // cantools decodes the same log, from the DBC alone, to the same physical values.
+    let ct = Command::new(python())
+        .arg(repo_root().join("scripts/crosscheck/cantools_witness.py"))
+        .arg("decode")
+        .arg(&log)
+        .output()
+        .unwrap();
+    assert!(
+        ct.status.success(),
+        "cantools: {}",
+        String::from_utf8_lossy(&ct.stderr)
+    );
+    let cts: Vec<serde_json::Value> = String::from_utf8_lossy(&ct.stdout)
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(cts.len(), 8);
+    for (a, b) in objs.iter().zip(&cts) {
+        for k in ["Slip", "Id", "Iq"] {
+            let (x, y) = (
+                a["values"][k].as_f64().unwrap(),
+                b["values"][k].as_f64().unwrap(),
+            );
+            assert!((x - y).abs() < 1e-9, "{k}: rig {x} vs cantools {y}");
+        }
+        assert_eq!(
+            a["counter"].as_f64().unwrap(),
+            b["values"]["CmdCounter"].as_f64().unwrap()
+        );
+    }
+}
+
+#[test]
+fn a_frame_sent_with_cansend_is_decoded_by_the_rig() {
+    let m = Message::SpeedFeedback(SpeedFeedback {
+        speed: 98.765,
+        plant_time: 12.5,
+    });
+    let f = protected(&m, 0, 1)[0];
+    let hex: String = f.payload().iter().map(|b| format!("{b:02X}")).collect();
+    let spec = format!("{:03X}#{hex}", f.id);
+    let listener = Command::new(rig_bin())
+        .args([
+            "can",
+            "listen",
+            "--bus",
+            BUS,
+            "--count",
+            "1",
+            "--json",
+            "--timeout",
+            "30",
+        ])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let deadline = Instant::now() + Duration::from_secs(60);
+    let mut listener = listener;
+    while listener.try_wait().unwrap().is_none() {
+        assert!(
+            Instant::now() < deadline,
+            "rig can listen never got the frame"
+        );
+        let st = Command::new("cansend")
+            .args([BUS, &spec])
+            .status()
+            .expect("cansend (can-utils)");
+        assert!(st.success());
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let out = listener.wait_with_output().unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let o: serde_json::Value =
+        serde_json::from_str(String::from_utf8_lossy(&out.stdout).lines().next().unwrap()).unwrap();
+    assert_eq!(o["message"], "SpeedFeedback");
+    assert_eq!(o["e2e"], "Ok");
+    assert_eq!(o["values"]["Speed"], 98.765);
+    assert_eq!(o["values"]["PlantTime"], 12.5);
+}
+
+#[test]
+fn the_rig_decodes_frames_that_cantools_encodes() {
+    let ct = Command::new(python())
+        .arg(repo_root().join("scripts/crosscheck/cantools_witness.py"))
+        .args([
+            "encode",
+            "CurrentCommand",
+            r#"{"Slip": -42.42, "Id": 3.5, "Iq": 2.718, "CmdCounter": 5}"#,
+        ])
+        .output()
+        .unwrap();
+    assert!(
+        ct.status.success(),
+        "cantools: {}",
+        String::from_utf8_lossy(&ct.stderr)
+    );
+    let spec = String::from_utf8(ct.stdout).unwrap().trim().to_string();
+    let listener = Command::new(rig_bin())
+        .args([
+            "can",
+            "listen",
+            "--bus",
+            BUS,
+            "--count",
+            "1",
+            "--json",
+            "--timeout",
+            "30",
+        ])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let deadline = Instant::now() + Duration::from_secs(60);
+    let mut listener = listener;
+    while listener.try_wait().unwrap().is_none() {
+        assert!(
+            Instant::now() < deadline,
+            "rig can listen never got the frame"
+        );
+        assert!(Command::new("cansend")
+            .args([BUS, &spec])
+            .status()
+            .unwrap()
+            .success());
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let out = listener.wait_with_output().unwrap();
+    let o: serde_json::Value =
+        serde_json::from_str(String::from_utf8_lossy(&out.stdout).lines().next().unwrap()).unwrap();
+    assert_eq!(
+        o["e2e"], "Ok",
+        "the CRC cantools' side computed matches the rig's: {o}"
+    );
+    assert_eq!(o["counter"], 5);
+    assert_eq!(o["values"]["Slip"], -42.42);
+    assert_eq!(o["values"]["Id"], 3.5);
+    assert_eq!(o["values"]["Iq"], 2.718);
+}
+
+#[test]
+fn rig_vcan_reports_an_existing_interface() {
+    let out = Command::new(rig_bin())
+        .args(["vcan", "up", BUS])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(String::from_utf8_lossy(&out.stdout).contains("is up"));
+    let out = Command::new(rig_bin())
+        .args(["can", "listen", "--bus", "vcan9", "--count", "1"])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("no CAN interface named \"vcan9\""),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
