@@ -376,7 +376,7 @@ fn the_rig_decodes_frames_that_cantools_encodes() {
         .args([
             "encode",
             "CurrentCommand",
-            r#"{"Slip": -42.42, "Id": 3.5, "Iq": 2.718, "CmdCounter": 5}"#,
+            r#"{"Slip": -42.42, "Id": 3.5, "Iq": 2.75, "CmdCounter": 5}"#,
         ])
         .output()
         .unwrap();
@@ -426,7 +426,7 @@ fn the_rig_decodes_frames_that_cantools_encodes() {
     assert_eq!(o["counter"], 5);
     assert_eq!(o["values"]["Slip"], -42.42);
     assert_eq!(o["values"]["Id"], 3.5);
-    assert_eq!(o["values"]["Iq"], 2.718);
+    assert_eq!(o["values"]["Iq"], 2.75);
 }
 
 #[test]
