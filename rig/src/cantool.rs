@@ -175,15 +175,42 @@ fn print_line(o: &Value, json: bool) {
     );
 }
 
-/// Listens on `bus`, printing every frame until `count` frames or `timeout` s of silence.
-pub fn listen(bus: &str, count: Option<u64>, timeout: f64, json: bool) -> Result<()> {
+/// Listens on `bus`, printing every frame until `count` frames or `timeout` s of silence; with
+/// `log`, also records the raw data frames as a candump log (wall-clock time stamps) that
+/// `canplayer` can replay.
+pub fn listen(
+    bus: &str,
+    count: Option<u64>,
+    timeout: f64,
+    json: bool,
+    log: Option<&Path>,
+) -> Result<()> {
+    use std::io::Write;
     let mut port = SocketCanBus::open(bus)?;
+    let mut log = match log {
+        Some(p) => Some((
+            std::io::BufWriter::new(
+                std::fs::File::create(p)
+                    .with_context(|| format!("cannot create {}", p.display()))?,
+            ),
+            p,
+        )),
+        None => None,
+    };
     let mut insp = Inspector::new();
     let start = Instant::now();
     let mut n = 0;
     while count.is_none_or(|c| n < c) {
         match port.recv(Duration::from_secs_f64(timeout))? {
             Some(ev) => {
+                if let (Some((w, p)), BusEvent::Frame(f)) = (log.as_mut(), &ev) {
+                    let t_us = std::time::SystemTime::now()
+                        .duration_since(std::time::UNIX_EPOCH)
+                        .map_or(0, |d| d.as_micros() as u64);
+                    crate::bus::candump::write_frame(w, t_us, bus, f)
+                        .and_then(|_| w.flush())
+                        .with_context(|| format!("cannot write {}", p.display()))?;
+                }
                 print_line(&insp.inspect(&ev, start.elapsed().as_secs_f64()), json);
                 n += 1;
             }

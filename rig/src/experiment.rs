@@ -286,3 +286,43 @@ pub fn evaluate(
         extra,
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The codec's quantization moves the predicted upper fold by less than 0.1 % over the
+    /// drives the rig is meant for (the κ part computed by `predicted_folds`, plus the flux part:
+    /// T_up ∝ (u2⁰)², and Id is rounded to 1 mA).
+    #[test]
+    fn quantization_moves_the_fold_by_less_than_a_tenth_of_a_percent() {
+        let src = std::fs::read_to_string(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../scenarios/fig4_kappa4_ramp.toml"
+        ))
+        .unwrap();
+        let base = Scenario::from_str_at(&src, std::path::Path::new("fig4.toml")).unwrap();
+        let q_id = crate::nodes::codec()
+            .layout(ifoc_protocol::MessageKind::CurrentCommand)
+            .signal("Id")
+            .unwrap()
+            .factor();
+        for kappa in [3.2, 4.0, 6.0, 10.0] {
+            for u2_0 in [2.0, 3.0, 4.0, 6.0] {
+                let mut s = base.clone();
+                s.drive.u2_0 = u2_0;
+                let f = predicted_folds(&s, kappa, 100.0).unwrap();
+                let flux_part = 2.0 * 0.5 * q_id / u2_0 * f.load_up_nm.abs();
+                let rel = (f.quantization_nm + flux_part) / f.load_up_nm.abs();
+                assert!(
+                    rel < 1e-3,
+                    "κ = {kappa}, u2⁰ = {u2_0}: {:.4} %",
+                    rel * 100.0
+                );
+                if kappa == 4.0 && u2_0 == 4.0 {
+                    assert!((f.quantization_nm - 3.3e-4).abs() < 0.2e-4, "{f:?}");
+                }
+            }
+        }
+    }
+}

@@ -87,6 +87,9 @@ enum CanAction {
         /// One JSON object per line instead of text.
         #[arg(long)]
         json: bool,
+        /// Also record the raw frames to this candump log (replayable with canplayer).
+        #[arg(long)]
+        log: Option<PathBuf>,
     },
     /// Encode one message (values in SI units, by DBC signal name), protect it and send it.
     Send {
@@ -280,8 +283,9 @@ fn run(cli: Cli) -> Result<ExitCode> {
                 count,
                 timeout,
                 json,
+                log,
             } => {
-                ifoc_rig::cantool::listen(&bus, count, timeout, json)?;
+                ifoc_rig::cantool::listen(&bus, count, timeout, json, log.as_deref())?;
                 Ok(ExitCode::SUCCESS)
             }
             CanAction::Send {

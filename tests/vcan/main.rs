@@ -452,3 +452,87 @@ fn rig_vcan_reports_an_existing_interface() {
         String::from_utf8_lossy(&out.stderr)
     );
 }
+
+#[test]
+fn filters_pass_only_their_ids_and_an_fd_socket_receives_classic_frames() {
+    let mut tx = open();
+    let mut filtered = open();
+    filtered.set_filters(&[0x101]).unwrap();
+    let mut fd = SocketCanBus::open_fd(BUS).expect("CAN FD socket on vcan0 (MTU 72)");
+    let cmd = Frame::new(0x100, [1; 8]);
+    let fb = Frame::new(0x101, [2; 8]);
+    tx.send(&cmd).unwrap();
+    tx.send(&fb).unwrap();
+    assert_eq!(next_frame(&mut filtered), fb, "0x100 was filtered out");
+    assert!(filtered.recv(Duration::from_millis(200)).unwrap().is_none());
+    assert_eq!(next_frame(&mut fd), cmd);
+    assert_eq!(next_frame(&mut fd), fb);
+    // And the FD socket sends classic frames the classic one receives.
+    let mut rx = open();
+    fd.send(&cmd).unwrap();
+    assert_eq!(next_frame(&mut rx), cmd);
+}
+
+#[test]
+fn a_capture_by_the_rig_replays_with_canplayer() {
+    let dir = temp_dir("vcan-canplayer");
+    let log = dir.join("capture.log");
+    let m = Message::SpeedFeedback(SpeedFeedback {
+        speed: 77.125,
+        plant_time: 3.0,
+    });
+    let frames = protected(&m, 0, 16);
+    // The rig records 5 frames.
+    let rec = Command::new(rig_bin())
+        .args([
+            "can",
+            "listen",
+            "--bus",
+            BUS,
+            "--count",
+            "5",
+            "--timeout",
+            "30",
+            "--json",
+            "--log",
+            log.to_str().unwrap(),
+        ])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let out = send_until_exit(rec, &frames);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = std::fs::read_to_string(&log).unwrap();
+    assert_eq!(text.lines().count(), 5, "{text}");
+    // canplayer replays it on vcan1; candump there sees the same frames.
+    let dump = Command::new("candump")
+        .args(["-L", "-n", "5", "vcan1"])
+        .stdout(Stdio::piped())
+        .spawn()
+        .expect("candump");
+    std::thread::sleep(Duration::from_millis(500));
+    let play = Command::new("canplayer")
+        .args(["-I", log.to_str().unwrap(), "vcan1=vcan0"])
+        .status()
+        .expect("canplayer (can-utils)");
+    assert!(play.success());
+    let deadline = Instant::now() + Duration::from_secs(30);
+    let mut dump = dump;
+    while dump.try_wait().unwrap().is_none() {
+        if Instant::now() > deadline {
+            let _ = dump.kill();
+            panic!("candump on vcan1 did not see the replayed frames");
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let replayed = String::from_utf8(dump.wait_with_output().unwrap().stdout).unwrap();
+    let payload = |l: &str| l.split_whitespace().nth(2).unwrap_or("").to_string();
+    let a: Vec<String> = text.lines().map(payload).collect();
+    let b: Vec<String> = replayed.lines().map(payload).collect();
+    assert_eq!(a, b, "replayed frames differ");
+}

@@ -6,14 +6,21 @@
 use super::{BusEvent, Transport, TransportError};
 use ifoc_protocol::Frame;
 use socketcan::{
-    CanFilter, CanFrame, CanSocket, EmbeddedFrame, Id, Socket, SocketOptions, StandardId,
+    CanAnyFrame, CanFdSocket, CanFilter, CanFrame, CanSocket, EmbeddedFrame, Id, Socket,
+    SocketOptions, StandardId,
 };
 use std::time::Duration;
 
-/// A raw CAN socket bound to one interface.
+/// A raw CAN socket bound to one interface: classic, or CAN FD (which also carries classic
+/// frames; the rig sends classic frames on both).
 pub struct SocketCanBus {
     iface: String,
-    socket: CanSocket,
+    socket: Sock,
+}
+
+enum Sock {
+    Classic(CanSocket),
+    Fd(CanFdSocket),
 }
 
 fn is_errno(e: &std::io::Error, errno: i32) -> bool {
@@ -27,6 +34,16 @@ impl SocketCanBus {
     /// Opens `iface` with error frames enabled. Distinguishes a kernel without CAN from a missing
     /// interface, and says what to do about each.
     pub fn open(iface: &str) -> Result<Self, TransportError> {
+        Self::open_with(iface, false)
+    }
+
+    /// Opens `iface` with a CAN FD socket (the interface must have MTU 72, as vcan does); it
+    /// receives classic and FD frames. FD frames are not part of the message set and are skipped.
+    pub fn open_fd(iface: &str) -> Result<Self, TransportError> {
+        Self::open_with(iface, true)
+    }
+
+    fn open_with(iface: &str, fd: bool) -> Result<Self, TransportError> {
         // Probe AF_CAN first: on a kernel without CAN the interface lookup would fail first and
         // hide the real cause.
         if let Err(e) = CanSocket::open_iface(0) {
@@ -34,7 +51,7 @@ impl SocketCanBus {
                 return Err(TransportError::NoCanSupport(e));
             }
         }
-        let socket = CanSocket::open(iface).map_err(|e| {
+        let map = |e: std::io::Error| {
             if is_errno(&e, ENODEV) || e.kind() == std::io::ErrorKind::NotFound {
                 TransportError::NoSuchInterface {
                     iface: iface.into(),
@@ -47,12 +64,20 @@ impl SocketCanBus {
                     source: e,
                 }
             }
-        })?;
+        };
         let io = |source| TransportError::Io {
             iface: iface.into(),
             source,
         };
-        socket.set_error_filter_accept_all().map_err(io)?;
+        let socket = if fd {
+            let s = CanFdSocket::open(iface).map_err(map)?;
+            s.set_error_filter_accept_all().map_err(io)?;
+            Sock::Fd(s)
+        } else {
+            let s = CanSocket::open(iface).map_err(map)?;
+            s.set_error_filter_accept_all().map_err(io)?;
+            Sock::Classic(s)
+        };
         Ok(Self {
             iface: iface.into(),
             socket,
@@ -62,12 +87,14 @@ impl SocketCanBus {
     /// Receives only these identifiers (standard ids, exact match); error frames still pass.
     pub fn set_filters(&self, ids: &[u32]) -> Result<(), TransportError> {
         let filters: Vec<CanFilter> = ids.iter().map(|&id| CanFilter::new(id, 0x7FF)).collect();
-        self.socket
-            .set_filters(&filters)
-            .map_err(|source| TransportError::Io {
-                iface: self.iface.clone(),
-                source,
-            })
+        match &self.socket {
+            Sock::Classic(s) => s.set_filters(&filters),
+            Sock::Fd(s) => s.set_filters(&filters),
+        }
+        .map_err(|source| TransportError::Io {
+            iface: self.iface.clone(),
+            source,
+        })
     }
 
     /// The interface name.
@@ -105,22 +132,35 @@ impl Transport for SocketCanBus {
             id: frame.id,
             len: frame.len,
         })?;
-        self.socket
-            .write_frame(&f)
-            .map_err(|source| TransportError::Io {
-                iface: self.iface.clone(),
-                source,
-            })
+        match &self.socket {
+            Sock::Classic(s) => s.write_frame(&f),
+            Sock::Fd(s) => s.write_frame(&CanAnyFrame::from(f)),
+        }
+        .map_err(|source| TransportError::Io {
+            iface: self.iface.clone(),
+            source,
+        })
     }
 
     fn recv(&mut self, timeout: Duration) -> Result<Option<BusEvent>, TransportError> {
         loop {
-            match self.socket.read_frame_timeout(timeout) {
-                Ok(f) => match from_socketcan(&f) {
+            // `None`: an FD frame, not part of the message set.
+            let got: std::io::Result<Option<CanFrame>> = match &self.socket {
+                Sock::Classic(s) => s.read_frame_timeout(timeout).map(Some),
+                Sock::Fd(s) => s.read_frame_timeout(timeout).map(|f| match f {
+                    CanAnyFrame::Normal(d) => Some(CanFrame::Data(d)),
+                    CanAnyFrame::Error(e) => Some(CanFrame::Error(e)),
+                    CanAnyFrame::Remote(r) => Some(CanFrame::Remote(r)),
+                    CanAnyFrame::Fd(_) => None,
+                }),
+            };
+            match got {
+                // Remote, extended and FD frames are not part of the message set: skip them.
+                Ok(Some(f)) => match from_socketcan(&f) {
                     Some(ev) => return Ok(Some(ev)),
-                    // Remote or extended frames are not part of the message set: skip them.
                     None => continue,
                 },
+                Ok(None) => continue,
                 Err(e)
                     if e.kind() == std::io::ErrorKind::TimedOut
                         || e.kind() == std::io::ErrorKind::WouldBlock =>
