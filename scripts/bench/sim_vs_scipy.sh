@@ -13,8 +13,8 @@ scenario="${1:-scenarios/fig4_kappa4_ramp.toml}"
 out="$(mktemp -d)"
 trap 'rm -rf "$out"' EXIT
 py="$(bash scripts/pyenv.sh | tail -n 1)"
-cargo build --release --quiet --bin rig
-rig=target/release/rig
+cargo build --profile fast --quiet --bin rig
+rig=target/fast/rig
 
 best=0
 for i in 1 2 3 4 5; do

@@ -161,3 +161,70 @@ fn a_generating_load_is_accepted() {
     let r = v["equilibria"][0]["r"].as_f64().unwrap();
     assert!(r < 0.0, "negative torque, negative current: {r}");
 }
+
+#[test]
+fn plot_writes_every_figure_as_svg() {
+    let dir = temp_dir("plot-cli");
+    let out = rig(&[
+        "plot",
+        "--kappa",
+        "4",
+        "--out",
+        dir.to_str().unwrap(),
+        "--grid",
+        "24",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    for f in [
+        "fold_locus.svg",
+        "fold_locus_nm.svg",
+        "branch_diagram.svg",
+        "certified_region.svg",
+        "hopf_locus.svg",
+    ] {
+        let text = std::fs::read_to_string(dir.join(f)).unwrap_or_else(|e| panic!("{f}: {e}"));
+        assert!(text.contains("<svg"), "{f} is not SVG");
+        assert!(text.contains("κ"), "{f} has no κ label");
+    }
+    let fig2 = std::fs::read_to_string(dir.join("branch_diagram.svg")).unwrap();
+    assert!(
+        fig2.contains("2.750") && fig2.contains("2.385"),
+        "Fig. 2 annotates both folds in N·m"
+    );
+}
+
+#[test]
+fn campaign_cli_writes_junit_and_fails_when_a_case_fails() {
+    let dir = temp_dir("campaign-cli");
+    let base = ifoc_tests::repo_root().join("scenarios/fig4_kappa4_ramp.toml");
+    let c = dir.join("c.toml");
+    std::fs::write(&c, format!("name = \"t\"\nbase = {:?}\n\n[[case]]\nname = \"k4\"\nkappa = 4.0\n\n[[case]]\nname = \"k2\"\nkappa = 2.0\n", base.to_str().unwrap())).unwrap();
+    let out = rig(&[
+        "campaign",
+        c.to_str().unwrap(),
+        "--out",
+        dir.join("out").to_str().unwrap(),
+        "--quiet",
+    ]);
+    assert_eq!(
+        out.status.code(),
+        Some(1),
+        "κ = 2 has no fold to jump at: {}",
+        String::from_utf8_lossy(&out.stdout)
+    );
+    let junit = std::fs::read_to_string(dir.join("out/junit.xml")).unwrap();
+    assert!(
+        junit.contains("tests=\"2\"") && junit.contains("failures=\"1\""),
+        "{junit}"
+    );
+    let summary: Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("out/campaign.json")).unwrap())
+            .unwrap();
+    assert_eq!(summary["cases"], 2);
+    assert_eq!(summary["passed"], 1);
+    assert!(dir.join("out/cases/k4/report.json").exists());
+}
