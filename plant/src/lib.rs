@@ -165,6 +165,80 @@ pub fn rk4_step(p: &MotorParams, x: &MotorState, u: &MotorInputs, t_m: f64, h: f
     }
 }
 
+/// One RK4 step of (1)–(3) as an affine map, for inputs held over the step.
+///
+/// With `u` fixed, (1)–(3) is affine in the state: `ẋ = A x + b0 + bT T_m` with
+/// `A = [[−c1, −u1, 0], [u1, −c1, 0], [−c4 c5 u2, c4 c5 u3, −c3]]`, `b0 = [c2 u3, c2 u2, 0]` and
+/// `bT = [0, 0, −c4]`. For such a system the classical RK4 step is exactly
+/// `x⁺ = P x + Q (b0 + bT T_m)` with `P = Σ_{j≤4} (hA)^j / j!` and `Q = h Σ_{j≤3} (hA)^j / (j+1)!`,
+/// so building `P` and `Q` once per input change (the control rate) and applying them at every
+/// plant step gives the same result as [`rk4_step`] (to rounding) for a fraction of the cost.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Rk4Map {
+    p: [[f64; 3]; 3],
+    c: [f64; 3],
+    d: [f64; 3],
+}
+
+fn mat_mul(a: &[[f64; 3]; 3], b: &[[f64; 3]; 3]) -> [[f64; 3]; 3] {
+    let mut out = [[0.0; 3]; 3];
+    for (i, row) in out.iter_mut().enumerate() {
+        for (j, v) in row.iter_mut().enumerate() {
+            *v = a[i][0] * b[0][j] + a[i][1] * b[1][j] + a[i][2] * b[2][j];
+        }
+    }
+    out
+}
+
+impl Rk4Map {
+    /// The map of one step of `h` seconds with inputs `u`.
+    pub fn new(params: &MotorParams, u: &MotorInputs, h: f64) -> Self {
+        let k = params.c4 * params.c5;
+        let ha = [
+            [-params.c1 * h, -u.u1 * h, 0.0],
+            [u.u1 * h, -params.c1 * h, 0.0],
+            [-k * u.u2 * h, k * u.u3 * h, -params.c3 * h],
+        ];
+        let a2 = mat_mul(&ha, &ha);
+        let a3 = mat_mul(&a2, &ha);
+        let a4 = mat_mul(&a3, &ha);
+        let mut p = [[0.0; 3]; 3];
+        let mut q = [[0.0; 3]; 3];
+        for i in 0..3 {
+            for j in 0..3 {
+                let id = if i == j { 1.0 } else { 0.0 };
+                p[i][j] = id + ha[i][j] + a2[i][j] / 2.0 + a3[i][j] / 6.0 + a4[i][j] / 24.0;
+                q[i][j] = h * (id + ha[i][j] / 2.0 + a2[i][j] / 6.0 + a3[i][j] / 24.0);
+            }
+        }
+        let b0 = [params.c2 * u.u3, params.c2 * u.u2, 0.0];
+        let bt = [0.0, 0.0, -params.c4];
+        let apply = |v: [f64; 3]| {
+            [
+                q[0][0] * v[0] + q[0][1] * v[1] + q[0][2] * v[2],
+                q[1][0] * v[0] + q[1][1] * v[1] + q[1][2] * v[2],
+                q[2][0] * v[0] + q[2][1] * v[1] + q[2][2] * v[2],
+            ]
+        };
+        Self {
+            p,
+            c: apply(b0),
+            d: apply(bt),
+        }
+    }
+
+    /// One step from `x` with load torque `t_m` (N·m) held over the step.
+    #[inline]
+    pub fn apply(&self, x: &MotorState, t_m: f64) -> MotorState {
+        let p = &self.p;
+        MotorState {
+            x1: p[0][0] * x.x1 + p[0][1] * x.x2 + p[0][2] * x.w + self.c[0] + self.d[0] * t_m,
+            x2: p[1][0] * x.x1 + p[1][1] * x.x2 + p[1][2] * x.w + self.c[1] + self.d[1] * t_m,
+            w: p[2][0] * x.x1 + p[2][1] * x.x2 + p[2][2] * x.w + self.c[2] + self.d[2] * t_m,
+        }
+    }
+}
+
 /// The motor as a stateful object: parameters, state and the time it has been integrated to.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Motor {
@@ -239,6 +313,39 @@ mod tests {
         assert!(ea < 1e-7, "RK4 error at h=1e-2: {ea}");
         let order = (ea / eb).log2();
         assert!((order - 4.0).abs() < 0.3, "observed order {order}");
+    }
+
+    /// The affine map equals the RK4 step (to rounding) for many inputs, states and loads.
+    #[test]
+    fn rk4_map_equals_rk4_step() {
+        let p = MotorParams::PAPER_1CV;
+        for (u1, u2, u3) in [
+            (0.0, 4.0, 0.0),
+            (16.0, 4.0, 1.17),
+            (-40.0, 2.5, -9.0),
+            (300.0, 30.0, 30.0),
+        ] {
+            let u = MotorInputs { u1, u2, u3 };
+            for h in [1e-4, 1e-3] {
+                let map = Rk4Map::new(&p, &u, h);
+                for (x1, x2, w, t_m) in [
+                    (0.0, 0.45, 100.0, 0.0),
+                    (0.2, -0.1, -30.0, 3.5),
+                    (-1.0, 2.0, 900.0, -2.0),
+                ] {
+                    let x = MotorState { x1, x2, w };
+                    let a = rk4_step(&p, &x, &u, t_m, h);
+                    let b = map.apply(&x, t_m);
+                    let scale = 1.0 + x1.abs() + x2.abs() + w.abs();
+                    for (va, vb) in [(a.x1, b.x1), (a.x2, b.x2), (a.w, b.w)] {
+                        assert!(
+                            (va - vb).abs() < 1e-12 * scale,
+                            "u=({u1},{u2},{u3}) h={h}: {a:?} vs {b:?}"
+                        );
+                    }
+                }
+            }
+        }
     }
 
     #[test]

@@ -6,7 +6,7 @@
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use ifoc_controller::DriveSettings;
-use ifoc_plant::{rk4_step, MotorInputs, MotorParams, MotorState};
+use ifoc_plant::{rk4_step, MotorInputs, MotorParams, MotorState, Rk4Map};
 use ifoc_rig::theory::{fold_loads, predict, ClosedLoop};
 use std::hint::black_box;
 

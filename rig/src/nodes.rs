@@ -13,7 +13,7 @@
 use crate::scenario::{Profile, ProfileCursor, Scenario};
 use crate::theory::{equilibrium_currents, ClosedLoop};
 use ifoc_controller::{DriveSettings, Ifoc};
-use ifoc_plant::{Motor, MotorInputs, MotorParams, MotorState};
+use ifoc_plant::{Motor, MotorInputs, MotorParams, MotorState, Rk4Map};
 use ifoc_protocol::{
     Codec, CurrentCommand, E2eReceiver, E2eSender, FaultCode, Frame, Message, MessageKind,
     NodeState, RxStats, SpeedFeedback,
@@ -159,6 +159,9 @@ pub struct PlantNode {
     fault: FaultCode,
     load_now: f64,
     load_cursor: ProfileCursor,
+    /// The RK4 step for the applied inputs, rebuilt when they change.
+    map: Rk4Map,
+    map_inputs: MotorInputs,
 }
 
 impl PlantNode {
@@ -177,6 +180,8 @@ impl PlantNode {
             fault: FaultCode::None,
             load_now: cfg.load.value(t0),
             load_cursor: ProfileCursor::default(),
+            map: Rk4Map::new(&cfg.motor, &cfg.initial_command, cfg.step),
+            map_inputs: cfg.initial_command,
             codec,
             cfg,
         }
@@ -224,7 +229,12 @@ impl PlantNode {
             event = Some(NodeEvent::PlantSafeState);
         }
         self.load_now = self.cfg.load.value_at(now, &mut self.load_cursor);
-        self.motor.step(&self.applied, self.load_now, self.cfg.step);
+        if self.map_inputs != self.applied {
+            self.map = Rk4Map::new(&self.cfg.motor, &self.applied, self.cfg.step);
+            self.map_inputs = self.applied;
+        }
+        self.motor.state = self.map.apply(&self.motor.state, self.load_now);
+        self.motor.time += self.cfg.step;
         event
     }
 

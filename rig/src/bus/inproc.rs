@@ -8,7 +8,7 @@ use super::{BusEvent, Transport, TransportError};
 use crate::scenario::{Fault, FaultKind};
 use ifoc_protocol::{Codec, Frame, MessageKind};
 use serde::Serialize;
-use std::cell::RefCell;
+use std::cell::{Cell, RefCell};
 use std::collections::VecDeque;
 use std::rc::Rc;
 use std::time::Duration;
@@ -31,6 +31,8 @@ struct Core {
     faults: Vec<Fault>,
     codec: Codec,
     queues: Vec<VecDeque<(f64, Frame)>>,
+    /// Frames waiting in each queue, readable without borrowing the core (polled every step).
+    pending: Vec<Rc<Cell<usize>>>,
     /// The frame of each message sent before a `repeat_counter` window opened.
     last: [Option<Frame>; 2],
     counters: BusCounters,
@@ -46,6 +48,7 @@ pub struct InProcessBus {
 pub struct Endpoint {
     core: Rc<RefCell<Core>>,
     index: usize,
+    pending: Rc<Cell<usize>>,
 }
 
 impl InProcessBus {
@@ -57,6 +60,7 @@ impl InProcessBus {
                 faults: faults.to_vec(),
                 codec: crate::nodes::codec().clone(),
                 queues: Vec::new(),
+                pending: Vec::new(),
                 last: [None; 2],
                 counters: BusCounters::default(),
             })),
@@ -67,9 +71,12 @@ impl InProcessBus {
     pub fn endpoint(&self) -> Endpoint {
         let mut c = self.core.borrow_mut();
         c.queues.push(VecDeque::with_capacity(64));
+        let pending = Rc::new(Cell::new(0));
+        c.pending.push(Rc::clone(&pending));
         Endpoint {
             core: Rc::clone(&self.core),
             index: c.queues.len() - 1,
+            pending,
         }
     }
 
@@ -136,12 +143,17 @@ impl Core {
             if i == from {
                 continue;
             }
-            // Ordered by release time, stable for equal times.
-            let pos = q
-                .iter()
-                .rposition(|(t, _)| *t <= release)
-                .map_or(0, |p| p + 1);
-            q.insert(pos, (release, out));
+            // Ordered by release time, stable for equal times (almost always: at the back).
+            if q.back().is_none_or(|(t, _)| *t <= release) {
+                q.push_back((release, out));
+            } else {
+                let pos = q
+                    .iter()
+                    .rposition(|(t, _)| *t <= release)
+                    .map_or(0, |p| p + 1);
+                q.insert(pos, (release, out));
+            }
+            self.pending[i].set(q.len());
         }
     }
 }
@@ -149,13 +161,18 @@ impl Core {
 impl Endpoint {
     /// Takes the next frame already due at the bus clock, if any.
     pub fn poll(&mut self) -> Option<Frame> {
+        if self.pending.get() == 0 {
+            return None;
+        }
         let mut c = self.core.borrow_mut();
         let now = c.now;
         let q = &mut c.queues[self.index];
-        match q.front() {
+        let f = match q.front() {
             Some((t, _)) if *t <= now + 1e-12 => q.pop_front().map(|(_, f)| f),
             _ => None,
-        }
+        };
+        self.pending.set(q.len());
+        f
     }
 }
 
