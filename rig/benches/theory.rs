@@ -33,6 +33,14 @@ fn rk4(c: &mut Criterion) {
             )
         })
     });
+    // The same step as the affine map the plant node uses between input changes.
+    let map = Rk4Map::new(&p, &u, 1e-4);
+    c.bench_function("plant_rk4_map_apply", |b| {
+        b.iter(|| black_box(&map).apply(black_box(&x), black_box(1.0)))
+    });
+    c.bench_function("plant_rk4_map_build", |b| {
+        b.iter(|| Rk4Map::new(black_box(&p), black_box(&u), 1e-4))
+    });
 }
 
 fn fig1(c: &mut Criterion) {
