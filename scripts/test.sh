@@ -31,7 +31,7 @@ step "cargo test"
 cargo test --workspace --release
 
 step "SocketCAN suite: build"
-cargo build --release --bin rig
+cargo build --release -p ifoc-rig --bins   # rig, plant, controller
 vcan_bin="$(cargo test --release -p ifoc-tests --features vcan-tests --test vcan --no-run --message-format=json \
   | "$py" -c 'import json,sys
 for line in sys.stdin:

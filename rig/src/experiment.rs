@@ -231,6 +231,15 @@ pub fn evaluate(
         .expect
         .iter()
         .map(|e| match e.kind {
+            // Nothing recorded proves nothing: every check fails.
+            _ if rows.is_empty() => ExpectOutcome {
+                kind: e.kind,
+                pass: false,
+                measured: None,
+                predicted: None,
+                accepted: None,
+                detail: "no trace was recorded".into(),
+            },
             ExpectKind::JumpUp | ExpectKind::JumpDown => {
                 check_jump(s, e, &measurements.jumps, rows)
             }

@@ -43,6 +43,9 @@ enum Command {
     /// Run a campaign (a grid or list of variations of a base scenario) in parallel; write
     /// campaign.json, summary.md and junit.xml. Exit code 1 if any expectation fails.
     Campaign(CampaignArgs),
+    /// Run a scenario on the real plant and controller processes over SocketCAN (vcan0 or a
+    /// real bus), then check it like `rig sim`. Without SocketCAN, says why and runs in-process.
+    Run(RunArgs),
     /// Create or delete a local vcan interface (needs root).
     Vcan {
         #[command(subcommand)]
@@ -53,6 +56,30 @@ enum Command {
         #[command(subcommand)]
         action: CanAction,
     },
+}
+
+#[derive(Args)]
+struct RunArgs {
+    /// Scenario file (TOML).
+    scenario: PathBuf,
+    /// CAN interface the nodes talk on.
+    #[arg(long, default_value = "vcan0")]
+    bus: String,
+    /// Simulated seconds per wall second (slow down on a slow or emulated machine).
+    #[arg(long, default_value_t = 1.0, value_parser = cli::positive)]
+    time_scale: f64,
+    /// Folder for the run's files [default: out/<scenario name>-run].
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// SCHED_FIFO priority for both node loops (refusals are reported).
+    #[arg(long)]
+    rt_priority: Option<u8>,
+    /// Lock the nodes' memory (mlockall).
+    #[arg(long)]
+    lock_memory: bool,
+    /// Fail instead of running in-process when SocketCAN is unavailable.
+    #[arg(long)]
+    no_fallback: bool,
 }
 
 #[derive(Subcommand)]
@@ -264,6 +291,48 @@ fn run(cli: Cli) -> Result<ExitCode> {
             print!("{}", ifoc_rig::campaign::summary_markdown(&r));
             println!("\nwritten to {}", dir.display());
             Ok(if r.passed == r.cases {
+                ExitCode::SUCCESS
+            } else {
+                ExitCode::from(1)
+            })
+        }
+        Command::Run(args) => {
+            let scenario = ifoc_rig::scenario::Scenario::from_file(&args.scenario)?;
+            let dir = args
+                .out
+                .unwrap_or_else(|| PathBuf::from("out").join(format!("{}-run", scenario.name)));
+            if let Err(e) = ifoc_rig::bus::socketcan::SocketCanBus::open(&args.bus) {
+                if args.no_fallback {
+                    return Err(e.into());
+                }
+                eprintln!("rig run: the SocketCAN path is unavailable: {e}");
+                eprintln!("rig run: running the scenario in-process instead (rig sim); on a Linux machine with CAN, `sudo rig vcan up {}` enables the real path", args.bus);
+                let report = ifoc_rig::output::run_sim(&scenario, 10, &dir)?;
+                print!("{}", ifoc_rig::output::summary_markdown(&report));
+                println!("\nwritten to {}", dir.display());
+                return Ok(if report.passed {
+                    ExitCode::SUCCESS
+                } else {
+                    ExitCode::from(1)
+                });
+            }
+            let mut node_args = Vec::new();
+            if let Some(p) = args.rt_priority {
+                node_args.extend(["--rt-priority".to_string(), p.to_string()]);
+            }
+            if args.lock_memory {
+                node_args.push("--lock-memory".into());
+            }
+            let opts = ifoc_rig::hilrun::RunOptions {
+                bus: args.bus.clone(),
+                time_scale: args.time_scale,
+                node_args,
+                out: dir.clone(),
+            };
+            let report = ifoc_rig::hilrun::run_and_report(&args.scenario, &scenario, &opts)?;
+            print!("{}", ifoc_rig::output::summary_markdown(&report));
+            println!("\nwritten to {}", dir.display());
+            Ok(if report.passed {
                 ExitCode::SUCCESS
             } else {
                 ExitCode::from(1)

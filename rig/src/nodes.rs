@@ -283,6 +283,7 @@ pub struct ControllerNode {
     speed: f64,
     w_ref: f64,
     last_error: f64,
+    last_command: CurrentCommand,
     saturated_frames: u64,
 }
 
@@ -307,6 +308,11 @@ impl ControllerNode {
             speed: w_ref,
             w_ref,
             last_error: 0.0,
+            last_command: CurrentCommand {
+                slip: 0.0,
+                id: 0.0,
+                iq: 0.0,
+            },
             saturated_frames: 0,
             cfg,
         }
@@ -351,6 +357,7 @@ impl ControllerNode {
                 iq: 0.0,
             }
         };
+        self.last_command = cmd;
         let encoded = self.codec.encode(&Message::CurrentCommand(cmd));
         if encoded.saturated.any() {
             self.saturated_frames += 1;
@@ -374,6 +381,11 @@ impl ControllerNode {
     /// Speed reference of the last tick (rad/s).
     pub fn w_ref(&self) -> f64 {
         self.w_ref
+    }
+
+    /// The command of the last tick (before quantization).
+    pub fn last_command(&self) -> &CurrentCommand {
+        &self.last_command
     }
 
     /// Speed error of the last tick (rad/s).

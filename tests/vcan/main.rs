@@ -536,3 +536,140 @@ fn a_capture_by_the_rig_replays_with_canplayer() {
     let b: Vec<String> = replayed.lines().map(payload).collect();
     assert_eq!(a, b, "replayed frames differ");
 }
+
+/// Runs `rig run` and returns its report.json.
+fn rig_run(
+    scenario: &std::path::Path,
+    out: &std::path::Path,
+    scale: &str,
+) -> (std::process::Output, serde_json::Value) {
+    let o = Command::new(rig_bin())
+        .args([
+            "run",
+            scenario.to_str().unwrap(),
+            "--bus",
+            BUS,
+            "--time-scale",
+            scale,
+            "--no-fallback",
+            "--out",
+            out.to_str().unwrap(),
+        ])
+        .output()
+        .expect("rig run");
+    let report = std::fs::read_to_string(out.join("report.json"))
+        .unwrap_or_else(|e| panic!("no report ({e}): {}", String::from_utf8_lossy(&o.stderr)));
+    (o, serde_json::from_str(&report).unwrap())
+}
+
+fn no_node_process_left() {
+    for name in ["plant", "controller"] {
+        let st = Command::new("pgrep")
+            .args(["-x", name])
+            .output()
+            .expect("pgrep");
+        assert!(
+            st.stdout.is_empty(),
+            "a {name} process is still running: {}",
+            String::from_utf8_lossy(&st.stdout)
+        );
+    }
+}
+
+/// The paper's Fig. 4 on the plant and controller processes over vcan0, at a tenth of real time
+/// (the emulated VM wakes up about ten times slower than hardware): the jump matches the
+/// in-process engine within 1 %, the expectations hold, no telemetry sample is lost, and no
+/// process or shared-memory segment is left behind.
+#[test]
+fn fig4_over_vcan_matches_the_simulation() {
+    let dir = temp_dir("vcan-run-fig4");
+    let (o, r) = rig_run(
+        &repo_root().join("scenarios/fig4_kappa4_ramp.toml"),
+        &dir,
+        "0.1",
+    );
+    assert!(
+        o.status.success(),
+        "rig run failed: {}\n{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert_eq!(r["passed"], true, "{}", r["expectations"]);
+    let t = &r["extra"]["telemetry"];
+    assert_eq!(t["plant_lost"], 0, "{t}");
+    assert_eq!(t["controller_lost"], 0, "{t}");
+    assert_eq!(t["plant_received"], 470_001, "{t}");
+    let cmp = &r["extra"]["hil_vs_sim"]["jumps"][0];
+    let rel = cmp["relative_difference"]
+        .as_f64()
+        .expect("a jump in both runs");
+    assert!(
+        rel < 0.01,
+        "HIL jump {} vs simulation {} N·m",
+        cmp["hil_load_nm"],
+        cmp["sim_load_nm"]
+    );
+    for f in [
+        "trace.csv",
+        "telemetry.mcap",
+        "bus.log",
+        "timeseries.svg",
+        "summary.md",
+    ] {
+        assert!(dir.join(f).exists(), "{f} missing");
+    }
+    no_node_process_left();
+    let shm: Vec<_> = std::fs::read_dir("/dev/shm")
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|n| n.contains("iox2"))
+        .collect();
+    assert!(shm.is_empty(), "shared memory left behind: {shm:?}");
+}
+
+/// Killing the controller mid-run puts the plant in its safe state within its command timeout;
+/// the rig reports it and the recording up to that point is intact.
+#[test]
+fn a_killed_controller_leaves_the_plant_safe_and_the_recording_intact() {
+    let dir = temp_dir("vcan-run-kill");
+    let scenario = dir.join("kill.toml");
+    std::fs::write(
+        &scenario,
+        "name = \"kill\"\nduration = 4.0\nkappa = 1.0\nspeed_ref = 100.0\nload = 1.0\n\n[drive]\nu2_0 = 4.0\nkp = 0.1\nki = 2.0\n\n[[fault]]\nkind = \"kill_process\"\ntarget = \"controller\"\nat = 2.0\n\n[[expect]]\nkind = \"speed_error\"\nmax = 0.5\nafter = 1.0\n",
+    )
+    .unwrap();
+    let (_, r) = rig_run(&scenario, &dir, "0.1");
+    let exits = r["extra"]["exits"].to_string();
+    assert!(exits.contains("controller killed by the rig"), "{exits}");
+    let events = r["extra"]["plant"]["events"]
+        .as_array()
+        .expect("the plant's summary")
+        .clone();
+    let safe = events
+        .iter()
+        .find(|e| e["what"].as_str().unwrap_or("").contains("safe state"))
+        .unwrap_or_else(|| panic!("no safe state: {events:?}"));
+    let t_safe = safe["t"].as_f64().unwrap();
+    // Killed at 2.0 s of simulated time (±1 control period of wall jitter), timeout 20 ms.
+    assert!(
+        (2.0..2.0 + 0.02 + 0.05).contains(&t_safe),
+        "safe state at {t_safe} s"
+    );
+    // The speed expectation fails: with zero current the loaded motor slows down.
+    assert_eq!(r["passed"], false);
+    // The recording covers the whole run and shows zero current after the safe state.
+    let rows = ifoc_rig::trace::read_csv(&std::fs::read_to_string(dir.join("trace.csv")).unwrap())
+        .unwrap();
+    assert!(
+        rows.last().unwrap().t > 3.9,
+        "trace ends at {}",
+        rows.last().unwrap().t
+    );
+    assert!(rows
+        .iter()
+        .filter(|x| x.t > t_safe + 0.01)
+        .all(|x| x.u3 == 0.0 && x.u2 == 0.0));
+    assert_eq!(r["extra"]["telemetry"]["plant_lost"], 0);
+    no_node_process_left();
+}

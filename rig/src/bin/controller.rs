@@ -1,0 +1,35 @@
+//! The controller process: the IFOC law of the scenario's drive on a real-time loop over
+//! SocketCAN. Started by `rig run`; see `ifoc_rig::hil`.
+
+use clap::Parser;
+use ifoc_rig::hil::{run_controller, NodeArgs};
+use std::process::ExitCode;
+
+/// Command line shared by both node processes.
+#[derive(Parser)]
+#[command(
+    name = "controller",
+    version,
+    about = "IFOC rig controller (started by `rig run`)"
+)]
+struct Args {
+    #[command(flatten)]
+    node: ifoc_rig::hil::NodeCli,
+}
+
+fn main() -> ExitCode {
+    let a = Args::parse();
+    let args: NodeArgs = a.node.into();
+    let run = ifoc_rig::hil::controller_publisher(&args)
+        .and_then(|publish| run_controller(&args, publish));
+    match run {
+        Ok(summary) => {
+            println!("{summary}");
+            ExitCode::SUCCESS
+        }
+        Err(e) => {
+            eprintln!("controller: error: {e:#}");
+            ExitCode::from(2)
+        }
+    }
+}

@@ -1,0 +1,34 @@
+//! The plant emulator process: the motor of the scenario on a real-time loop over SocketCAN.
+//! Started by `rig run`; see `ifoc_rig::hil`.
+
+use clap::Parser;
+use ifoc_rig::hil::{run_plant, NodeArgs};
+use std::process::ExitCode;
+
+/// Command line shared by both node processes.
+#[derive(Parser)]
+#[command(
+    name = "plant",
+    version,
+    about = "IFOC rig plant emulator (started by `rig run`)"
+)]
+struct Args {
+    #[command(flatten)]
+    node: ifoc_rig::hil::NodeCli,
+}
+
+fn main() -> ExitCode {
+    let a = Args::parse();
+    let args: NodeArgs = a.node.into();
+    let run = ifoc_rig::hil::plant_publisher(&args).and_then(|publish| run_plant(&args, publish));
+    match run {
+        Ok(summary) => {
+            println!("{summary}");
+            ExitCode::SUCCESS
+        }
+        Err(e) => {
+            eprintln!("plant: error: {e:#}");
+            ExitCode::from(2)
+        }
+    }
+}

@@ -1,0 +1,419 @@
+//! `rig run`: a scenario on real processes over a real bus.
+//!
+//! The rig starts the `plant` and `controller` processes (the binaries next to its own), waits
+//! until both announce `Ready` on the bus, sends `Start`, watches their status frames and records
+//! the raw bus as a candump log, and stops them at the end or on Ctrl-C. A guard kills any child
+//! still running when the rig returns, whatever the path out. Then it evaluates the recorded
+//! trace exactly as `rig sim` does and adds what only a real run has: the jump loads against the
+//! in-process engine on the same scenario, wake-up latency percentiles, deadline misses,
+//! receive counters and the bus load.
+
+use crate::bus::candump::write_frame;
+use crate::bus::socketcan::SocketCanBus;
+use crate::bus::{BusEvent, Transport};
+use crate::nodes::codec;
+use crate::scenario::Scenario;
+use anyhow::{bail, Context, Result};
+use ifoc_protocol::{Message, MessageKind, NodeState, RigCommand, RigControl};
+use serde_json::{json, Value};
+use std::io::{BufRead, Write};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+/// How `rig run` runs.
+#[derive(Debug, Clone)]
+pub struct RunOptions {
+    /// CAN interface.
+    pub bus: String,
+    /// Simulated seconds per wall second.
+    pub time_scale: f64,
+    /// Extra arguments for both node processes (real-time settings).
+    pub node_args: Vec<String>,
+    /// Output folder.
+    pub out: PathBuf,
+}
+
+/// Kills the children it holds when dropped.
+struct Children(Vec<(String, Child)>);
+
+impl Drop for Children {
+    fn drop(&mut self) {
+        for (_, c) in &mut self.0 {
+            if let Ok(None) = c.try_wait() {
+                let _ = c.kill();
+                let _ = c.wait();
+            }
+        }
+    }
+}
+
+/// The node binaries: next to the running executable.
+fn node_binary(name: &str) -> Result<PathBuf> {
+    let exe = std::env::current_exe().context("cannot find the rig executable")?;
+    let p = exe.with_file_name(name);
+    if !p.exists() {
+        bail!(
+            "no {name} binary next to {} (build with `cargo build --release`)",
+            exe.display()
+        );
+    }
+    Ok(p)
+}
+
+/// What the bus monitor saw.
+#[derive(Debug, Default, Clone)]
+pub struct BusLog {
+    /// Frames seen, by message.
+    pub frames: std::collections::BTreeMap<String, u64>,
+    /// Last state each node reported.
+    pub plant_state: Option<NodeState>,
+    /// Last state the controller reported.
+    pub controller_state: Option<NodeState>,
+    /// Data frames in total and wire bits (standard id, no stuffing: 47 + 8n).
+    pub bits: u64,
+    /// First and last frame (monotonic ns).
+    pub span_ns: (i64, i64),
+}
+
+fn monitor(
+    bus: &str,
+    log_path: &Path,
+    stop: Arc<AtomicBool>,
+    seen: Arc<Mutex<BusLog>>,
+) -> Result<std::thread::JoinHandle<Result<()>>> {
+    let mut port = SocketCanBus::open(bus)?;
+    let file = std::fs::File::create(log_path)
+        .with_context(|| format!("cannot create {}", log_path.display()))?;
+    let bus = bus.to_string();
+    Ok(std::thread::spawn(move || {
+        let mut w = std::io::BufWriter::new(file);
+        while !stop.load(Ordering::Relaxed) {
+            let Some(ev) = port.recv(Duration::from_millis(50))? else {
+                continue;
+            };
+            let BusEvent::Frame(f) = ev else { continue };
+            let t_us = std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map_or(0, |d| d.as_micros() as u64);
+            write_frame(&mut w, t_us, &bus, &f)?;
+            let now = crate::rt::now_ns();
+            let mut s = seen.lock().expect("bus log");
+            let name = codec()
+                .kind_of(f.id)
+                .map_or("unknown", |k| k.name())
+                .to_string();
+            *s.frames.entry(name).or_default() += 1;
+            s.bits += 47 + 8 * u64::from(f.len);
+            if s.span_ns.0 == 0 {
+                s.span_ns.0 = now;
+            }
+            s.span_ns.1 = now;
+            if let Ok(Message::Status { node, status }) = codec().decode(&f) {
+                match node {
+                    ifoc_protocol::Node::Plant => s.plant_state = Some(status.state),
+                    ifoc_protocol::Node::Controller => s.controller_state = Some(status.state),
+                }
+            }
+        }
+        w.flush()?;
+        Ok(())
+    }))
+}
+
+fn rig_control(
+    port: &mut SocketCanBus,
+    command: RigCommand,
+    run_id: u16,
+    time_scale: f64,
+) -> Result<()> {
+    let c = codec();
+    let mut f = c
+        .encode(&Message::RigControl(RigControl {
+            command,
+            run_id,
+            time_scale,
+        }))
+        .frame;
+    let mut s = c.sender(MessageKind::RigControl);
+    let _ = s.stamp(&mut f);
+    port.send(&f)?;
+    Ok(())
+}
+
+/// The outcome of the processes of one run.
+#[derive(Debug, Clone)]
+pub struct ProcessRun {
+    /// Each node's final JSON summary (null if it printed none).
+    pub plant: Value,
+    /// The controller's.
+    pub controller: Value,
+    /// Exit statuses, as text.
+    pub exits: Vec<String>,
+    /// What the bus monitor saw.
+    pub bus: BusLog,
+    /// Wall time of the run (s).
+    pub wall_s: f64,
+    /// Whether Ctrl-C stopped it.
+    pub interrupted: bool,
+    /// The telemetry recorded (counts and trace rows).
+    pub recording: crate::telemetry::Recording,
+    /// What removing the run's iceoryx2 files did.
+    pub cleanup: String,
+}
+
+/// Starts both nodes on `opts.bus`, runs the scenario file `scenario` and stops them. A
+/// `kill_process` fault of the scenario is carried out by the rig at its simulated time.
+pub fn run_processes(scenario_path: &Path, s: &Scenario, opts: &RunOptions) -> Result<ProcessRun> {
+    let run_id = (std::process::id() & 0xFFFF) as u16;
+    let mut port = SocketCanBus::open(&opts.bus)?;
+    std::fs::create_dir_all(&opts.out)
+        .with_context(|| format!("cannot create {}", opts.out.display()))?;
+    let stop = Arc::new(AtomicBool::new(false));
+    let seen = Arc::new(Mutex::new(BusLog::default()));
+    let mon = monitor(
+        &opts.bus,
+        &opts.out.join("bus.log"),
+        Arc::clone(&stop),
+        Arc::clone(&seen),
+    )?;
+    let interrupted = Arc::new(AtomicBool::new(false));
+    {
+        let i = Arc::clone(&interrupted);
+        // A second handler cannot be installed in the same process (tests run several runs).
+        let _ = ctrlc::set_handler(move || i.store(true, Ordering::SeqCst));
+    }
+    // The recorder subscribes before the nodes start publishing.
+    let run_name = format!("{}-{}", std::process::id(), run_id);
+    let iox_dir = opts.out.join("iceoryx2-run");
+    let tcfg = crate::telemetry::TelemetryConfig::new(&iox_dir, &run_name);
+    let ropts = crate::telemetry::RecorderOptions {
+        mcap: Some(opts.out.join("telemetry.mcap")),
+        trace: Some(crate::telemetry::TraceOptions {
+            decimation: (s.rates.plant_hz / 1000.0).round().max(1.0) as u64,
+            u2_0: s.drive.u2_0,
+            c1: s.motor.c1,
+        }),
+        ..Default::default()
+    };
+    let rec_stop = Arc::new(AtomicBool::new(false));
+    let (ready_tx, ready_rx) = std::sync::mpsc::channel::<Result<(), String>>();
+    // iceoryx2 ports live on the thread that made them: the recorder is opened in its thread,
+    // which says when its subscribers exist.
+    let rec_thread = {
+        let stop = Arc::clone(&rec_stop);
+        std::thread::spawn(move || -> Result<crate::telemetry::Recording> {
+            let mut recorder = match crate::telemetry::Recorder::open(&tcfg, &ropts) {
+                Ok(r) => {
+                    let _ = ready_tx.send(Ok(()));
+                    r
+                }
+                Err(e) => {
+                    let _ = ready_tx.send(Err(e.to_string()));
+                    return Err(e.into());
+                }
+            };
+            recorder.run_until(&stop)?;
+            Ok(recorder.finish()?)
+        })
+    };
+    match ready_rx.recv() {
+        Ok(Ok(())) => {}
+        Ok(Err(e)) => bail!("cannot open the telemetry recorder: {e}"),
+        Err(_) => bail!("the telemetry recorder thread died"),
+    }
+    let mut children = Children(Vec::new());
+    for name in ["plant", "controller"] {
+        let mut cmd = Command::new(node_binary(name)?);
+        cmd.arg("--scenario")
+            .arg(scenario_path)
+            .args(["--bus", &opts.bus])
+            .args(["--run-id", &run_id.to_string()])
+            .args(["--time-scale", &opts.time_scale.to_string()])
+            .args(&opts.node_args);
+        cmd.arg("--telemetry-dir")
+            .arg(&iox_dir)
+            .args(["--run-name", &run_name]);
+        let child = cmd
+            .stdout(Stdio::piped())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .with_context(|| format!("cannot start {name}"))?;
+        children.0.push((name.to_string(), child));
+    }
+    // Both announce Ready before anything starts.
+    let ready_deadline = Instant::now() + Duration::from_secs(30);
+    loop {
+        let s = seen.lock().expect("bus log").clone();
+        if s.plant_state == Some(NodeState::Ready) && s.controller_state == Some(NodeState::Ready) {
+            break;
+        }
+        for (name, c) in &mut children.0 {
+            if let Some(st) = c.try_wait()? {
+                bail!("{name} exited before the start ({st})");
+            }
+        }
+        if Instant::now() > ready_deadline {
+            bail!(
+                "the nodes did not report Ready within 30 s (plant {:?}, controller {:?})",
+                s.plant_state,
+                s.controller_state
+            );
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let start = Instant::now();
+    rig_control(&mut port, RigCommand::Start, run_id, opts.time_scale)?;
+    let wall_budget = Duration::from_secs_f64(s.duration / opts.time_scale * 1.5 + 30.0);
+    let kill_at: Vec<(String, f64)> = s
+        .faults
+        .iter()
+        .filter(|f| f.kind == crate::scenario::FaultKind::KillProcess)
+        .filter_map(|f| f.target.clone().map(|t| (t, f.at / opts.time_scale)))
+        .collect();
+    let mut exits = Vec::new();
+    loop {
+        let elapsed = start.elapsed();
+        for (who, at) in &kill_at {
+            if elapsed.as_secs_f64() >= *at {
+                if let Some((_, c)) = children.0.iter_mut().find(|(n, _)| n == who) {
+                    if let Ok(None) = c.try_wait() {
+                        let _ = c.kill();
+                        exits.push(format!(
+                            "{who} killed by the rig at t = {:.3} s (simulated)",
+                            at * opts.time_scale
+                        ));
+                    }
+                }
+            }
+        }
+        if interrupted.load(Ordering::SeqCst) {
+            rig_control(&mut port, RigCommand::Stop, run_id, opts.time_scale)?;
+            std::thread::sleep(Duration::from_millis(500));
+            break;
+        }
+        if children
+            .0
+            .iter_mut()
+            .all(|(_, c)| matches!(c.try_wait(), Ok(Some(_))))
+        {
+            break;
+        }
+        if elapsed > wall_budget {
+            rig_control(&mut port, RigCommand::Stop, run_id, opts.time_scale)?;
+            std::thread::sleep(Duration::from_millis(500));
+            exits.push("the run overran its wall-time budget and was stopped".into());
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let wall_s = start.elapsed().as_secs_f64();
+    let mut summaries = [Value::Null, Value::Null];
+    for (i, (name, c)) in children.0.iter_mut().enumerate() {
+        if let Ok(None) = c.try_wait() {
+            let _ = c.kill();
+        }
+        let status = c.wait()?;
+        exits.push(format!("{name}: {status}"));
+        if let Some(out) = c.stdout.take() {
+            for line in std::io::BufReader::new(out).lines().map_while(|l| l.ok()) {
+                if let Ok(v) = serde_json::from_str::<Value>(&line) {
+                    summaries[i] = v;
+                }
+            }
+        }
+    }
+    stop.store(true, Ordering::Relaxed);
+    mon.join()
+        .map_err(|_| anyhow::anyhow!("the bus monitor panicked"))??;
+    rec_stop.store(true, Ordering::Relaxed);
+    let recording = rec_thread
+        .join()
+        .map_err(|_| anyhow::anyhow!("the telemetry recorder panicked"))??;
+    let cleanup = crate::telemetry::cleanup(&iox_dir)
+        .map(|c| format!("{c:?}"))
+        .unwrap_or_else(|e| format!("cleanup failed: {e}"));
+    let bus = seen.lock().expect("bus log").clone();
+    let [plant, controller] = summaries;
+    Ok(ProcessRun {
+        plant,
+        controller,
+        exits,
+        bus,
+        wall_s,
+        interrupted: interrupted.load(Ordering::SeqCst),
+        recording,
+        cleanup,
+    })
+}
+
+/// Bus load figures of a run: frames per simulated second and the share of a 500 kbit/s and a
+/// 1 Mbit/s bus at full rate (time scale 1), without and with worst-case bit stuffing.
+pub fn bus_load(log: &BusLog, sim_s: f64) -> Value {
+    let frames: u64 = log.frames.values().sum();
+    let per_s = frames as f64 / sim_s.max(1e-9);
+    let typical_bits = log.bits as f64 / sim_s.max(1e-9);
+    let worst_bits = per_s * 135.0;
+    json!({
+        "frames": frames,
+        "frames_per_sim_s": per_s,
+        "by_message": log.frames,
+        "load_500k_typical": typical_bits / 500e3,
+        "load_500k_worst": worst_bits / 500e3,
+        "load_1m_typical": typical_bits / 1e6,
+        "load_1m_worst": worst_bits / 1e6,
+    })
+}
+
+/// Runs the processes, evaluates the recorded trace like `rig sim` and writes the run folder.
+pub fn run_and_report(
+    scenario_path: &Path,
+    s: &Scenario,
+    opts: &RunOptions,
+) -> Result<crate::experiment::RunReport> {
+    let mut pr = run_processes(scenario_path, s, opts)?;
+    // The controller publishes its own ĉ1; the recorder, given the true c1, traces κ = ĉ1 / c1.
+    let rows = std::mem::take(&mut pr.recording.trace);
+    let counts = pr.recording.counts;
+    // The same scenario in-process, for the HIL-vs-simulation comparison of the jumps.
+    let mut sim_rows = Vec::new();
+    crate::sim::simulate(s, &crate::sim::SimOptions { decimation: 10 }, |r| {
+        sim_rows.push(*r)
+    });
+    let scale = crate::theory::ClosedLoop {
+        motor: s.motor,
+        drive: s.drive,
+        w_ref: s.speed_ref.initial,
+        kappa: s.kappa.initial,
+    }
+    .torque_scale();
+    let cfg = crate::analysis::JumpConfig::default();
+    let hil_jumps = crate::analysis::detect_jumps(&rows, scale, &cfg);
+    let sim_jumps = crate::analysis::detect_jumps(&sim_rows, scale, &cfg);
+    let jump_compare: Vec<Value> = hil_jumps
+        .iter()
+        .zip(&sim_jumps)
+        .map(|(h, m)| json!({"direction": h.direction, "hil_load_nm": h.load_nm, "sim_load_nm": m.load_nm, "relative_difference": (h.load_nm - m.load_nm).abs() / m.load_nm.abs()}))
+        .collect();
+    let extra = json!({
+        "telemetry": {
+            "plant_received": counts.plant_received, "plant_lost": counts.plant_lost,
+            "controller_received": counts.controller_received, "controller_lost": counts.controller_lost,
+            "out_of_order": counts.plant_out_of_order + counts.controller_out_of_order,
+            "cleanup": pr.cleanup,
+        },
+        "hil_vs_sim": {"hil_jumps": hil_jumps.len(), "sim_jumps": sim_jumps.len(), "jumps": jump_compare},
+        "plant": pr.plant,
+        "controller": pr.controller,
+        "exits": pr.exits,
+        "bus": bus_load(&pr.bus, s.duration),
+        "wall_s": pr.wall_s,
+        "time_scale": opts.time_scale,
+        "interrupted": pr.interrupted,
+    });
+    let report = crate::experiment::evaluate(s, "bus", &rows, extra);
+    crate::output::write_run(&opts.out, &report, &rows)?;
+    Ok(report)
+}

@@ -1,0 +1,247 @@
+//! Real-time plumbing for the node processes: a periodic timer on absolute CLOCK_MONOTONIC
+//! deadlines, the optional real-time settings (SCHED_FIFO priority, locked memory, CPU
+//! affinity) each reported when the system refuses it, and an allocation-free histogram of
+//! wake-up latencies.
+//!
+//! Deadlines are absolute (`clock_nanosleep(TIMER_ABSTIME)`): the k-th wake-up is due at
+//! `t0 + k·period` whatever happened before, so lateness never accumulates. A wake-up later than
+//! one whole period is an overrun; the timer then skips the missed deadlines (counting them) so
+//! the loop does not run a burst of late steps.
+
+use nix::sys::time::TimeSpec;
+use nix::time::{clock_gettime, clock_nanosleep, ClockId, ClockNanosleepFlags};
+use std::time::Duration;
+
+/// Real-time settings a process asks for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct RtSettings {
+    /// SCHED_FIFO priority (1–99) for the calling thread.
+    pub fifo_priority: Option<u8>,
+    /// Lock all current and future memory (no page faults in the loop).
+    pub lock_memory: bool,
+    /// Pin the calling thread to this CPU.
+    pub cpu: Option<usize>,
+}
+
+/// Applies `s` to the calling thread; returns one line per setting, saying whether it took.
+pub fn apply(s: &RtSettings) -> Vec<String> {
+    let mut out = Vec::new();
+    if s.lock_memory {
+        use nix::sys::mman::{mlockall, MlockAllFlags};
+        match mlockall(MlockAllFlags::MCL_CURRENT | MlockAllFlags::MCL_FUTURE) {
+            Ok(()) => out.push("mlockall: memory locked".into()),
+            Err(e) => out.push(format!(
+                "mlockall refused ({e}); running with pageable memory"
+            )),
+        }
+    }
+    if let Some(cpu) = s.cpu {
+        use nix::sched::{sched_setaffinity, CpuSet};
+        let mut set = CpuSet::new();
+        let r = set
+            .set(cpu)
+            .and_then(|_| sched_setaffinity(nix::unistd::Pid::from_raw(0), &set));
+        match r {
+            Ok(()) => out.push(format!("affinity: pinned to CPU {cpu}")),
+            Err(e) => out.push(format!(
+                "affinity to CPU {cpu} refused ({e}); running unpinned"
+            )),
+        }
+    }
+    if let Some(p) = s.fifo_priority {
+        use thread_priority::{
+            set_thread_priority_and_policy, thread_native_id, RealtimeThreadSchedulePolicy,
+            ThreadPriority, ThreadPriorityValue, ThreadSchedulePolicy,
+        };
+        let r = ThreadPriorityValue::try_from(p)
+            .map_err(|e| format!("{e:?}"))
+            .and_then(|v| {
+                set_thread_priority_and_policy(
+                    thread_native_id(),
+                    ThreadPriority::Crossplatform(v),
+                    ThreadSchedulePolicy::Realtime(RealtimeThreadSchedulePolicy::Fifo),
+                )
+                .map_err(|e| format!("{e:?}"))
+            });
+        match r {
+            Ok(()) => out.push(format!("SCHED_FIFO priority {p}")),
+            Err(e) => out.push(format!(
+                "SCHED_FIFO priority {p} refused ({e}); running SCHED_OTHER"
+            )),
+        }
+    }
+    out
+}
+
+/// Monotonic time now (ns).
+pub fn now_ns() -> i64 {
+    let t = clock_gettime(ClockId::CLOCK_MONOTONIC).unwrap_or(TimeSpec::new(0, 0));
+    t.tv_sec() * 1_000_000_000 + t.tv_nsec()
+}
+
+/// One wake-up of a [`PeriodicTimer`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Wakeup {
+    /// Index of the deadline this wake-up serves (0, 1, 2, …; jumps after an overrun).
+    pub tick: u64,
+    /// How late the wake-up was after its deadline (ns, ≥ 0).
+    pub latency_ns: i64,
+    /// Deadlines skipped because the previous step overran them.
+    pub missed: u64,
+}
+
+/// A periodic timer on absolute CLOCK_MONOTONIC deadlines.
+#[derive(Debug, Clone)]
+pub struct PeriodicTimer {
+    period_ns: i64,
+    start_ns: i64,
+    tick: u64,
+}
+
+impl PeriodicTimer {
+    /// A timer whose tick 0 is due at `start_ns` (monotonic ns).
+    pub fn new(period: Duration, start_ns: i64) -> Self {
+        Self {
+            period_ns: period.as_nanos().max(1) as i64,
+            start_ns,
+            tick: 0,
+        }
+    }
+
+    /// The period (ns).
+    pub fn period_ns(&self) -> i64 {
+        self.period_ns
+    }
+
+    /// Sleeps until the next deadline and reports how late the wake-up was.
+    pub fn wait(&mut self) -> Wakeup {
+        let due = self.start_ns + self.tick as i64 * self.period_ns;
+        let ts = TimeSpec::new(due / 1_000_000_000, due % 1_000_000_000);
+        // Restart after a signal; an absolute deadline makes that exact.
+        while let Err(nix::errno::Errno::EINTR) = clock_nanosleep(
+            ClockId::CLOCK_MONOTONIC,
+            ClockNanosleepFlags::TIMER_ABSTIME,
+            &ts,
+        ) {}
+        let now = now_ns();
+        let latency_ns = (now - due).max(0);
+        let this = self.tick;
+        // If we woke past the next deadline too, skip to the first deadline still ahead.
+        let behind = (now - due) / self.period_ns;
+        let missed = behind.max(0) as u64;
+        self.tick += 1 + missed;
+        Wakeup {
+            tick: this,
+            latency_ns,
+            missed,
+        }
+    }
+}
+
+/// Wake-up latency histogram: 1 µs buckets up to 20 ms, then one overflow bucket. Fixed size,
+/// no allocation after construction.
+#[derive(Debug, Clone)]
+pub struct LatencyHistogram {
+    buckets: Box<[u64; 20_001]>,
+    count: u64,
+    max_ns: i64,
+}
+
+impl Default for LatencyHistogram {
+    fn default() -> Self {
+        Self {
+            buckets: Box::new([0; 20_001]),
+            count: 0,
+            max_ns: 0,
+        }
+    }
+}
+
+impl LatencyHistogram {
+    /// Records one latency (ns).
+    pub fn record(&mut self, ns: i64) {
+        let us = (ns.max(0) / 1000) as usize;
+        self.buckets[us.min(20_000)] += 1;
+        self.count += 1;
+        self.max_ns = self.max_ns.max(ns);
+    }
+
+    /// Samples recorded.
+    pub fn count(&self) -> u64 {
+        self.count
+    }
+
+    /// Largest latency (ns).
+    pub fn max_ns(&self) -> i64 {
+        self.max_ns
+    }
+
+    /// The `q`-quantile (0–1) in µs, to the bucket's upper edge; `None` when empty.
+    pub fn quantile_us(&self, q: f64) -> Option<f64> {
+        if self.count == 0 {
+            return None;
+        }
+        let target = ((q.clamp(0.0, 1.0) * self.count as f64).ceil() as u64).max(1);
+        let mut seen = 0;
+        for (i, n) in self.buckets.iter().enumerate() {
+            seen += n;
+            if seen >= target {
+                return Some(if i == 20_000 {
+                    self.max_ns as f64 / 1000.0
+                } else {
+                    (i + 1) as f64
+                });
+            }
+        }
+        Some(self.max_ns as f64 / 1000.0)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn quantiles_of_a_known_distribution() {
+        let mut h = LatencyHistogram::default();
+        for i in 0..1000 {
+            h.record(i * 1000 + 500); // 0.5 µs … 999.5 µs
+        }
+        assert_eq!(h.quantile_us(0.5), Some(500.0));
+        assert_eq!(h.quantile_us(0.99), Some(990.0));
+        assert_eq!(h.quantile_us(1.0), Some(1000.0));
+        h.record(50_000_000);
+        assert_eq!(h.max_ns(), 50_000_000);
+        assert_eq!(h.quantile_us(1.0), Some(50_000.0));
+    }
+
+    /// Deadlines are absolute: the k-th wake-up never comes before t0 + k·period, and the run's
+    /// total length is k·period plus one wake-up latency, not k times anything.
+    #[test]
+    fn the_timer_keeps_absolute_deadlines() {
+        let period = Duration::from_millis(2);
+        let t0 = now_ns() + 1_000_000;
+        let mut t = PeriodicTimer::new(period, t0);
+        let mut last = 0;
+        for _ in 0..50 {
+            let w = t.wait();
+            let now = now_ns();
+            let due = t0 + w.tick as i64 * 2_000_000;
+            assert!(now >= due, "woke before the deadline");
+            assert!(w.tick >= last);
+            last = w.tick + 1;
+        }
+        assert!(last >= 50);
+    }
+
+    #[test]
+    fn an_overrun_skips_the_missed_deadlines() {
+        let mut t = PeriodicTimer::new(Duration::from_millis(1), now_ns());
+        let _ = t.wait();
+        std::thread::sleep(Duration::from_millis(5));
+        let w = t.wait();
+        assert!(w.missed >= 3, "{w:?}");
+        let w2 = t.wait();
+        assert_eq!(w2.tick, w.tick + 1 + w.missed);
+    }
+}
