@@ -316,16 +316,10 @@ fn candump_records_what_the_rig_sends_and_the_rig_reads_it_back() {
     }
 }
 
-#[test]
-fn a_frame_sent_with_cansend_is_decoded_by_the_rig() {
-    let m = Message::SpeedFeedback(SpeedFeedback {
-        speed: 98.765,
-        plant_time: 12.5,
-    });
-    let f = protected(&m, 0, 1)[0];
-    let hex: String = f.payload().iter().map(|b| format!("{b:02X}")).collect();
-    let spec = format!("{:03X}#{hex}", f.id);
-    let listener = Command::new(rig_bin())
+/// Starts `rig can listen --count 1` and sends `spec` with `cansend` every 50 ms until it exits
+/// (no sleep has to guess when the listener is ready); returns the listener's output.
+fn cansend_until_the_rig_hears_it(spec: &str) -> std::process::Output {
+    let mut listener = Command::new(rig_bin())
         .args([
             "can",
             "listen",
@@ -342,20 +336,31 @@ fn a_frame_sent_with_cansend_is_decoded_by_the_rig() {
         .spawn()
         .unwrap();
     let deadline = Instant::now() + Duration::from_secs(60);
-    let mut listener = listener;
     while listener.try_wait().unwrap().is_none() {
         assert!(
             Instant::now() < deadline,
             "rig can listen never got the frame"
         );
         let st = Command::new("cansend")
-            .args([BUS, &spec])
+            .args([BUS, spec])
             .status()
             .expect("cansend (can-utils)");
         assert!(st.success());
         std::thread::sleep(Duration::from_millis(50));
     }
-    let out = listener.wait_with_output().unwrap();
+    listener.wait_with_output().unwrap()
+}
+
+#[test]
+fn a_frame_sent_with_cansend_is_decoded_by_the_rig() {
+    let m = Message::SpeedFeedback(SpeedFeedback {
+        speed: 98.765,
+        plant_time: 12.5,
+    });
+    let f = protected(&m, 0, 1)[0];
+    let hex: String = f.payload().iter().map(|b| format!("{b:02X}")).collect();
+    let spec = format!("{:03X}#{hex}", f.id);
+    let out = cansend_until_the_rig_hears_it(&spec);
     assert!(
         out.status.success(),
         "{}",
@@ -386,37 +391,7 @@ fn the_rig_decodes_frames_that_cantools_encodes() {
         String::from_utf8_lossy(&ct.stderr)
     );
     let spec = String::from_utf8(ct.stdout).unwrap().trim().to_string();
-    let listener = Command::new(rig_bin())
-        .args([
-            "can",
-            "listen",
-            "--bus",
-            BUS,
-            "--count",
-            "1",
-            "--json",
-            "--timeout",
-            "30",
-        ])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let deadline = Instant::now() + Duration::from_secs(60);
-    let mut listener = listener;
-    while listener.try_wait().unwrap().is_none() {
-        assert!(
-            Instant::now() < deadline,
-            "rig can listen never got the frame"
-        );
-        assert!(Command::new("cansend")
-            .args([BUS, &spec])
-            .status()
-            .unwrap()
-            .success());
-        std::thread::sleep(Duration::from_millis(50));
-    }
-    let out = listener.wait_with_output().unwrap();
+    let out = cansend_until_the_rig_hears_it(&spec);
     let o: serde_json::Value =
         serde_json::from_str(String::from_utf8_lossy(&out.stdout).lines().next().unwrap()).unwrap();
     assert_eq!(
