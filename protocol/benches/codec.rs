@@ -17,6 +17,7 @@ fn codec(c: &mut Criterion) {
     let feedback = Message::SpeedFeedback(SpeedFeedback {
         speed: 104.719_755,
         plant_time: 12.3456,
+        cmd_echo: 5,
     });
     let command_frame = codec.encode(&command).frame;
     let feedback_frame = codec.encode(&feedback).frame;

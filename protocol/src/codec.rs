@@ -210,6 +210,7 @@ impl Codec {
             Message::SpeedFeedback(f) => {
                 w.quantity(field::SPEED, f.speed);
                 w.quantity(field::PLANT_TIME, f.plant_time);
+                w.integer(field::CMD_ECHO, f.cmd_echo.into());
             }
             Message::Status { status, .. } => {
                 w.enumerated(field::STATE, status.state);
@@ -260,6 +261,7 @@ impl Codec {
             MessageKind::SpeedFeedback => Message::SpeedFeedback(SpeedFeedback {
                 speed: r.quantity(field::SPEED)?,
                 plant_time: r.quantity(field::PLANT_TIME)?,
+                cmd_echo: r.integer(field::CMD_ECHO)?,
             }),
             MessageKind::ControllerStatus | MessageKind::PlantStatus => Message::Status {
                 node: if kind == MessageKind::ControllerStatus {

@@ -265,6 +265,11 @@ impl E2eReceiver {
         self.timed_out = false;
     }
 
+    /// Alive counter of the last accepted frame (`None` before the first).
+    pub fn last_counter(&self) -> Option<u8> {
+        self.last_counter
+    }
+
     /// Classifies a frame received at `now_s` (s) and counts it. Decode the frame only if the
     /// status [is accepted](E2eStatus::is_accepted).
     pub fn check(&mut self, frame: &Frame, now_s: f64) -> E2eStatus {

@@ -536,6 +536,8 @@ pub(crate) mod field {
     pub const SPEED: usize = 0;
     /// `SpeedFeedback.PlantTime`.
     pub const PLANT_TIME: usize = 1;
+    /// `SpeedFeedback.CmdEcho`.
+    pub const CMD_ECHO: usize = 2;
     /// `*Status.State`.
     pub const STATE: usize = 0;
     /// `*Status.FaultCode`.
@@ -569,6 +571,7 @@ const SPECS: [&[SignalSpec]; 5] = [
     &[
         sig("Speed", Expect::Scaled(Saturated::SPEED)),
         sig("PlantTime", Expect::Wrapping(Saturated::PLANT_TIME)),
+        sig("CmdEcho", Expect::Integer(4)),
         sig("FbCounter", Expect::Counter),
         sig("FbCrc", Expect::Crc),
     ],
@@ -772,6 +775,7 @@ fn build_signal(
         Expect::Integer(width) => {
             if !(plain && full && bits == width) {
                 return Err(shape(match width {
+                    4 => "an unsigned 4-bit integer with factor 1, offset 0 and its full range",
                     8 => "an unsigned 8-bit integer with factor 1, offset 0 and its full range",
                     _ => "an unsigned 16-bit integer with factor 1, offset 0 and its full range",
                 }));

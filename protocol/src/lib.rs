@@ -44,6 +44,7 @@
 //! | SpeedFeedback | Speed | `speed`, w | 0.001 | -8388.608 | 8388.607 | rad/s |
 //! | SpeedFeedback | PlantTime | `plant_time` (wraps) | 0.0001 | 0 | 1677.7215 | s |
 //! | SpeedFeedback | FbCounter | alive counter | 1 | 0 | 15 | - |
+//! | SpeedFeedback | CmdEcho | `cmd_echo` | 1 | 0 | 15 | - |
 //! | SpeedFeedback | FbCrc | CRC-8 | 1 | 0 | 255 | - |
 //! | ControllerStatus | State | `state` | 1 | 0 | 4 | - |
 //! | ControllerStatus | FaultCode | `fault` | 1 | 0 | 5 | - |

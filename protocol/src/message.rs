@@ -72,6 +72,10 @@ pub struct SpeedFeedback {
     /// every 1677.7216 s, so a decoded value lies in [0, 1677.7216) and a receiver that needs a
     /// continuous clock unwraps it (add the period whenever the value steps backwards).
     pub plant_time: f64,
+    /// Alive counter (0–15) of the last `CurrentCommand` the plant accepted, 0 before the first.
+    /// It ties each feedback frame to the command it answers, so a receiver can measure the
+    /// command-to-feedback round trip.
+    pub cmd_echo: u8,
 }
 
 /// Which node a status message comes from.

@@ -34,7 +34,11 @@ fn command(slip: f64, id: f64, iq: f64) -> Message {
 }
 
 fn feedback(speed: f64, plant_time: f64) -> Message {
-    Message::SpeedFeedback(SpeedFeedback { speed, plant_time })
+    Message::SpeedFeedback(SpeedFeedback {
+        speed,
+        plant_time,
+        cmd_echo: 0,
+    })
 }
 
 fn rig(command: RigCommand, run_id: u16, time_scale: f64) -> Message {
@@ -172,6 +176,35 @@ fn speed_feedback_round_trips_within_half_a_step() {
         assert_within_half_step(f.speed, speed, 0.001, "speed");
         assert_within_half_step(f.plant_time, plant_time, 0.0001, "plant_time");
     }
+}
+
+#[test]
+fn the_command_echo_carries_every_counter_value_and_clamps_beyond() {
+    let c = Codec::new();
+    for echo in 0..=15u8 {
+        let m = Message::SpeedFeedback(SpeedFeedback {
+            speed: 1.0,
+            plant_time: 2.0,
+            cmd_echo: echo,
+        });
+        let Message::SpeedFeedback(f) = c.decode(&c.encode(&m).frame).unwrap() else {
+            panic!()
+        };
+        assert_eq!(f.cmd_echo, echo);
+    }
+    let m = Message::SpeedFeedback(SpeedFeedback {
+        speed: 1.0,
+        plant_time: 2.0,
+        cmd_echo: 200,
+    });
+    let Message::SpeedFeedback(f) = c.decode(&c.encode(&m).frame).unwrap() else {
+        panic!()
+    };
+    assert_eq!(
+        f.cmd_echo, 15,
+        "an out-of-range echo must not spill into other signals"
+    );
+    assert_eq!(f.speed, 1.0);
 }
 
 #[test]

@@ -27,6 +27,7 @@ pub fn message_values(m: &Message) -> Map<String, Value> {
         Message::SpeedFeedback(f) => {
             v.insert("Speed".into(), json!(f.speed));
             v.insert("PlantTime".into(), json!(f.plant_time));
+            v.insert("CmdEcho".into(), json!(f.cmd_echo));
         }
         Message::Status { status, .. } => {
             v.insert("State".into(), json!(format!("{:?}", status.state)));
@@ -255,6 +256,13 @@ pub fn build_message(name: &str, values: &[String]) -> Result<Message> {
         "SpeedFeedback" => Message::SpeedFeedback(SpeedFeedback {
             speed: num("Speed", None)?,
             plant_time: num("PlantTime", Some(0.0))?,
+            cmd_echo: {
+                let e = num("CmdEcho", Some(0.0))?;
+                if !(0.0..=15.0).contains(&e) || e.fract() != 0.0 {
+                    bail!("{name}.CmdEcho: `{e}` is not an integer in 0..=15");
+                }
+                e as u8
+            },
         }),
         "RigControl" => {
             let run_id = num("RunId", Some(0.0))?;
@@ -369,6 +377,7 @@ mod tests {
         let m = Message::SpeedFeedback(SpeedFeedback {
             speed: 99.5,
             plant_time: 1.25,
+            cmd_echo: 7,
         });
         let mut s = c.sender(MessageKind::SpeedFeedback);
         let mut insp = Inspector::new();

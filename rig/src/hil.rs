@@ -14,9 +14,12 @@
 
 use crate::bus::socketcan::SocketCanBus;
 use crate::bus::{BusEvent, Transport};
+use crate::cantool::alive_counter;
 use crate::nodes::{codec, ControllerConfig, ControllerNode, NodeEvent, PlantConfig, PlantNode};
 use crate::rt::{apply, now_ns, LatencyHistogram, PeriodicTimer, RtSettings};
+use crate::scenario::ProfileCursor;
 use crate::scenario::Scenario;
+use crate::telemetry::PlantSample;
 use anyhow::Result;
 use ifoc_protocol::{
     saturating_u8, E2eSender, FaultCode, Frame, Message, MessageKind, Node, NodeState, NodeStatus,
@@ -43,6 +46,9 @@ pub struct NodeArgs {
     pub start_timeout_s: f64,
     /// Where the run's telemetry services live, and the run's name (`None`: no telemetry).
     pub telemetry: Option<(PathBuf, String)>,
+    /// Lockstep: the plant integrates one control period per command and answers it at once;
+    /// the controller waits within its period for that answer and measures the round trip.
+    pub lockstep: bool,
 }
 
 struct StatusTx {
@@ -109,41 +115,113 @@ fn wait_for_start(bus: &mut SocketCanBus, status: &mut StatusTx, args: &NodeArgs
     Ok(false)
 }
 
-#[allow(clippy::too_many_arguments)]
-fn summary(
-    node: &str,
+/// What a node's loop did, for its closing summary.
+struct LoopOutcome {
     steps: u64,
     t_end: f64,
-    hist: &LatencyHistogram,
+    hist: LatencyHistogram,
     overruns: u64,
-    rx: &RxStats,
-    events: &[(f64, &str)],
+    events: Vec<(f64, &'static str)>,
     period_ns: i64,
+    stopped: bool,
+    /// Command-to-feedback round trips (lockstep controller only).
+    round_trip: Option<RoundTrips>,
+    /// Time from receiving a command to sending its answer (lockstep plant only).
+    answer: Option<LatencyHistogram>,
+}
+
+/// Command-to-feedback round trips the lockstep controller measured.
+struct RoundTrips {
+    hist: LatencyHistogram,
+    /// Periods whose answer had not come by the next deadline.
+    late: u64,
+}
+
+/// Reads every frame already queued. Returns true when the rig's `Stop` for this run was among
+/// them (the frames after it are left unread); hands every other frame to `on_frame`.
+fn drain(bus: &mut SocketCanBus, run_id: u16, mut on_frame: impl FnMut(&Frame)) -> Result<bool> {
+    while let Some(ev) = bus.recv(Duration::ZERO)? {
+        if let BusEvent::Frame(f) = ev {
+            if rig_command(&f, run_id) == Some(RigCommand::Stop) {
+                return Ok(true);
+            }
+            on_frame(&f);
+        }
+    }
+    Ok(false)
+}
+
+/// The node's last status frame (a node that ran to the end reports `Ready` again) and its
+/// closing JSON summary.
+fn finish(
+    bus: &mut SocketCanBus,
+    status: &mut StatusTx,
+    node: &str,
+    (st, fault): (NodeState, FaultCode),
+    rx: &RxStats,
+    out: LoopOutcome,
 ) -> serde_json::Value {
-    json!({
+    let st = if st == NodeState::Running {
+        NodeState::Ready
+    } else {
+        st
+    };
+    let _ = bus.send(&status.frame(st, fault, rx, out.overruns));
+    let mut v = json!({
         "node": node,
-        "steps": steps,
-        "t_end": t_end,
-        "period_wall_us": period_ns as f64 / 1000.0,
-        "wakeup_latency_us": {
-            "count": hist.count(),
-            "p50": hist.quantile_us(0.5),
-            "p99": hist.quantile_us(0.99),
-            "max": hist.max_ns() as f64 / 1000.0,
-        },
-        "overruns": overruns,
+        "steps": out.steps,
+        "t_end": out.t_end,
+        "period_wall_us": out.period_ns as f64 / 1000.0,
+        "wakeup_latency_us": out.hist.to_json(),
+        "overruns": out.overruns,
         "rx": {
             "ok": rx.ok, "wrong_crc": rx.wrong_crc, "repeated_counter": rx.repeated_counter,
             "lost": rx.lost, "missed": rx.missed, "wrong_length": rx.wrong_length, "timeouts": rx.timeouts,
         },
-        "events": events.iter().map(|(t, w)| json!({"t": t, "what": w})).collect::<Vec<_>>(),
-    })
+        "events": out.events.iter().map(|(t, w)| json!({"t": t, "what": w})).collect::<Vec<_>>(),
+        "stopped_by_rig": out.stopped,
+    });
+    if let Some(a) = out.answer {
+        v["answer_us"] = a.to_json();
+    }
+    if let Some(rt) = out.round_trip {
+        v["round_trip_us"] = rt.hist.to_json();
+        v["round_trip_late"] = json!(rt.late);
+    }
+    v
 }
 
-/// The plant emulator's process body.
+/// The plant's telemetry sample at `t`, before the step from `t` (the publisher sets `seq`).
+fn plant_sample(
+    node: &PlantNode,
+    t: f64,
+    overruns: u64,
+    cursor: &mut ProfileCursor,
+) -> PlantSample {
+    let x = node.motor().state;
+    let u = *node.applied();
+    let (state, fault) = node.status();
+    PlantSample {
+        seq: 0,
+        t,
+        x1: x.x1,
+        x2: x.x2,
+        w: x.w,
+        t_m: node.load_at(t, cursor),
+        t_e: node.motor().torque(&u),
+        u1: u.u1,
+        u2: u.u2,
+        u3: u.u3,
+        overruns,
+        state: state as u8,
+        fault: fault as u8,
+    }
+}
+
+/// The plant emulator's process body. `publish` gets one sample per step.
 pub fn run_plant(
     args: &NodeArgs,
-    mut publish: impl FnMut(&PlantNode, f64, u64),
+    mut publish: impl FnMut(&mut PlantSample),
 ) -> Result<serde_json::Value> {
     let s = Scenario::from_file(&args.scenario)?;
     let cfg = PlantConfig::from_scenario(&s);
@@ -166,77 +244,129 @@ pub fn run_plant(
     }
     let mut node = PlantNode::new(cfg, 0.0);
     let feedback_every = (s.rates.plant_hz / s.rates.feedback_hz).round() as u64;
+    let per_command = (s.rates.plant_hz / s.rates.control_hz).round().max(1.0) as u64;
     let status_every = (0.1 / h).round() as u64;
     let n_steps = (s.duration / h).round() as u64;
     let period = Duration::from_secs_f64(h / args.time_scale);
-    let mut timer = PeriodicTimer::new(period, now_ns());
-    let mut hist = LatencyHistogram::default();
-    let mut overruns = 0u64;
-    let mut events: Vec<(f64, &str)> = Vec::with_capacity(8);
+    let mut out = LoopOutcome {
+        steps: 0,
+        t_end: 0.0,
+        hist: LatencyHistogram::default(),
+        overruns: 0,
+        events: Vec::with_capacity(8),
+        period_ns: period.as_nanos() as i64,
+        stopped: false,
+        round_trip: None,
+        answer: args.lockstep.then(LatencyHistogram::default),
+    };
+    let mut cursor = ProfileCursor::default();
     let mut k = 0u64;
-    let mut stopped = false;
-    'run: while k <= n_steps {
-        let w = timer.wait();
-        hist.record(w.latency_ns);
-        overruns += w.missed;
-        // Run this step and any missed ones back to back: simulated time never skips.
-        for _ in 0..=w.missed {
-            if k > n_steps {
-                break;
-            }
+    if args.lockstep {
+        // One control period of the motor per command, answered at once; without a command for
+        // two control periods (wall) the plant goes on with the command it holds, so its
+        // command timeout still trips in simulated time.
+        let wait = Duration::from_secs_f64(2.0 * per_command as f64 * h / args.time_scale);
+        let mut batch: Vec<PlantSample> = Vec::with_capacity(per_command as usize);
+        out.period_ns = (per_command as f64 * period.as_nanos() as f64) as i64;
+        'lockstep: while k <= n_steps {
             let t = k as f64 * h;
-            while let Some(ev) = bus.recv(Duration::ZERO)? {
-                if let BusEvent::Frame(f) = ev {
+            let got = bus.recv(wait)?;
+            let received_ns = now_ns();
+            match got {
+                Some(BusEvent::Frame(f)) => {
                     if rig_command(&f, args.run_id) == Some(RigCommand::Stop) {
-                        stopped = true;
-                        break 'run;
+                        out.stopped = true;
+                        break 'lockstep;
+                    }
+                    if f.id != codec().id(MessageKind::CurrentCommand) {
+                        continue;
                     }
                     node.on_frame(&f, t);
                 }
+                Some(_) => continue,
+                None => {}
             }
-            if k.is_multiple_of(feedback_every) {
-                bus.send(&node.feedback())?;
-            }
-            if k.is_multiple_of(status_every) {
-                let (st, fault) = node.status();
-                bus.send(&status.frame(st, fault, node.rx_stats(), overruns))?;
-            }
-            publish(&node, t, overruns);
-            if k == n_steps {
+            batch.clear();
+            for _ in 0..per_command {
+                if k > n_steps {
+                    break;
+                }
+                let t = k as f64 * h;
+                batch.push(plant_sample(&node, t, 0, &mut cursor));
+                if k.is_multiple_of(status_every) {
+                    let (st, fault) = node.status();
+                    bus.send(&status.frame(st, fault, node.rx_stats(), 0))?;
+                }
+                if k < n_steps {
+                    if let Some(NodeEvent::PlantSafeState) = node.step(t) {
+                        out.events
+                            .push((t, "plant: command timeout, safe state (currents zero)"));
+                        let (st, fault) = node.status();
+                        bus.send(&status.frame(st, fault, node.rx_stats(), 0))?;
+                    }
+                }
                 k += 1;
-                break;
             }
-            if let Some(NodeEvent::PlantSafeState) = node.step(t) {
-                events.push((t, "plant: command timeout, safe state (currents zero)"));
-                let (st, fault) = node.status();
-                bus.send(&status.frame(st, fault, node.rx_stats(), overruns))?;
+            // The answer first, then the telemetry of the period it covered. Yielding lets a
+            // controller of the same priority on the same CPU take its answer at once.
+            bus.send(&node.feedback())?;
+            if let Some(a) = out.answer.as_mut() {
+                a.record(now_ns() - received_ns);
             }
-            k += 1;
+            let _ = nix::sched::sched_yield();
+            for sample in &mut batch {
+                publish(sample);
+            }
+        }
+    } else {
+        let mut timer = PeriodicTimer::new(period, now_ns());
+        'run: while k <= n_steps {
+            let w = timer.wait();
+            out.hist.record(w.latency_ns);
+            out.overruns += w.missed;
+            // Run this step and any missed ones back to back: simulated time never skips.
+            for _ in 0..=w.missed {
+                if k > n_steps {
+                    break;
+                }
+                let t = k as f64 * h;
+                if drain(&mut bus, args.run_id, |f| node.on_frame(f, t))? {
+                    out.stopped = true;
+                    break 'run;
+                }
+                if k.is_multiple_of(feedback_every) {
+                    bus.send(&node.feedback())?;
+                }
+                if k.is_multiple_of(status_every) {
+                    let (st, fault) = node.status();
+                    bus.send(&status.frame(st, fault, node.rx_stats(), out.overruns))?;
+                }
+                publish(&mut plant_sample(&node, t, out.overruns, &mut cursor));
+                if k == n_steps {
+                    k += 1;
+                    break;
+                }
+                if let Some(NodeEvent::PlantSafeState) = node.step(t) {
+                    out.events
+                        .push((t, "plant: command timeout, safe state (currents zero)"));
+                    let (st, fault) = node.status();
+                    bus.send(&status.frame(st, fault, node.rx_stats(), out.overruns))?;
+                }
+                k += 1;
+            }
         }
     }
-    let (st, fault) = node.status();
-    let _ = bus.send(&status.frame(
-        if st == NodeState::Running {
-            NodeState::Ready
-        } else {
-            st
-        },
-        fault,
-        node.rx_stats(),
-        overruns,
-    ));
-    let mut out = summary(
+    out.steps = k;
+    out.t_end = node.motor().time;
+    let st = node.status();
+    Ok(finish(
+        &mut bus,
+        &mut status,
         "plant",
-        k,
-        node.motor().time,
-        &hist,
-        overruns,
+        st,
         node.rx_stats(),
-        &events,
-        timer.period_ns(),
-    );
-    out["stopped_by_rig"] = json!(stopped);
-    Ok(out)
+        out,
+    ))
 }
 
 /// The controller's process body. It never reads the motor parameters: the scenario is turned
@@ -271,65 +401,91 @@ pub fn run_controller(
     let status_every = (0.1 / period_sim).round().max(1.0) as u64;
     let period = Duration::from_secs_f64(period_sim / args.time_scale);
     let mut timer = PeriodicTimer::new(period, now_ns());
-    let mut hist = LatencyHistogram::default();
-    let mut overruns = 0u64;
-    let mut events: Vec<(f64, &str)> = Vec::with_capacity(8);
+    let mut out = LoopOutcome {
+        steps: 0,
+        t_end: 0.0,
+        hist: LatencyHistogram::default(),
+        overruns: 0,
+        events: Vec::with_capacity(8),
+        period_ns: timer.period_ns(),
+        stopped: false,
+        round_trip: args.lockstep.then(|| RoundTrips {
+            hist: LatencyHistogram::default(),
+            late: 0,
+        }),
+        answer: None,
+    };
+    let feedback_id = codec().id(MessageKind::SpeedFeedback);
     let mut k = 0u64;
-    let mut stopped = false;
     'run: while k <= n_steps {
         let w = timer.wait();
-        hist.record(w.latency_ns);
-        overruns += w.missed;
+        out.hist.record(w.latency_ns);
+        out.overruns += w.missed;
         for _ in 0..=w.missed {
             if k > n_steps {
                 break;
             }
             let t = k as f64 * period_sim;
-            while let Some(ev) = bus.recv(Duration::ZERO)? {
-                if let BusEvent::Frame(f) = ev {
-                    if rig_command(&f, args.run_id) == Some(RigCommand::Stop) {
-                        stopped = true;
-                        break 'run;
-                    }
-                    node.on_frame(&f, t);
-                }
+            if drain(&mut bus, args.run_id, |f| node.on_frame(f, t))? {
+                out.stopped = true;
+                break 'run;
             }
             let (frame, ev) = node.tick(t);
             if let Some(NodeEvent::ControllerSafeStop) = ev {
-                events.push((t, "controller: feedback timeout, safe stop"));
+                out.events
+                    .push((t, "controller: feedback timeout, safe stop"));
             }
             bus.send(&frame)?;
+            let sent_ns = now_ns();
+            if let Some(rt) = out.round_trip.as_mut() {
+                // Lockstep: the plant answers this command at once; wait for that answer, at
+                // most until the next deadline.
+                let counter = alive_counter(MessageKind::CurrentCommand, &frame);
+                let mut answered = false;
+                while !answered {
+                    let left = timer.next_due_ns() - now_ns();
+                    if left <= 0 {
+                        break;
+                    }
+                    match bus.recv(Duration::from_nanos(left as u64))? {
+                        Some(BusEvent::Frame(f)) => {
+                            if rig_command(&f, args.run_id) == Some(RigCommand::Stop) {
+                                out.stopped = true;
+                                break 'run;
+                            }
+                            node.on_frame(&f, t);
+                            if f.id == feedback_id && node.feedback_echo() == Some(counter) {
+                                rt.hist.record(now_ns() - sent_ns);
+                                answered = true;
+                            }
+                        }
+                        Some(_) => {}
+                        None => break,
+                    }
+                }
+                if !answered {
+                    rt.late += 1;
+                }
+            }
             if k.is_multiple_of(status_every) {
                 let (st, fault) = node.status();
-                bus.send(&status.frame(st, fault, node.rx_stats(), overruns))?;
+                bus.send(&status.frame(st, fault, node.rx_stats(), out.overruns))?;
             }
-            publish(&node, t, overruns);
+            publish(&node, t, out.overruns);
             k += 1;
         }
     }
-    let (st, fault) = node.status();
-    let _ = bus.send(&status.frame(
-        if st == NodeState::Running {
-            NodeState::Ready
-        } else {
-            st
-        },
-        fault,
-        node.rx_stats(),
-        overruns,
-    ));
-    let mut out = summary(
+    out.steps = k;
+    out.t_end = k as f64 * period_sim;
+    let st = node.status();
+    Ok(finish(
+        &mut bus,
+        &mut status,
         "controller",
-        k,
-        k as f64 * period_sim,
-        &hist,
-        overruns,
+        st,
         node.rx_stats(),
-        &events,
-        timer.period_ns(),
-    );
-    out["stopped_by_rig"] = json!(stopped);
-    Ok(out)
+        out,
+    ))
 }
 
 /// The command line of both node processes.
@@ -365,6 +521,11 @@ pub struct NodeCli {
     /// The run's name, which names its telemetry services.
     #[arg(long)]
     pub run_name: Option<String>,
+    /// Lockstep: the plant integrates one control period per command received and answers it
+    /// at once; the controller, paced by its clock, waits within its period for that answer and
+    /// measures the command-to-feedback round trip. Both processes must be given it.
+    #[arg(long)]
+    pub lockstep: bool,
 }
 
 impl From<NodeCli> for NodeArgs {
@@ -381,14 +542,16 @@ impl From<NodeCli> for NodeArgs {
             },
             start_timeout_s: c.start_timeout,
             telemetry: c.telemetry_dir.zip(c.run_name),
+            lockstep: c.lockstep,
         }
     }
 }
 
 /// The plant's per-step telemetry: a publisher, or nothing. Publishing never blocks the loop for
 /// long (see [`crate::telemetry::Backpressure`]); a sample that cannot be delivered is counted.
-pub fn plant_publisher(args: &NodeArgs) -> Result<impl FnMut(&PlantNode, f64, u64)> {
-    use crate::telemetry::{PlantSample, TelemetryConfig, TelemetryPublisher};
+/// It numbers the samples it is given.
+pub fn plant_publisher(args: &NodeArgs) -> Result<impl FnMut(&mut PlantSample)> {
+    use crate::telemetry::{TelemetryConfig, TelemetryPublisher};
     let mut publisher = match &args.telemetry {
         Some((dir, name)) => Some(TelemetryPublisher::<PlantSample>::open(
             &TelemetryConfig::new(dir, name),
@@ -399,29 +562,11 @@ pub fn plant_publisher(args: &NodeArgs) -> Result<impl FnMut(&PlantNode, f64, u6
         p.wait_for_subscribers(1, Duration::from_secs(10));
     }
     let mut seq = 0u64;
-    let mut cursor = crate::scenario::ProfileCursor::default();
-    Ok(move |node: &PlantNode, t: f64, overruns: u64| {
+    Ok(move |sample: &mut PlantSample| {
         let Some(p) = publisher.as_mut() else { return };
-        let x = node.motor().state;
-        let u = *node.applied();
-        let (state, fault) = node.status();
-        let sample = PlantSample {
-            seq,
-            t,
-            x1: x.x1,
-            x2: x.x2,
-            w: x.w,
-            t_m: node.load_at(t, &mut cursor),
-            t_e: node.motor().torque(&u),
-            u1: u.u1,
-            u2: u.u2,
-            u3: u.u3,
-            overruns,
-            state: state as u8,
-            fault: fault as u8,
-        };
+        sample.seq = seq;
         // Loss is counted by the publisher and proved by the recorder's seq check.
-        let _ = p.publish(&sample);
+        let _ = p.publish(sample);
         seq += 1;
     })
 }

@@ -78,18 +78,52 @@ pub struct BusLog {
     pub span_ns: (i64, i64),
 }
 
+/// Pairs each `SpeedFeedback` with the `CurrentCommand` it answers (its `CmdEcho` is that
+/// command's alive counter) and measures the time between the two as the monitor saw them.
+#[derive(Debug, Default, Clone)]
+pub struct RoundTripMonitor {
+    /// When each alive counter value was last seen on a command (monotonic ns, 0: never).
+    sent_ns: [i64; 16],
+    last_echo: Option<u8>,
+    /// Command-to-feedback times (ns).
+    pub hist: crate::rt::LatencyHistogram,
+}
+
+impl RoundTripMonitor {
+    /// Takes a frame seen on the bus at `now_ns`.
+    pub fn on_frame(&mut self, f: &ifoc_protocol::Frame, now_ns: i64) {
+        let c = codec();
+        if f.id == c.id(MessageKind::CurrentCommand) {
+            let k = crate::cantool::alive_counter(MessageKind::CurrentCommand, f);
+            self.sent_ns[usize::from(k & 0x0F)] = now_ns;
+        } else if f.id == c.id(MessageKind::SpeedFeedback) {
+            if let Ok(Message::SpeedFeedback(fb)) = c.decode(f) {
+                // The first feedback that carries a new echo answers that command.
+                if self.last_echo != Some(fb.cmd_echo) {
+                    let sent = self.sent_ns[usize::from(fb.cmd_echo & 0x0F)];
+                    if sent > 0 && now_ns >= sent {
+                        self.hist.record(now_ns - sent);
+                    }
+                    self.last_echo = Some(fb.cmd_echo);
+                }
+            }
+        }
+    }
+}
+
 fn monitor(
     bus: &str,
     log_path: &Path,
     stop: Arc<AtomicBool>,
     seen: Arc<Mutex<BusLog>>,
-) -> Result<std::thread::JoinHandle<Result<()>>> {
+) -> Result<std::thread::JoinHandle<Result<RoundTripMonitor>>> {
     let mut port = SocketCanBus::open(bus)?;
     let file = std::fs::File::create(log_path)
         .with_context(|| format!("cannot create {}", log_path.display()))?;
     let bus = bus.to_string();
     Ok(std::thread::spawn(move || {
         let mut w = std::io::BufWriter::new(file);
+        let mut rtt = RoundTripMonitor::default();
         while !stop.load(Ordering::Relaxed) {
             let Some(ev) = port.recv(Duration::from_millis(50))? else {
                 continue;
@@ -100,6 +134,7 @@ fn monitor(
                 .map_or(0, |d| d.as_micros() as u64);
             write_frame(&mut w, t_us, &bus, &f)?;
             let now = crate::rt::now_ns();
+            rtt.on_frame(&f, now);
             let mut s = seen.lock().expect("bus log");
             let name = codec()
                 .kind_of(f.id)
@@ -119,7 +154,7 @@ fn monitor(
             }
         }
         w.flush()?;
-        Ok(())
+        Ok(rtt)
     }))
 }
 
@@ -162,6 +197,8 @@ pub struct ProcessRun {
     pub recording: crate::telemetry::Recording,
     /// What removing the run's iceoryx2 files did.
     pub cleanup: String,
+    /// Command-to-feedback times as the bus monitor saw them.
+    pub round_trip: RoundTripMonitor,
 }
 
 /// Starts both nodes on `opts.bus`, runs the scenario file `scenario` and stops them. A
@@ -326,7 +363,8 @@ pub fn run_processes(scenario_path: &Path, s: &Scenario, opts: &RunOptions) -> R
         }
     }
     stop.store(true, Ordering::Relaxed);
-    mon.join()
+    let round_trip = mon
+        .join()
         .map_err(|_| anyhow::anyhow!("the bus monitor panicked"))??;
     rec_stop.store(true, Ordering::Relaxed);
     let recording = rec_thread
@@ -346,6 +384,7 @@ pub fn run_processes(scenario_path: &Path, s: &Scenario, opts: &RunOptions) -> R
         interrupted: interrupted.load(Ordering::SeqCst),
         recording,
         cleanup,
+        round_trip,
     })
 }
 
@@ -409,6 +448,13 @@ pub fn run_and_report(
         "controller": pr.controller,
         "exits": pr.exits,
         "bus": bus_load(&pr.bus, s.duration),
+        // Wall time from a command on the bus to the first feedback that echoes it. A free-running
+        // plant takes a command at its next step and reports at its next feedback instant, so
+        // this includes up to one plant period plus one feedback period (wall); in lockstep the
+        // plant answers at once, and the controller's own figure (`controller.round_trip_us`)
+        // adds its send and receive.
+        "can_round_trip_us": pr.round_trip.hist.to_json(),
+        "lockstep": opts.node_args.iter().any(|a| a == "--lockstep"),
         "wall_s": pr.wall_s,
         "time_scale": opts.time_scale,
         "interrupted": pr.interrupted,

@@ -4,6 +4,7 @@
 //! reports, the command line).
 
 pub mod analysis;
+pub mod bench;
 pub mod bus;
 pub mod campaign;
 pub mod cantool;

@@ -46,6 +46,12 @@ enum Command {
     /// Run a scenario on the real plant and controller processes over SocketCAN (vcan0 or a
     /// real bus), then check it like `rig sim`. Without SocketCAN, says why and runs in-process.
     Run(RunArgs),
+    /// Measure the real-time path against baselines on the same machine: wake-up jitter beside
+    /// cyclictest, round trip beside a raw-socket echo (see docs/benchmarks.md).
+    Bench {
+        #[command(subcommand)]
+        action: BenchAction,
+    },
     /// Create or delete a local vcan interface (needs root).
     Vcan {
         #[command(subcommand)]
@@ -80,6 +86,77 @@ struct RunArgs {
     /// Fail instead of running in-process when SocketCAN is unavailable.
     #[arg(long)]
     no_fallback: bool,
+    /// Run the nodes in lockstep: the plant answers each command at once after integrating one
+    /// control period, and the controller measures the command-to-feedback round trip.
+    #[arg(long)]
+    lockstep: bool,
+}
+
+#[derive(Subcommand)]
+enum BenchAction {
+    /// cyclictest, a raw-socket echo and a `rig run --lockstep`, one after the other at the same
+    /// period and priority; prints the comparison and writes report.json and summary.md.
+    Rt {
+        /// CAN interface.
+        #[arg(long, default_value = "vcan0")]
+        bus: String,
+        /// Scenario of the rig's run.
+        #[arg(long, default_value = "scenarios/bench_rt.toml")]
+        scenario: PathBuf,
+        /// Cycles of cyclictest and of the raw echo.
+        #[arg(long, default_value_t = 20_000, value_parser = clap::value_parser!(u64).range(100..))]
+        cycles: u64,
+        /// SCHED_FIFO priority of every measured loop.
+        #[arg(long, default_value_t = 80, value_parser = clap::value_parser!(u8).range(1..=99))]
+        rt_priority: u8,
+        /// Simulated seconds per wall second of the rig's run (sets the loop period).
+        #[arg(long, default_value_t = 1.0, value_parser = cli::positive)]
+        time_scale: f64,
+        /// Largest accepted p99 ratio against each baseline.
+        #[arg(long, default_value_t = 1.5, value_parser = cli::positive)]
+        floor: f64,
+        /// Output folder.
+        #[arg(long, default_value = "out/bench-rt")]
+        out: PathBuf,
+    },
+    /// The telemetry recorder against a publisher process at plant and controller rates:
+    /// samples lost and the recorder's share of a core, with MCAP and the trace written.
+    Telemetry {
+        /// Plant samples per second.
+        #[arg(long, default_value_t = 10_000.0, value_parser = cli::positive)]
+        plant_hz: f64,
+        /// Controller samples per second.
+        #[arg(long, default_value_t = 1_000.0, value_parser = cli::positive)]
+        controller_hz: f64,
+        /// Seconds of publishing.
+        #[arg(long, default_value_t = 10.0, value_parser = cli::positive)]
+        seconds: f64,
+        /// Output folder (telemetry.mcap, trace.csv, report.json).
+        #[arg(long, default_value = "out/bench-telemetry")]
+        out: PathBuf,
+    },
+    /// The telemetry benchmark's publishing side (started by `rig bench telemetry`).
+    #[command(hide = true)]
+    TelemetryPublisher {
+        #[arg(long)]
+        dir: PathBuf,
+        #[arg(long)]
+        run_name: String,
+        #[arg(long)]
+        plant_hz: f64,
+        #[arg(long)]
+        controller_hz: f64,
+        #[arg(long)]
+        seconds: f64,
+    },
+    /// The raw echo's answering side (started by `rig bench rt`).
+    #[command(hide = true)]
+    RawEchoServer {
+        #[arg(long)]
+        bus: String,
+        #[arg(long)]
+        rt_priority: Option<u8>,
+    },
 }
 
 #[derive(Subcommand)]
@@ -323,6 +400,9 @@ fn run(cli: Cli) -> Result<ExitCode> {
             if args.lock_memory {
                 node_args.push("--lock-memory".into());
             }
+            if args.lockstep {
+                node_args.push("--lockstep".into());
+            }
             let opts = ifoc_rig::hilrun::RunOptions {
                 bus: args.bus.clone(),
                 time_scale: args.time_scale,
@@ -338,6 +418,95 @@ fn run(cli: Cli) -> Result<ExitCode> {
                 ExitCode::from(1)
             })
         }
+        Command::Bench { action } => match action {
+            BenchAction::Rt {
+                bus,
+                scenario,
+                cycles,
+                rt_priority,
+                time_scale,
+                floor,
+                out,
+            } => {
+                let exe = std::env::current_exe().context("cannot find the rig executable")?;
+                let opts = ifoc_rig::bench::rt::RtBenchOptions {
+                    bus,
+                    cycles,
+                    priority: rt_priority,
+                    scenario,
+                    time_scale,
+                    out: out.clone(),
+                    floor,
+                };
+                let r = ifoc_rig::bench::rt::run(&exe, &opts)?;
+                let md = ifoc_rig::bench::rt::markdown(&r);
+                std::fs::write(out.join("report.json"), serde_json::to_string_pretty(&r)?)?;
+                std::fs::write(out.join("summary.md"), &md)?;
+                print!("{md}");
+                println!("\nwritten to {}", out.display());
+                Ok(if r.jitter.within && r.round_trip.within {
+                    ExitCode::SUCCESS
+                } else {
+                    ExitCode::from(1)
+                })
+            }
+            BenchAction::Telemetry {
+                plant_hz,
+                controller_hz,
+                seconds,
+                out,
+            } => {
+                use ifoc_rig::bench::telemetry::{run, TelemetryBenchOptions};
+                let exe = std::env::current_exe().context("cannot find the rig executable")?;
+                let opts = TelemetryBenchOptions {
+                    plant_hz,
+                    controller_hz,
+                    seconds,
+                    out_dir: out.clone(),
+                };
+                let r = run(&opts, &exe, &[])?;
+                let json = serde_json::to_string_pretty(&r)?;
+                std::fs::write(out.join("report.json"), &json)?;
+                println!("{json}");
+                println!(
+                    "\n{} plant + {} controller samples recorded, {} lost; recorder thread {:.2} % of one core",
+                    r.plant.received,
+                    r.controller.received,
+                    r.lost,
+                    100.0 * r.recorder_cpu_share
+                );
+                Ok(if r.lost == 0 {
+                    ExitCode::SUCCESS
+                } else {
+                    ExitCode::from(1)
+                })
+            }
+            BenchAction::TelemetryPublisher {
+                dir,
+                run_name,
+                plant_hz,
+                controller_hz,
+                seconds,
+            } => {
+                let opts = ifoc_rig::bench::telemetry::TelemetryBenchOptions {
+                    plant_hz,
+                    controller_hz,
+                    seconds,
+                    out_dir: PathBuf::new(),
+                };
+                ifoc_rig::bench::telemetry::run_publisher_process(&dir, &run_name, &opts)?;
+                Ok(ExitCode::SUCCESS)
+            }
+            BenchAction::RawEchoServer { bus, rt_priority } => {
+                let rt = ifoc_rig::rt::RtSettings {
+                    fifo_priority: rt_priority,
+                    lock_memory: true,
+                    cpu: None,
+                };
+                ifoc_rig::bench::rt::raw_echo_server(&bus, &rt)?;
+                Ok(ExitCode::SUCCESS)
+            }
+        },
         Command::Vcan { action } => {
             let msg = match action {
                 VcanAction::Up { name } => ifoc_rig::bus::socketcan::vcan(&name, true)?,

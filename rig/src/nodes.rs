@@ -206,11 +206,13 @@ impl PlantNode {
         }
     }
 
-    /// The speed feedback frame for the present state.
+    /// The speed feedback frame for the present state. It echoes the alive counter of the last
+    /// command accepted, which ties it to the command it answers.
     pub fn feedback(&mut self) -> Frame {
         let msg = SpeedFeedback {
             speed: self.motor.state.w,
             plant_time: self.motor.time,
+            cmd_echo: self.command_rx.last_counter().unwrap_or(0),
         };
         let mut frame = self.codec.encode(&Message::SpeedFeedback(msg)).frame;
         // The encoder builds the feedback frame, so its id and length are the sender's.
@@ -285,6 +287,7 @@ pub struct ControllerNode {
     last_error: f64,
     last_command: CurrentCommand,
     saturated_frames: u64,
+    feedback_echo: Option<u8>,
 }
 
 impl ControllerNode {
@@ -314,6 +317,7 @@ impl ControllerNode {
                 iq: 0.0,
             },
             saturated_frames: 0,
+            feedback_echo: None,
             cfg,
         }
     }
@@ -328,6 +332,7 @@ impl ControllerNode {
         }
         if let Ok(Message::SpeedFeedback(f)) = self.codec.decode(frame) {
             self.speed = f.speed;
+            self.feedback_echo = Some(f.cmd_echo);
         }
     }
 
@@ -411,5 +416,52 @@ impl ControllerNode {
     /// Command frames in which a value hit the end of its signal range.
     pub fn saturated_frames(&self) -> u64 {
         self.saturated_frames
+    }
+}
+
+impl ControllerNode {
+    /// The `CmdEcho` of the last accepted feedback: the alive counter of the command the plant
+    /// had last accepted when it sent it (`None` before the first feedback).
+    pub fn feedback_echo(&self) -> Option<u8> {
+        self.feedback_echo
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::cantool::alive_counter;
+    use std::path::Path;
+
+    fn scenario() -> Scenario {
+        let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenarios/fig4_kappa4_ramp.toml");
+        Scenario::from_file(&p).unwrap()
+    }
+
+    #[test]
+    fn feedback_echoes_the_counter_of_the_last_accepted_command() {
+        let s = scenario();
+        let mut plant = PlantNode::new(PlantConfig::from_scenario(&s), 0.0);
+        let mut ctl = ControllerNode::new(ControllerConfig::from_scenario(&s), 0.0);
+        let period = 1.0 / s.rates.control_hz;
+        for k in 0..40u32 {
+            let t = f64::from(k) * period;
+            let (cmd, _) = ctl.tick(t);
+            let sent = alive_counter(MessageKind::CurrentCommand, &cmd);
+            plant.on_frame(&cmd, t);
+            let fb = plant.feedback();
+            ctl.on_frame(&fb, t);
+            assert_eq!(ctl.feedback_echo(), Some(sent), "step {k}");
+            // A corrupted command is not accepted, so the echo stays at the last good one.
+            let mut bad = ctl.tick(t + period / 2.0).0;
+            bad.data[7] ^= 0x55;
+            plant.on_frame(&bad, t);
+            ctl.on_frame(&plant.feedback(), t);
+            assert_eq!(
+                ctl.feedback_echo(),
+                Some(sent),
+                "step {k}, corrupted command"
+            );
+        }
     }
 }

@@ -113,6 +113,11 @@ impl PeriodicTimer {
         self.period_ns
     }
 
+    /// The next deadline [`Self::wait`] will sleep to (monotonic ns).
+    pub fn next_due_ns(&self) -> i64 {
+        self.start_ns + self.tick as i64 * self.period_ns
+    }
+
     /// Sleeps until the next deadline and reports how late the wake-up was.
     pub fn wait(&mut self) -> Wakeup {
         let due = self.start_ns + self.tick as i64 * self.period_ns;
@@ -166,6 +171,22 @@ impl LatencyHistogram {
         self.max_ns = self.max_ns.max(ns);
     }
 
+    /// Records `n` latencies of `ns` each (nothing when `n` is 0).
+    pub fn record_many(&mut self, ns: i64, n: u64) {
+        if n == 0 {
+            return;
+        }
+        let us = (ns.max(0) / 1000) as usize;
+        self.buckets[us.min(20_000)] += n;
+        self.count += n;
+        self.max_ns = self.max_ns.max(ns);
+    }
+
+    /// Raises the recorded maximum to `ns` (for a source that reports its maximum apart).
+    pub fn raise_max(&mut self, ns: i64) {
+        self.max_ns = self.max_ns.max(ns);
+    }
+
     /// Samples recorded.
     pub fn count(&self) -> u64 {
         self.count
@@ -174,6 +195,16 @@ impl LatencyHistogram {
     /// Largest latency (ns).
     pub fn max_ns(&self) -> i64 {
         self.max_ns
+    }
+
+    /// Count, p50, p99 (µs, see [`Self::quantile_us`]) and maximum (µs) as JSON.
+    pub fn to_json(&self) -> serde_json::Value {
+        serde_json::json!({
+            "count": self.count(),
+            "p50": self.quantile_us(0.5),
+            "p99": self.quantile_us(0.99),
+            "max": self.max_ns() as f64 / 1000.0,
+        })
     }
 
     /// The `q`-quantile (0–1) in µs, to the bucket's upper edge; `None` when empty.

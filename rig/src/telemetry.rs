@@ -368,10 +368,11 @@ pub enum PublishError {
 
 /// Publishes one stream of samples of a run (plant or controller).
 ///
-/// A publish copies the sample once, into shared memory, and allocates nothing of its own; but
-/// every loan in iceoryx2 0.10 allocates (and the send frees) one 48-byte reference-counted block
-/// on the heap (`SampleMutUninit::new`, upstream issue eclipse-iceoryx/iceoryx2#101), whichever
-/// loan or send method is used.
+/// A publish copies the sample once, into shared memory, and allocates nothing on the heap
+/// (checked by `rig/tests/no_alloc.rs`). That is why the workspace pins iceoryx2 0.9.3: from
+/// 0.10.0 on, every loan allocates, and the send frees, a 48-byte reference-counted block
+/// (`ChunkMutSharedState`, built in `SampleMutUninit::new`), whichever loan or send method is
+/// used.
 ///
 /// # Lossless while the recorder keeps up, never blocked for long when it does not
 ///

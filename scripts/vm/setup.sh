@@ -5,7 +5,8 @@
 #   bash scripts/vm/setup.sh
 #
 # Steps (each is skipped when its result already exists, so a second run is fast):
-#   1. Debian packages: qemu-system-x86 kmod udev file python3-venv can-utils,
+#   1. Debian packages: qemu-system-x86 kmod udev file python3-venv can-utils
+#      rt-tests (cyclictest, for scripts/bench/rt.sh),
 #      and busybox-static unless a statically linked busybox is already there
 #   2. Debian's current kernel package (linux-image-amd64's dependency),
 #      downloaded and unpacked into "$CACHE/linux" (not installed on the host)
@@ -21,7 +22,7 @@
 set -euo pipefail
 
 readonly VIRTME_NG_VERSION="1.42"
-readonly DEB_PACKAGES=(qemu-system-x86 kmod udev file python3-venv can-utils)
+readonly DEB_PACKAGES=(qemu-system-x86 kmod udev file python3-venv can-utils rt-tests)
 
 script_dir="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
 repo="$(cd "$script_dir/../.." && pwd)"

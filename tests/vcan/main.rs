@@ -44,10 +44,12 @@ fn messages() -> Vec<Message> {
         Message::SpeedFeedback(SpeedFeedback {
             speed: 99.987,
             plant_time: 30.4002,
+            cmd_echo: 9,
         }),
         Message::SpeedFeedback(SpeedFeedback {
             speed: -1234.567,
             plant_time: 0.0,
+            cmd_echo: 15,
         }),
         Message::Status {
             node: Node::Plant,
@@ -86,7 +88,9 @@ fn close(a: &Message, b: &Message) -> bool {
             near(x.slip, y.slip, 0.01) && near(x.id, y.id, 0.001) && near(x.iq, y.iq, 0.001)
         }
         (Message::SpeedFeedback(x), Message::SpeedFeedback(y)) => {
-            near(x.speed, y.speed, 0.001) && near(x.plant_time, y.plant_time, 1e-4)
+            near(x.speed, y.speed, 0.001)
+                && near(x.plant_time, y.plant_time, 1e-4)
+                && x.cmd_echo == y.cmd_echo
         }
         (Message::RigControl(x), Message::RigControl(y)) => {
             x.command == y.command
@@ -190,6 +194,7 @@ fn receive_timeout_is_detected_once() {
             .encode(&Message::SpeedFeedback(SpeedFeedback {
                 speed: 100.0,
                 plant_time: 0.0,
+                cmd_echo: 0,
             }))
             .frame;
         sender.stamp(&mut f).unwrap();
@@ -356,6 +361,7 @@ fn a_frame_sent_with_cansend_is_decoded_by_the_rig() {
     let m = Message::SpeedFeedback(SpeedFeedback {
         speed: 98.765,
         plant_time: 12.5,
+        cmd_echo: 11,
     });
     let f = protected(&m, 0, 1)[0];
     let hex: String = f.payload().iter().map(|b| format!("{b:02X}")).collect();
@@ -372,6 +378,7 @@ fn a_frame_sent_with_cansend_is_decoded_by_the_rig() {
     assert_eq!(o["e2e"], "Ok");
     assert_eq!(o["values"]["Speed"], 98.765);
     assert_eq!(o["values"]["PlantTime"], 12.5);
+    assert_eq!(o["values"]["CmdEcho"], 11);
 }
 
 #[test]
@@ -455,6 +462,7 @@ fn a_capture_by_the_rig_replays_with_canplayer() {
     let m = Message::SpeedFeedback(SpeedFeedback {
         speed: 77.125,
         plant_time: 3.0,
+        cmd_echo: 3,
     });
     let frames = protected(&m, 0, 16);
     // The rig records 5 frames.
@@ -517,6 +525,7 @@ fn rig_run(
     scenario: &std::path::Path,
     out: &std::path::Path,
     scale: &str,
+    extra: &[&str],
 ) -> (std::process::Output, serde_json::Value) {
     let o = Command::new(rig_bin())
         .args([
@@ -530,6 +539,7 @@ fn rig_run(
             "--out",
             out.to_str().unwrap(),
         ])
+        .args(extra)
         .output()
         .expect("rig run");
     let report = std::fs::read_to_string(out.join("report.json"))
@@ -562,6 +572,7 @@ fn fig4_over_vcan_matches_the_simulation() {
         &repo_root().join("scenarios/fig4_kappa4_ramp.toml"),
         &dir,
         "0.1",
+        &[],
     );
     assert!(
         o.status.success(),
@@ -574,6 +585,9 @@ fn fig4_over_vcan_matches_the_simulation() {
     assert_eq!(t["plant_lost"], 0, "{t}");
     assert_eq!(t["controller_lost"], 0, "{t}");
     assert_eq!(t["plant_received"], 470_001, "{t}");
+    // Free-running, every command is answered by a later feedback that echoes it.
+    let rt = &r["extra"]["can_round_trip_us"];
+    assert!(rt["count"].as_u64().unwrap() > 40_000, "{rt}");
     let cmp = &r["extra"]["hil_vs_sim"]["jumps"][0];
     let rel = cmp["relative_difference"]
         .as_f64()
@@ -614,7 +628,7 @@ fn a_killed_controller_leaves_the_plant_safe_and_the_recording_intact() {
         "name = \"kill\"\nduration = 4.0\nkappa = 1.0\nspeed_ref = 100.0\nload = 1.0\n\n[drive]\nu2_0 = 4.0\nkp = 0.1\nki = 2.0\n\n[[fault]]\nkind = \"kill_process\"\ntarget = \"controller\"\nat = 2.0\n\n[[expect]]\nkind = \"speed_error\"\nmax = 0.5\nafter = 1.0\n",
     )
     .unwrap();
-    let (_, r) = rig_run(&scenario, &dir, "0.1");
+    let (_, r) = rig_run(&scenario, &dir, "0.1", &[]);
     let exits = r["extra"]["exits"].to_string();
     assert!(exits.contains("controller killed by the rig"), "{exits}");
     let events = r["extra"]["plant"]["events"]
@@ -646,5 +660,50 @@ fn a_killed_controller_leaves_the_plant_safe_and_the_recording_intact() {
         .filter(|x| x.t > t_safe + 0.01)
         .all(|x| x.u3 == 0.0 && x.u2 == 0.0));
     assert_eq!(r["extra"]["telemetry"]["plant_lost"], 0);
+    no_node_process_left();
+}
+
+/// Lockstep over vcan0: the plant answers each command at once, the controller measures every
+/// round trip, the run passes its expectations and loses no telemetry, and the bus monitor pairs
+/// commands with the feedback that echoes them.
+#[test]
+fn a_lockstep_run_measures_every_round_trip() {
+    let dir = temp_dir("vcan-run-lockstep");
+    let scenario = dir.join("lockstep.toml");
+    std::fs::write(
+        &scenario,
+        "name = \"lockstep\"\nduration = 3.0\nkappa = 1.0\nspeed_ref = 100.0\n\
+         load = { initial = 1.0, segment = [\n\
+           { from = 0.0, until = 1.5, kind = \"hold\" },\n\
+           { from = 1.5, until = 1.5, kind = \"step\", to = 2.5 },\n\
+           { from = 1.5, until = 3.0, kind = \"hold\" },\n] }\n\n\
+         [drive]\nu2_0 = 4.0\nkp = 0.1\nki = 2.0\n\n\
+         [[expect]]\nkind = \"no_jump\"\n\n\
+         [[expect]]\nkind = \"speed_error\"\nmax = 15.0\nafter = 1.0\n",
+    )
+    .unwrap();
+    let (o, r) = rig_run(&scenario, &dir, "0.1", &["--lockstep"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_eq!(r["passed"], true, "{}", r["expectations"]);
+    let e = &r["extra"];
+    assert_eq!(e["lockstep"], true);
+    let periods = e["controller"]["steps"].as_u64().unwrap();
+    let rt = &e["controller"]["round_trip_us"];
+    let measured = rt["count"].as_u64().unwrap();
+    assert!(
+        measured * 10 >= periods * 9,
+        "{measured} of {periods} round trips measured (late: {})",
+        e["controller"]["round_trip_late"]
+    );
+    assert!(rt["p50"].as_f64().unwrap() > 0.0);
+    assert!(rt["p99"].as_f64().unwrap() >= rt["p50"].as_f64().unwrap());
+    assert!(e["plant"]["answer_us"]["count"].as_u64().unwrap() >= measured);
+    assert!(e["can_round_trip_us"]["count"].as_u64().unwrap() * 10 >= periods * 9);
+    assert_eq!(e["telemetry"]["plant_lost"], 0);
+    assert_eq!(e["telemetry"]["controller_lost"], 0);
+    assert_eq!(
+        e["telemetry"]["controller_received"].as_u64().unwrap(),
+        periods
+    );
     no_node_process_left();
 }

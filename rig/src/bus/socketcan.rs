@@ -1,7 +1,9 @@
 //! Linux SocketCAN: a raw CAN socket on a vcan or real interface (`vcan0`, `can0`), through the
 //! `socketcan` crate. Classic frames only on the wire (the message set fits 8 bytes); error
 //! frames are enabled and reported as [`BusEvent::ErrorFrame`]. Blocking receive with a timeout
-//! suits a real-time thread: it sleeps in `poll(2)`, never spins.
+//! suits a real-time thread: it sleeps in `ppoll(2)`, never spins, and its timeout has the
+//! kernel timer's resolution (`poll(2)`'s milliseconds would turn a wait for the rest of a
+//! 1 ms control period into no wait at all).
 
 use super::{BusEvent, Transport, TransportError};
 use ifoc_protocol::Frame;
@@ -31,6 +33,19 @@ const EAFNOSUPPORT: i32 = 97;
 const ENODEV: i32 = 19;
 
 impl SocketCanBus {
+    /// Waits until a frame can be read, at most `timeout` (ns resolution); false on timeout.
+    fn wait_readable(&self, timeout: Duration) -> Result<bool, nix::errno::Errno> {
+        use nix::poll::{ppoll, PollFd, PollFlags};
+        use std::os::fd::AsFd;
+        let fd = match &self.socket {
+            Sock::Classic(s) => s.as_fd(),
+            Sock::Fd(s) => s.as_fd(),
+        };
+        let mut fds = [PollFd::new(fd, PollFlags::POLLIN)];
+        let ts = nix::sys::time::TimeSpec::from_duration(timeout);
+        Ok(ppoll(&mut fds, Some(ts), None)? > 0)
+    }
+
     /// Opens `iface` with error frames enabled. Distinguishes a kernel without CAN from a missing
     /// interface, and says what to do about each.
     pub fn open(iface: &str) -> Result<Self, TransportError> {
@@ -144,10 +159,21 @@ impl Transport for SocketCanBus {
 
     fn recv(&mut self, timeout: Duration) -> Result<Option<BusEvent>, TransportError> {
         loop {
+            match self.wait_readable(timeout) {
+                Ok(true) => {}
+                Ok(false) => return Ok(None),
+                Err(nix::errno::Errno::EINTR) => continue,
+                Err(e) => {
+                    return Err(TransportError::Io {
+                        iface: self.iface.clone(),
+                        source: e.into(),
+                    })
+                }
+            }
             // `None`: an FD frame, not part of the message set.
             let got: std::io::Result<Option<CanFrame>> = match &self.socket {
-                Sock::Classic(s) => s.read_frame_timeout(timeout).map(Some),
-                Sock::Fd(s) => s.read_frame_timeout(timeout).map(|f| match f {
+                Sock::Classic(s) => s.read_frame().map(Some),
+                Sock::Fd(s) => s.read_frame().map(|f| match f {
                     CanAnyFrame::Normal(d) => Some(CanFrame::Data(d)),
                     CanAnyFrame::Error(e) => Some(CanFrame::Error(e)),
                     CanAnyFrame::Remote(r) => Some(CanFrame::Remote(r)),

@@ -1,0 +1,125 @@
+//! Nothing allocates on the heap in the nodes' loop bodies: the pure plant and controller nodes
+//! (receive, step, tick, encode, E2E) and the telemetry publish. dhat's testing mode counts every
+//! heap block this process allocates; each check runs a warm-up first, then asserts that the
+//! steady state allocated no block at all.
+//!
+//! One test function: dhat's profiler is process-wide, so the checks run one after the other.
+
+use ifoc_rig::nodes::{ControllerConfig, ControllerNode, PlantConfig, PlantNode};
+use ifoc_rig::scenario::Scenario;
+use ifoc_rig::telemetry::{
+    PlantSample, Recorder, RecorderOptions, TelemetryConfig, TelemetryPublisher,
+};
+use std::path::Path;
+use std::time::Duration;
+
+#[global_allocator]
+static ALLOC: dhat::Alloc = dhat::Alloc;
+
+/// Heap blocks allocated so far by the whole process.
+fn blocks() -> u64 {
+    dhat::HeapStats::get().total_blocks
+}
+
+fn scenario() -> Scenario {
+    let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenarios/fig4_kappa4_ramp.toml");
+    Scenario::from_file(&p).unwrap()
+}
+
+#[test]
+fn the_loop_bodies_allocate_nothing() {
+    let _profiler = dhat::Profiler::builder().testing().build();
+
+    // The counter itself sees allocations, so a zero below means something.
+    let before = blocks();
+    let v: Vec<u64> = std::hint::black_box(vec![1, 2, 3]);
+    drop(v);
+    assert_eq!(blocks() - before, 1, "dhat does not count allocations");
+
+    // Plant and controller nodes exchanging frames, as the processes' loops do each period.
+    let s = scenario();
+    let mut plant = PlantNode::new(PlantConfig::from_scenario(&s), 0.0);
+    let mut ctl = ControllerNode::new(ControllerConfig::from_scenario(&s), 0.0);
+    let h = 1.0 / s.rates.plant_hz;
+    let per = (s.rates.plant_hz / s.rates.control_hz).round() as u64;
+    let mut k = 0u64;
+    let mut period = |plant: &mut PlantNode, ctl: &mut ControllerNode| {
+        let t = k as f64 * h;
+        let (cmd, _) = ctl.tick(t);
+        plant.on_frame(&cmd, t);
+        for i in 0..per {
+            plant.step((k + i) as f64 * h);
+        }
+        k += per;
+        let fb = plant.feedback();
+        ctl.on_frame(&fb, t);
+    };
+    for _ in 0..100 {
+        period(&mut plant, &mut ctl);
+    }
+    let before = blocks();
+    for _ in 0..5_000 {
+        period(&mut plant, &mut ctl);
+    }
+    assert_eq!(
+        blocks() - before,
+        0,
+        "5 000 control periods of the nodes allocated"
+    );
+
+    // The telemetry publish. The recorder drains in its own thread, but only between the
+    // counted windows, so what is counted is the publishing thread's alone. Each window stays
+    // below the recorder's queue, so every sample is delivered.
+    let dir = std::env::temp_dir().join(format!("ifoc-no-alloc-{}", std::process::id()));
+    let cfg = TelemetryConfig::new(&dir, "no-alloc");
+    let (drain_tx, drain_rx) = std::sync::mpsc::channel::<bool>();
+    let (done_tx, done_rx) = std::sync::mpsc::channel::<()>();
+    let rec = {
+        let cfg = cfg.clone();
+        std::thread::spawn(move || {
+            let mut r = Recorder::open(&cfg, &RecorderOptions::default()).unwrap();
+            done_tx.send(()).unwrap();
+            while let Ok(true) = drain_rx.recv() {
+                while r.poll().unwrap() > 0 {}
+                done_tx.send(()).unwrap();
+            }
+            r.finish().unwrap().counts
+        })
+    };
+    done_rx.recv().unwrap();
+    let mut publisher = TelemetryPublisher::<PlantSample>::open(&cfg).unwrap();
+    assert!(publisher.wait_for_subscribers(1, Duration::from_secs(10)));
+    let window = (cfg.buffer_size / 2) as u64;
+    let mut sample = PlantSample::default();
+    let mut seq = 0u64;
+    let mut counted = 0u64;
+    for round in 0..6 {
+        let before = blocks();
+        for _ in 0..window {
+            sample.seq = seq;
+            sample.t = seq as f64 * 1e-4;
+            publisher.publish(&sample).unwrap();
+            seq += 1;
+        }
+        if round > 0 {
+            counted += blocks() - before;
+        }
+        drain_tx.send(true).unwrap();
+        done_rx.recv().unwrap();
+    }
+    drain_tx.send(false).unwrap();
+    let counts = rec.join().unwrap();
+    let _ = ifoc_rig::telemetry::cleanup(&dir);
+    let _ = std::fs::remove_dir_all(&dir);
+    assert_eq!(counts.plant_lost, 0);
+    assert_eq!(
+        counts.plant_received, seq,
+        "every sample reached the recorder"
+    );
+    assert_eq!(
+        counted,
+        0,
+        "{} telemetry publishes allocated {counted} heap blocks",
+        5 * window
+    );
+}
