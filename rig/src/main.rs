@@ -103,9 +103,9 @@ enum BenchAction {
         /// Scenario of the rig's run.
         #[arg(long, default_value = "scenarios/bench_rt.toml")]
         scenario: PathBuf,
-        /// Cycles of cyclictest and of the raw echo.
-        #[arg(long, default_value_t = 20_000, value_parser = clap::value_parser!(u64).range(100..))]
-        cycles: u64,
+        /// Cycles of cyclictest and of the raw echo [default: the scenario's control periods].
+        #[arg(long, value_parser = clap::value_parser!(u64).range(100..))]
+        cycles: Option<u64>,
         /// SCHED_FIFO priority of every measured loop.
         #[arg(long, default_value_t = 80, value_parser = clap::value_parser!(u8).range(1..=99))]
         rt_priority: u8,

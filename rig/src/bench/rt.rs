@@ -324,8 +324,9 @@ impl Comparison {
 pub struct RtBenchOptions {
     /// CAN interface (the same for the raw echo and the rig).
     pub bus: String,
-    /// Cycles of each loop (cyclictest loops, raw echo periods).
-    pub cycles: u64,
+    /// Cycles of cyclictest and of the raw echo (`None`: as many as the scenario has control
+    /// periods, so all three measure alike).
+    pub cycles: Option<u64>,
     /// SCHED_FIFO priority of every measured loop.
     pub priority: u8,
     /// The scenario of the rig's run; its control rate and `time_scale` set the loop period.
@@ -389,6 +390,9 @@ pub fn run(exe: &Path, opts: &RtBenchOptions) -> Result<RtBenchReport> {
     if period_us.fract().abs() > 1e-6 || period_us < 1.0 {
         bail!("the control period at this time scale is {period_us} µs; cyclictest needs whole µs");
     }
+    let cycles = opts
+        .cycles
+        .unwrap_or_else(|| (s.duration * s.rates.control_hz).round() as u64);
     std::fs::create_dir_all(&opts.out)
         .with_context(|| format!("cannot create {}", opts.out.display()))?;
     let rt = RtSettings {
@@ -396,11 +400,8 @@ pub fn run(exe: &Path, opts: &RtBenchOptions) -> Result<RtBenchReport> {
         lock_memory: true,
         cpu: None,
     };
-    eprintln!(
-        "[bench rt] 1/3 cyclictest, {} cycles of {period_us} µs",
-        opts.cycles
-    );
-    let (cyc, cyc_cmd) = cyclictest(opts.cycles, period_us as u64, opts.priority)?;
+    eprintln!("[bench rt] 1/3 cyclictest, {cycles} cycles of {period_us} µs");
+    let (cyc, cyc_cmd) = cyclictest(cycles, period_us as u64, opts.priority)?;
     eprintln!("[bench rt] 2/3 raw-socket echo over {}", opts.bus);
     let prio = opts.priority.to_string();
     let server_args: Vec<String> = [
@@ -414,7 +415,7 @@ pub fn run(exe: &Path, opts: &RtBenchOptions) -> Result<RtBenchReport> {
     .iter()
     .map(|a| a.to_string())
     .collect();
-    let raw = raw_echo(exe, &server_args, &opts.bus, opts.cycles, period, &rt)?;
+    let raw = raw_echo(exe, &server_args, &opts.bus, cycles, period, &rt)?;
     eprintln!(
         "[bench rt] 3/3 rig run --lockstep {}",
         opts.scenario.display()
