@@ -191,13 +191,9 @@ fn finish(
     v
 }
 
-/// The plant's telemetry sample at `t`, before the step from `t` (the publisher sets `seq`).
-fn plant_sample(
-    node: &PlantNode,
-    t: f64,
-    overruns: u64,
-    cursor: &mut ProfileCursor,
-) -> PlantSample {
+/// The plant's telemetry sample at `t`, before the step from `t` (the publisher sets `seq`):
+/// state, inputs and status copied; load and electrical torque left for [`complete_sample`].
+fn plant_snapshot(node: &PlantNode, t: f64, overruns: u64) -> PlantSample {
     let x = node.motor().state;
     let u = *node.applied();
     let (state, fault) = node.status();
@@ -207,8 +203,8 @@ fn plant_sample(
         x1: x.x1,
         x2: x.x2,
         w: x.w,
-        t_m: node.load_at(t, cursor),
-        t_e: node.motor().torque(&u),
+        t_m: 0.0,
+        t_e: 0.0,
         u1: u.u1,
         u2: u.u2,
         u3: u.u3,
@@ -216,6 +212,34 @@ fn plant_sample(
         state: state as u8,
         fault: fault as u8,
     }
+}
+
+/// Fills in a snapshot's load (from the profile at its time) and electrical torque.
+fn complete_sample(sample: &mut PlantSample, node: &PlantNode, cursor: &mut ProfileCursor) {
+    let x = ifoc_plant::MotorState {
+        x1: sample.x1,
+        x2: sample.x2,
+        w: sample.w,
+    };
+    let u = ifoc_plant::MotorInputs {
+        u1: sample.u1,
+        u2: sample.u2,
+        u3: sample.u3,
+    };
+    sample.t_m = node.load_at(sample.t, cursor);
+    sample.t_e = ifoc_plant::electrical_torque(&node.motor().params, &x, &u);
+}
+
+/// The plant's complete telemetry sample at `t`.
+fn plant_sample(
+    node: &PlantNode,
+    t: f64,
+    overruns: u64,
+    cursor: &mut ProfileCursor,
+) -> PlantSample {
+    let mut s = plant_snapshot(node, t, overruns);
+    complete_sample(&mut s, node, cursor);
+    s
 }
 
 /// The plant emulator's process body. `publish` gets one sample per step.
@@ -292,7 +316,7 @@ pub fn run_plant(
                     break;
                 }
                 let t = k as f64 * h;
-                batch.push(plant_sample(&node, t, 0, &mut cursor));
+                batch.push(plant_snapshot(&node, t, 0));
                 if k.is_multiple_of(status_every) {
                     let (st, fault) = node.status();
                     bus.send(&status.frame(st, fault, node.rx_stats(), 0))?;
@@ -315,6 +339,7 @@ pub fn run_plant(
             }
             let _ = nix::sched::sched_yield();
             for sample in &mut batch {
+                complete_sample(sample, &node, &mut cursor);
                 publish(sample);
             }
         }
@@ -435,8 +460,9 @@ pub fn run_controller(
                 out.events
                     .push((t, "controller: feedback timeout, safe stop"));
             }
-            bus.send(&frame)?;
+            // Timed from before the write, as the raw echo of `rig bench rt` is.
             let sent_ns = now_ns();
+            bus.send(&frame)?;
             if let Some(rt) = out.round_trip.as_mut() {
                 // Lockstep: the plant answers this command at once; wait for that answer, at
                 // most until the next deadline.

@@ -206,6 +206,9 @@ pub struct ProcessRun {
 pub fn run_processes(scenario_path: &Path, s: &Scenario, opts: &RunOptions) -> Result<ProcessRun> {
     let run_id = (std::process::id() & 0xFFFF) as u16;
     let mut port = SocketCanBus::open(&opts.bus)?;
+    // The control port only sends: with no filter the kernel would queue it a copy of every
+    // frame on the bus, which nothing reads.
+    port.set_filters(&[])?;
     std::fs::create_dir_all(&opts.out)
         .with_context(|| format!("cannot create {}", opts.out.display()))?;
     let stop = Arc::new(AtomicBool::new(false));
@@ -462,4 +465,58 @@ pub fn run_and_report(
     let report = crate::experiment::evaluate(s, "bus", &rows, extra);
     crate::output::write_run(&opts.out, &report, &rows)?;
     Ok(report)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use ifoc_protocol::{CurrentCommand, SpeedFeedback};
+
+    fn command(sender: &mut ifoc_protocol::E2eSender) -> ifoc_protocol::Frame {
+        let mut f = codec()
+            .encode(&Message::CurrentCommand(CurrentCommand {
+                slip: 1.0,
+                id: 4.0,
+                iq: 1.0,
+            }))
+            .frame;
+        sender.stamp(&mut f).unwrap();
+        f
+    }
+
+    fn feedback(echo: u8) -> ifoc_protocol::Frame {
+        codec()
+            .encode(&Message::SpeedFeedback(SpeedFeedback {
+                speed: 100.0,
+                plant_time: 0.0,
+                cmd_echo: echo,
+            }))
+            .frame
+    }
+
+    #[test]
+    fn the_monitor_pairs_each_command_with_the_first_feedback_that_echoes_it() {
+        let mut m = RoundTripMonitor::default();
+        let mut tx = codec().sender(MessageKind::CurrentCommand);
+        // 40 commands (the counter wraps twice), each answered 250 µs later, then a repeat of
+        // the same echo 10 ms later that answers nothing new.
+        for k in 0..40i64 {
+            let c = command(&mut tx);
+            let echo = crate::cantool::alive_counter(MessageKind::CurrentCommand, &c);
+            let t = 1_000_000 + k * 20_000_000;
+            m.on_frame(&c, t);
+            m.on_frame(&feedback(echo), t + 250_000);
+            m.on_frame(&feedback(echo), t + 10_250_000);
+        }
+        assert_eq!(m.hist.count(), 40);
+        assert_eq!(m.hist.quantile_us(0.5), Some(251.0));
+        assert_eq!(m.hist.max_ns(), 250_000);
+    }
+
+    #[test]
+    fn a_feedback_before_any_command_measures_nothing() {
+        let mut m = RoundTripMonitor::default();
+        m.on_frame(&feedback(3), 5_000);
+        assert_eq!(m.hist.count(), 0);
+    }
 }

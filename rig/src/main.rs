@@ -336,13 +336,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
                 .out
                 .unwrap_or_else(|| PathBuf::from("out").join(&scenario.name));
             let report = ifoc_rig::output::run_sim(&scenario, args.decimation, &dir)?;
-            print!("{}", ifoc_rig::output::summary_markdown(&report));
-            println!("\nwritten to {}", dir.display());
-            Ok(if report.passed {
-                ExitCode::SUCCESS
-            } else {
-                ExitCode::from(1)
-            })
+            Ok(report_outcome(&report, &dir))
         }
         Command::Campaign(args) => {
             let c = ifoc_rig::campaign::Campaign::from_file(&args.campaign)?;
@@ -385,13 +379,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
                 eprintln!("rig run: the SocketCAN path is unavailable: {e}");
                 eprintln!("rig run: running the scenario in-process instead (rig sim); on a Linux machine with CAN, `sudo rig vcan up {}` enables the real path", args.bus);
                 let report = ifoc_rig::output::run_sim(&scenario, 10, &dir)?;
-                print!("{}", ifoc_rig::output::summary_markdown(&report));
-                println!("\nwritten to {}", dir.display());
-                return Ok(if report.passed {
-                    ExitCode::SUCCESS
-                } else {
-                    ExitCode::from(1)
-                });
+                return Ok(report_outcome(&report, &dir));
             }
             let mut node_args = Vec::new();
             if let Some(p) = args.rt_priority {
@@ -410,13 +398,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
                 out: dir.clone(),
             };
             let report = ifoc_rig::hilrun::run_and_report(&args.scenario, &scenario, &opts)?;
-            print!("{}", ifoc_rig::output::summary_markdown(&report));
-            println!("\nwritten to {}", dir.display());
-            Ok(if report.passed {
-                ExitCode::SUCCESS
-            } else {
-                ExitCode::from(1)
-            })
+            Ok(report_outcome(&report, &dir))
         }
         Command::Bench { action } => match action {
             BenchAction::Rt {
@@ -565,5 +547,16 @@ fn run(cli: Cli) -> Result<ExitCode> {
                 _ => ExitCode::from(1),
             })
         }
+    }
+}
+
+/// Prints a run's summary and where its folder is; exit code 1 when an expectation failed.
+fn report_outcome(report: &ifoc_rig::experiment::RunReport, dir: &std::path::Path) -> ExitCode {
+    print!("{}", ifoc_rig::output::summary_markdown(report));
+    println!("\nwritten to {}", dir.display());
+    if report.passed {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(1)
     }
 }

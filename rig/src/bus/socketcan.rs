@@ -99,7 +99,8 @@ impl SocketCanBus {
         })
     }
 
-    /// Receives only these identifiers (standard ids, exact match); error frames still pass.
+    /// Receives only these identifiers (standard ids, exact match; none for an empty list);
+    /// error frames still pass.
     pub fn set_filters(&self, ids: &[u32]) -> Result<(), TransportError> {
         let filters: Vec<CanFilter> = ids.iter().map(|&id| CanFilter::new(id, 0x7FF)).collect();
         match &self.socket {
