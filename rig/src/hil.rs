@@ -242,6 +242,35 @@ fn plant_sample(
     s
 }
 
+/// Runs `body(k, next_deadline_ns, out)` for steps k = 0..=n_steps on `timer`: one wake-up per
+/// step, and after a late wake-up the missed steps back to back (counted as overruns), so
+/// simulated time never skips. `body` returns false to stop (the rig's `Stop`), which marks the
+/// outcome stopped. Returns the number of steps run.
+fn periodic(
+    timer: &mut PeriodicTimer,
+    out: &mut LoopOutcome,
+    n_steps: u64,
+    mut body: impl FnMut(u64, i64, &mut LoopOutcome) -> Result<bool>,
+) -> Result<u64> {
+    let mut k = 0u64;
+    while k <= n_steps {
+        let w = timer.wait();
+        out.hist.record(w.latency_ns);
+        out.overruns += w.missed;
+        for _ in 0..=w.missed {
+            if k > n_steps {
+                break;
+            }
+            if !body(k, timer.next_due_ns(), out)? {
+                out.stopped = true;
+                return Ok(k);
+            }
+            k += 1;
+        }
+    }
+    Ok(k)
+}
+
 /// The plant emulator's process body. `publish` gets one sample per step.
 pub fn run_plant(
     args: &NodeArgs,
@@ -345,41 +374,30 @@ pub fn run_plant(
         }
     } else {
         let mut timer = PeriodicTimer::new(period, now_ns());
-        'run: while k <= n_steps {
-            let w = timer.wait();
-            out.hist.record(w.latency_ns);
-            out.overruns += w.missed;
-            // Run this step and any missed ones back to back: simulated time never skips.
-            for _ in 0..=w.missed {
-                if k > n_steps {
-                    break;
-                }
-                let t = k as f64 * h;
-                if drain(&mut bus, args.run_id, |f| node.on_frame(f, t))? {
-                    out.stopped = true;
-                    break 'run;
-                }
-                if k.is_multiple_of(feedback_every) {
-                    bus.send(&node.feedback())?;
-                }
-                if k.is_multiple_of(status_every) {
-                    let (st, fault) = node.status();
-                    bus.send(&status.frame(st, fault, node.rx_stats(), out.overruns))?;
-                }
-                publish(&mut plant_sample(&node, t, out.overruns, &mut cursor));
-                if k == n_steps {
-                    k += 1;
-                    break;
-                }
+        k = periodic(&mut timer, &mut out, n_steps, |k, _, out| {
+            let t = k as f64 * h;
+            if drain(&mut bus, args.run_id, |f| node.on_frame(f, t))? {
+                return Ok(false);
+            }
+            if k.is_multiple_of(feedback_every) {
+                bus.send(&node.feedback())?;
+            }
+            if k.is_multiple_of(status_every) {
+                let (st, fault) = node.status();
+                bus.send(&status.frame(st, fault, node.rx_stats(), out.overruns))?;
+            }
+            publish(&mut plant_sample(&node, t, out.overruns, &mut cursor));
+            // The last sample is the state at the end: no step after it.
+            if k < n_steps {
                 if let Some(NodeEvent::PlantSafeState) = node.step(t) {
                     out.events
                         .push((t, "plant: command timeout, safe state (currents zero)"));
                     let (st, fault) = node.status();
                     bus.send(&status.frame(st, fault, node.rx_stats(), out.overruns))?;
                 }
-                k += 1;
             }
-        }
+            Ok(true)
+        })?;
     }
     out.steps = k;
     out.t_end = node.motor().time;
@@ -441,66 +459,55 @@ pub fn run_controller(
         answer: None,
     };
     let feedback_id = codec().id(MessageKind::SpeedFeedback);
-    let mut k = 0u64;
-    'run: while k <= n_steps {
-        let w = timer.wait();
-        out.hist.record(w.latency_ns);
-        out.overruns += w.missed;
-        for _ in 0..=w.missed {
-            if k > n_steps {
-                break;
-            }
-            let t = k as f64 * period_sim;
-            if drain(&mut bus, args.run_id, |f| node.on_frame(f, t))? {
-                out.stopped = true;
-                break 'run;
-            }
-            let (frame, ev) = node.tick(t);
-            if let Some(NodeEvent::ControllerSafeStop) = ev {
-                out.events
-                    .push((t, "controller: feedback timeout, safe stop"));
-            }
-            // Timed from before the write, as the raw echo of `rig bench rt` is.
-            let sent_ns = now_ns();
-            bus.send(&frame)?;
-            if let Some(rt) = out.round_trip.as_mut() {
-                // Lockstep: the plant answers this command at once; wait for that answer, at
-                // most until the next deadline.
-                let counter = alive_counter(MessageKind::CurrentCommand, &frame);
-                let mut answered = false;
-                while !answered {
-                    let left = timer.next_due_ns() - now_ns();
-                    if left <= 0 {
-                        break;
-                    }
-                    match bus.recv(Duration::from_nanos(left as u64))? {
-                        Some(BusEvent::Frame(f)) => {
-                            if rig_command(&f, args.run_id) == Some(RigCommand::Stop) {
-                                out.stopped = true;
-                                break 'run;
-                            }
-                            node.on_frame(&f, t);
-                            if f.id == feedback_id && node.feedback_echo() == Some(counter) {
-                                rt.hist.record(now_ns() - sent_ns);
-                                answered = true;
-                            }
-                        }
-                        Some(_) => {}
-                        None => break,
-                    }
-                }
-                if !answered {
-                    rt.late += 1;
-                }
-            }
-            if k.is_multiple_of(status_every) {
-                let (st, fault) = node.status();
-                bus.send(&status.frame(st, fault, node.rx_stats(), out.overruns))?;
-            }
-            publish(&node, t, out.overruns);
-            k += 1;
+    let k = periodic(&mut timer, &mut out, n_steps, |k, next_due_ns, out| {
+        let t = k as f64 * period_sim;
+        if drain(&mut bus, args.run_id, |f| node.on_frame(f, t))? {
+            return Ok(false);
         }
-    }
+        let (frame, ev) = node.tick(t);
+        if let Some(NodeEvent::ControllerSafeStop) = ev {
+            out.events
+                .push((t, "controller: feedback timeout, safe stop"));
+        }
+        // Timed from before the write, as the raw echo of `rig bench rt` is.
+        let sent_ns = now_ns();
+        bus.send(&frame)?;
+        if let Some(rt) = out.round_trip.as_mut() {
+            // Lockstep: the plant answers this command at once; wait for that answer, at most
+            // until the next deadline.
+            let counter = alive_counter(MessageKind::CurrentCommand, &frame);
+            let mut answered = false;
+            while !answered {
+                let left = next_due_ns - now_ns();
+                if left <= 0 {
+                    break;
+                }
+                match bus.recv(Duration::from_nanos(left as u64))? {
+                    Some(BusEvent::Frame(f)) => {
+                        if rig_command(&f, args.run_id) == Some(RigCommand::Stop) {
+                            return Ok(false);
+                        }
+                        node.on_frame(&f, t);
+                        if f.id == feedback_id && node.feedback_echo() == Some(counter) {
+                            rt.hist.record(now_ns() - sent_ns);
+                            answered = true;
+                        }
+                    }
+                    Some(_) => {}
+                    None => break,
+                }
+            }
+            if !answered {
+                rt.late += 1;
+            }
+        }
+        if k.is_multiple_of(status_every) {
+            let (st, fault) = node.status();
+            bus.send(&status.frame(st, fault, node.rx_stats(), out.overruns))?;
+        }
+        publish(&node, t, out.overruns);
+        Ok(true)
+    })?;
     out.steps = k;
     out.t_end = k as f64 * period_sim;
     let st = node.status();
