@@ -319,11 +319,30 @@ pub fn run_plant(
         // two control periods (wall) the plant goes on with the command it holds, so its
         // command timeout still trips in simulated time.
         let wait = Duration::from_secs_f64(2.0 * per_command as f64 * h / args.time_scale);
+        // The telemetry of a period goes out once the bus has been quiet for half a period:
+        // publishing right after the answer would hold the CPU the controller needs to take
+        // it (on one CPU the answer's delivery waits until the plant blocks).
+        let quiet = wait / 4;
         let mut batch: Vec<PlantSample> = Vec::with_capacity(per_command as usize);
+        let mut pending = false;
+        let mut flush = |batch: &mut Vec<PlantSample>, node: &PlantNode| {
+            for sample in batch.iter_mut() {
+                complete_sample(sample, node, &mut cursor);
+                publish(sample);
+            }
+            batch.clear();
+        };
         out.period_ns = (per_command as f64 * period.as_nanos() as f64) as i64;
         'lockstep: while k <= n_steps {
             let t = k as f64 * h;
-            let got = bus.recv(wait)?;
+            let got = match (pending, bus.recv(if pending { quiet } else { wait })?) {
+                (true, None) => {
+                    flush(&mut batch, &node);
+                    pending = false;
+                    bus.recv(wait - quiet)?
+                }
+                (_, got) => got,
+            };
             let received_ns = now_ns();
             match got {
                 Some(BusEvent::Frame(f)) => {
@@ -339,7 +358,10 @@ pub fn run_plant(
                 Some(_) => continue,
                 None => {}
             }
-            batch.clear();
+            if pending {
+                // A command came before the quiet time: the last period's samples go first.
+                flush(&mut batch, &node);
+            }
             for _ in 0..per_command {
                 if k > n_steps {
                     break;
@@ -366,12 +388,9 @@ pub fn run_plant(
             if let Some(a) = out.answer.as_mut() {
                 a.record(now_ns() - received_ns);
             }
-            let _ = nix::sched::sched_yield();
-            for sample in &mut batch {
-                complete_sample(sample, &node, &mut cursor);
-                publish(sample);
-            }
+            pending = true;
         }
+        flush(&mut batch, &node);
     } else {
         let mut timer = PeriodicTimer::new(period, now_ns());
         k = periodic(&mut timer, &mut out, n_steps, |k, _, out| {
@@ -469,20 +488,20 @@ pub fn run_controller(
             out.events
                 .push((t, "controller: feedback timeout, safe stop"));
         }
+        // Lockstep: the answer is awaited until the next deadline; the socket's timeout is set
+        // before the write, so only the write and the read lie in the measured round trip.
+        let budget = Duration::from_micros(((next_due_ns - now_ns()) / 1000).max(0) as u64);
+        if out.round_trip.is_some() {
+            bus.set_recv_timeout(budget)?;
+        }
         // Timed from before the write, as the raw echo of `rig bench rt` is.
         let sent_ns = now_ns();
         bus.send(&frame)?;
         if let Some(rt) = out.round_trip.as_mut() {
-            // Lockstep: the plant answers this command at once; wait for that answer, at most
-            // until the next deadline.
             let counter = alive_counter(MessageKind::CurrentCommand, &frame);
             let mut answered = false;
-            while !answered {
-                let left = next_due_ns - now_ns();
-                if left <= 0 {
-                    break;
-                }
-                match bus.recv(Duration::from_nanos(left as u64))? {
+            while !answered && now_ns() < next_due_ns {
+                match bus.recv(budget)? {
                     Some(BusEvent::Frame(f)) => {
                         if rig_command(&f, args.run_id) == Some(RigCommand::Stop) {
                             return Ok(false);

@@ -546,12 +546,13 @@ pub struct RecorderOptions {
 }
 
 impl Default for RecorderOptions {
-    /// No MCAP, no trace, 1 ms polls.
+    /// No MCAP, no trace, 5 ms polls: the queue holds 0.4 s of a 10 kHz stream, and each idle
+    /// wake-up of the recorder is a timer interrupt the real-time loops on the same CPU feel.
     fn default() -> Self {
         RecorderOptions {
             mcap: None,
             trace: None,
-            poll_interval: Duration::from_millis(1),
+            poll_interval: Duration::from_millis(5),
         }
     }
 }

@@ -18,6 +18,8 @@ use std::time::Duration;
 pub struct SocketCanBus {
     iface: String,
     socket: Sock,
+    /// The socket's receive timeout (`SO_RCVTIMEO`) as last set.
+    rcv_timeout: Option<Duration>,
 }
 
 enum Sock {
@@ -33,6 +35,25 @@ const EAFNOSUPPORT: i32 = 97;
 const ENODEV: i32 = 19;
 
 impl SocketCanBus {
+    /// Sets the receive timeout a blocking [`Transport::recv`] of `timeout` uses, ahead of time:
+    /// a loop that sends and then waits for the answer calls this before sending, so nothing but
+    /// the `read` itself lies between the two. A no-op when it is already set.
+    pub fn set_recv_timeout(&mut self, timeout: Duration) -> Result<(), TransportError> {
+        if self.rcv_timeout == Some(timeout) || timeout < Duration::from_micros(1) {
+            return Ok(());
+        }
+        match &self.socket {
+            Sock::Classic(s) => s.set_read_timeout(timeout),
+            Sock::Fd(s) => s.set_read_timeout(timeout),
+        }
+        .map_err(|source| TransportError::Io {
+            iface: self.iface.clone(),
+            source,
+        })?;
+        self.rcv_timeout = Some(timeout);
+        Ok(())
+    }
+
     /// Waits until a frame can be read, at most `timeout` (ns resolution); false on timeout.
     fn wait_readable(&self, timeout: Duration) -> Result<bool, nix::errno::Errno> {
         use nix::poll::{ppoll, PollFd, PollFlags};
@@ -96,6 +117,7 @@ impl SocketCanBus {
         Ok(Self {
             iface: iface.into(),
             socket,
+            rcv_timeout: None,
         })
     }
 
@@ -159,16 +181,25 @@ impl Transport for SocketCanBus {
     }
 
     fn recv(&mut self, timeout: Duration) -> Result<Option<BusEvent>, TransportError> {
+        // A zero timeout polls; any other blocks in `read` under SO_RCVTIMEO (µs resolution),
+        // one system call per frame, as a plain blocking socket would.
+        // Below 1 µs SO_RCVTIMEO would round to 0, which means no timeout at all: poll instead.
+        let poll = timeout < Duration::from_micros(1);
+        if !poll {
+            self.set_recv_timeout(timeout)?;
+        }
         loop {
-            match self.wait_readable(timeout) {
-                Ok(true) => {}
-                Ok(false) => return Ok(None),
-                Err(nix::errno::Errno::EINTR) => continue,
-                Err(e) => {
-                    return Err(TransportError::Io {
-                        iface: self.iface.clone(),
-                        source: e.into(),
-                    })
+            if poll {
+                match self.wait_readable(timeout) {
+                    Ok(true) => {}
+                    Ok(false) => return Ok(None),
+                    Err(nix::errno::Errno::EINTR) => continue,
+                    Err(e) => {
+                        return Err(TransportError::Io {
+                            iface: self.iface.clone(),
+                            source: e.into(),
+                        })
+                    }
                 }
             }
             // `None`: an FD frame, not part of the message set.
