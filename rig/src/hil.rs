@@ -130,6 +130,45 @@ struct LoopOutcome {
     answer: Option<LatencyHistogram>,
 }
 
+impl LoopOutcome {
+    fn new(period_ns: i64) -> Self {
+        Self {
+            steps: 0,
+            t_end: 0.0,
+            hist: LatencyHistogram::default(),
+            overruns: 0,
+            events: Vec::with_capacity(8),
+            period_ns,
+            stopped: false,
+            round_trip: None,
+            answer: None,
+        }
+    }
+}
+
+/// Opens the bus for a node that receives `receives` (and the rig's control frames), applies the
+/// real-time settings (reporting each on stderr) and waits for the rig's `Start`.
+fn start(args: &NodeArgs, node: Node, receives: MessageKind) -> Result<(SocketCanBus, StatusTx)> {
+    let name = match node {
+        Node::Plant => "plant",
+        Node::Controller => "controller",
+    };
+    let mut bus = SocketCanBus::open(&args.bus)?;
+    bus.set_filters(&[codec().id(receives), codec().id(MessageKind::RigControl)])?;
+    for line in apply(&args.rt) {
+        eprintln!("{name}: {line}");
+    }
+    let mut status = StatusTx::new(node);
+    if !wait_for_start(&mut bus, &mut status, args)? {
+        anyhow::bail!(
+            "{name}: no Start for run {} within {} s",
+            args.run_id,
+            args.start_timeout_s
+        );
+    }
+    Ok((bus, status))
+}
+
 /// Command-to-feedback round trips the lockstep controller measured.
 struct RoundTrips {
     hist: LatencyHistogram,
@@ -279,39 +318,15 @@ pub fn run_plant(
     let s = Scenario::from_file(&args.scenario)?;
     let cfg = PlantConfig::from_scenario(&s);
     let h = cfg.step;
-    let mut bus = SocketCanBus::open(&args.bus)?;
-    bus.set_filters(&[
-        codec().id(MessageKind::CurrentCommand),
-        codec().id(MessageKind::RigControl),
-    ])?;
-    for line in apply(&args.rt) {
-        eprintln!("plant: {line}");
-    }
-    let mut status = StatusTx::new(Node::Plant);
-    if !wait_for_start(&mut bus, &mut status, args)? {
-        anyhow::bail!(
-            "plant: no Start for run {} within {} s",
-            args.run_id,
-            args.start_timeout_s
-        );
-    }
+    let (mut bus, mut status) = start(args, Node::Plant, MessageKind::CurrentCommand)?;
     let mut node = PlantNode::new(cfg, 0.0);
     let feedback_every = (s.rates.plant_hz / s.rates.feedback_hz).round() as u64;
     let per_command = (s.rates.plant_hz / s.rates.control_hz).round().max(1.0) as u64;
     let status_every = (0.1 / h).round() as u64;
     let n_steps = (s.duration / h).round() as u64;
     let period = Duration::from_secs_f64(h / args.time_scale);
-    let mut out = LoopOutcome {
-        steps: 0,
-        t_end: 0.0,
-        hist: LatencyHistogram::default(),
-        overruns: 0,
-        events: Vec::with_capacity(8),
-        period_ns: period.as_nanos() as i64,
-        stopped: false,
-        round_trip: None,
-        answer: args.lockstep.then(LatencyHistogram::default),
-    };
+    let mut out = LoopOutcome::new(period.as_nanos() as i64);
+    out.answer = args.lockstep.then(LatencyHistogram::default);
     let mut cursor = ProfileCursor::default();
     let mut k = 0u64;
     if args.lockstep {
@@ -442,41 +457,17 @@ pub fn run_controller(
     let cfg = ControllerConfig::from_scenario(&s);
     drop(s);
     let period_sim = cfg.period;
-    let mut bus = SocketCanBus::open(&args.bus)?;
-    bus.set_filters(&[
-        codec().id(MessageKind::SpeedFeedback),
-        codec().id(MessageKind::RigControl),
-    ])?;
-    for line in apply(&args.rt) {
-        eprintln!("controller: {line}");
-    }
-    let mut status = StatusTx::new(Node::Controller);
-    if !wait_for_start(&mut bus, &mut status, args)? {
-        anyhow::bail!(
-            "controller: no Start for run {} within {} s",
-            args.run_id,
-            args.start_timeout_s
-        );
-    }
+    let (mut bus, mut status) = start(args, Node::Controller, MessageKind::SpeedFeedback)?;
     let mut node = ControllerNode::new(cfg, 0.0);
     let n_steps = (duration / period_sim).round() as u64;
     let status_every = (0.1 / period_sim).round().max(1.0) as u64;
     let period = Duration::from_secs_f64(period_sim / args.time_scale);
     let mut timer = PeriodicTimer::new(period, now_ns());
-    let mut out = LoopOutcome {
-        steps: 0,
-        t_end: 0.0,
+    let mut out = LoopOutcome::new(timer.period_ns());
+    out.round_trip = args.lockstep.then(|| RoundTrips {
         hist: LatencyHistogram::default(),
-        overruns: 0,
-        events: Vec::with_capacity(8),
-        period_ns: timer.period_ns(),
-        stopped: false,
-        round_trip: args.lockstep.then(|| RoundTrips {
-            hist: LatencyHistogram::default(),
-            late: 0,
-        }),
-        answer: None,
-    };
+        late: 0,
+    });
     let feedback_id = codec().id(MessageKind::SpeedFeedback);
     let k = periodic(&mut timer, &mut out, n_steps, |k, next_due_ns, out| {
         let t = k as f64 * period_sim;
