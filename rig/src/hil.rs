@@ -377,31 +377,33 @@ pub fn run_plant(
                 // A command came before the quiet time: the last period's samples go first.
                 flush(&mut batch, &node);
             }
+            // Status frames due in this period go out after the answer: nothing but the
+            // integration lies between the command and its answer.
+            let mut status_due = false;
             for _ in 0..per_command {
                 if k > n_steps {
                     break;
                 }
                 let t = k as f64 * h;
                 batch.push(plant_snapshot(&node, t, 0));
-                if k.is_multiple_of(status_every) {
-                    let (st, fault) = node.status();
-                    bus.send(&status.frame(st, fault, node.rx_stats(), 0))?;
-                }
+                status_due |= k.is_multiple_of(status_every);
                 if k < n_steps {
                     if let Some(NodeEvent::PlantSafeState) = node.step(t) {
                         out.events
                             .push((t, "plant: command timeout, safe state (currents zero)"));
-                        let (st, fault) = node.status();
-                        bus.send(&status.frame(st, fault, node.rx_stats(), 0))?;
+                        status_due = true;
                     }
                 }
                 k += 1;
             }
-            // The answer first, then the telemetry of the period it covered. Yielding lets a
-            // controller of the same priority on the same CPU take its answer at once.
+            // The answer first, then the status and the telemetry of the period it covered.
             bus.send(&node.feedback())?;
             if let Some(a) = out.answer.as_mut() {
                 a.record(now_ns() - received_ns);
+            }
+            if status_due {
+                let (st, fault) = node.status();
+                bus.send(&status.frame(st, fault, node.rx_stats(), 0))?;
             }
             pending = true;
         }

@@ -74,15 +74,18 @@ pub struct BusLog {
     pub controller_state: Option<NodeState>,
     /// Data frames in total and wire bits (standard id, no stuffing: 47 + 8n).
     pub bits: u64,
-    /// First and last frame (monotonic ns).
-    pub span_ns: (i64, i64),
+    /// Frames the kernel dropped from the monitor's queue (a full queue): the candump log and
+    /// the counts miss exactly these. Known once a later frame gets through (the nodes' last
+    /// status frames come after everything else).
+    pub dropped: u64,
 }
 
 /// Pairs each `SpeedFeedback` with the `CurrentCommand` it answers (its `CmdEcho` is that
 /// command's alive counter) and measures the time between the two as the monitor saw them.
 #[derive(Debug, Default, Clone)]
 pub struct RoundTripMonitor {
-    /// When each alive counter value was last seen on a command (monotonic ns, 0: never).
+    /// When each alive counter value was last seen on a command (the kernel's receive time,
+    /// ns, 0: never).
     sent_ns: [i64; 16],
     last_echo: Option<u8>,
     /// Command-to-feedback times (ns).
@@ -90,7 +93,7 @@ pub struct RoundTripMonitor {
 }
 
 impl RoundTripMonitor {
-    /// Takes a frame seen on the bus at `now_ns`.
+    /// Takes a frame the kernel received at `now_ns`.
     pub fn on_frame(&mut self, f: &ifoc_protocol::Frame, now_ns: i64) {
         let c = codec();
         if f.id == c.id(MessageKind::CurrentCommand) {
@@ -111,6 +114,14 @@ impl RoundTripMonitor {
     }
 }
 
+/// How often the bus monitor drains its socket. It sleeps in between instead of waking for
+/// every frame (each frame carries the kernel's receive time, so nothing is lost by waiting): a
+/// thread woken twice per control period would compete with the nodes for the CPU.
+const MONITOR_POLL: Duration = Duration::from_millis(5);
+/// The monitor's receive queue (bytes asked of the kernel): over a thousand frames, about
+/// 0.5 s of the full-rate 1 kHz loop. Frames the kernel still drops are counted and reported.
+const MONITOR_QUEUE_BYTES: usize = 1 << 20;
+
 fn monitor(
     bus: &str,
     log_path: &Path,
@@ -118,40 +129,46 @@ fn monitor(
     seen: Arc<Mutex<BusLog>>,
 ) -> Result<std::thread::JoinHandle<Result<RoundTripMonitor>>> {
     let mut port = SocketCanBus::open(bus)?;
+    port.enable_logging(MONITOR_QUEUE_BYTES)?;
     let file = std::fs::File::create(log_path)
         .with_context(|| format!("cannot create {}", log_path.display()))?;
     let bus = bus.to_string();
     Ok(std::thread::spawn(move || {
         let mut w = std::io::BufWriter::new(file);
         let mut rtt = RoundTripMonitor::default();
-        while !stop.load(Ordering::Relaxed) {
-            let Some(ev) = port.recv(Duration::from_millis(50))? else {
-                continue;
-            };
-            let BusEvent::Frame(f) = ev else { continue };
-            let t_us = std::time::SystemTime::now()
-                .duration_since(std::time::UNIX_EPOCH)
-                .map_or(0, |d| d.as_micros() as u64);
-            write_frame(&mut w, t_us, &bus, &f)?;
-            let now = crate::rt::now_ns();
-            rtt.on_frame(&f, now);
+        loop {
+            // Read after the flag: what was on the bus before the stop is drained once more.
+            let stopping = stop.load(Ordering::Acquire);
             let mut s = seen.lock().expect("bus log");
-            let name = codec()
-                .kind_of(f.id)
-                .map_or("unknown", |k| k.name())
-                .to_string();
-            *s.frames.entry(name).or_default() += 1;
-            s.bits += 47 + 8 * u64::from(f.len);
-            if s.span_ns.0 == 0 {
-                s.span_ns.0 = now;
-            }
-            s.span_ns.1 = now;
-            if let Ok(Message::Status { node, status }) = codec().decode(&f) {
-                match node {
-                    ifoc_protocol::Node::Plant => s.plant_state = Some(status.state),
-                    ifoc_protocol::Node::Controller => s.controller_state = Some(status.state),
+            while let Some(st) = port.try_recv_stamped()? {
+                if let Some(d) = st.dropped {
+                    s.dropped = d;
+                }
+                let BusEvent::Frame(f) = st.event else {
+                    continue;
+                };
+                write_frame(&mut w, (st.t_ns / 1000) as u64, &bus, &f)?;
+                rtt.on_frame(&f, st.t_ns);
+                let name = codec().kind_of(f.id).map_or("unknown", |k| k.name());
+                match s.frames.get_mut(name) {
+                    Some(n) => *n += 1,
+                    None => {
+                        s.frames.insert(name.to_string(), 1);
+                    }
+                }
+                s.bits += 47 + 8 * u64::from(f.len);
+                if let Ok(Message::Status { node, status }) = codec().decode(&f) {
+                    match node {
+                        ifoc_protocol::Node::Plant => s.plant_state = Some(status.state),
+                        ifoc_protocol::Node::Controller => s.controller_state = Some(status.state),
+                    }
                 }
             }
+            drop(s);
+            if stopping {
+                break;
+            }
+            std::thread::sleep(MONITOR_POLL);
         }
         w.flush()?;
         Ok(rtt)
@@ -365,7 +382,7 @@ pub fn run_processes(scenario_path: &Path, s: &Scenario, opts: &RunOptions) -> R
             }
         }
     }
-    stop.store(true, Ordering::Relaxed);
+    stop.store(true, Ordering::Release);
     let round_trip = mon
         .join()
         .map_err(|_| anyhow::anyhow!("the bus monitor panicked"))??;
@@ -451,7 +468,9 @@ pub fn run_and_report(
         "controller": pr.controller,
         "exits": pr.exits,
         "bus": bus_load(&pr.bus, s.duration),
-        // Wall time from a command on the bus to the first feedback that echoes it. A free-running
+        "bus_log_dropped": pr.bus.dropped,
+        // Wall time from a command on the bus to the first feedback that echoes it, on the kernel's
+        // receive times of the two frames. A free-running
         // plant takes a command at its next step and reports at its next feedback instant, so
         // this includes up to one plant period plus one feedback period (wall); in lockstep the
         // plant answers at once, and the controller's own figure (`controller.round_trip_us`)

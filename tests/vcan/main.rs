@@ -456,6 +456,73 @@ fn filters_pass_only_their_ids_and_an_fd_socket_receives_classic_frames() {
 }
 
 #[test]
+fn a_logging_socket_stamps_every_frame_and_counts_what_its_full_queue_drops() {
+    let mut tx = open();
+    let mut log = open();
+    log.enable_logging(1 << 20).unwrap();
+    let before = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap()
+        .as_nanos() as i64;
+    let frames: Vec<Frame> = (0..5u8)
+        .map(|i| Frame::new(0x100 + u32::from(i), [i; 8]))
+        .collect();
+    for f in &frames {
+        tx.send(f).unwrap();
+    }
+    std::thread::sleep(Duration::from_millis(50));
+    let after = before + 10_000_000_000;
+    let mut last = before;
+    for f in &frames {
+        let st = log.try_recv_stamped().unwrap().expect("a queued frame");
+        assert_eq!(st.event, BusEvent::Frame(*f));
+        assert!(
+            st.t_ns >= last && st.t_ns < after,
+            "kernel time {} after {last}",
+            st.t_ns
+        );
+        assert_eq!(st.dropped, None, "nothing was dropped");
+        last = st.t_ns;
+    }
+    assert!(
+        log.try_recv_stamped().unwrap().is_none(),
+        "the queue is empty"
+    );
+
+    // The smallest queue the kernel grants holds a handful of frames: the rest are dropped. The
+    // kernel puts the count on the next frame it queues after a drop, so with one more frame
+    // after the flood, what was received plus what was dropped is what was sent.
+    let mut small = open();
+    small.enable_logging(1).unwrap();
+    let sent = 500u32;
+    let numbered = |i: u32| Frame::from_payload(0x200, &i.to_le_bytes()).unwrap();
+    for i in 0..sent {
+        tx.send(&numbered(i)).unwrap();
+    }
+    std::thread::sleep(Duration::from_millis(50));
+    let mut got = 0u32;
+    let mut prev = None::<u32>;
+    while let Some(st) = small.try_recv_stamped().unwrap() {
+        let BusEvent::Frame(f) = st.event else {
+            panic!("not a frame")
+        };
+        let n = u32::from_le_bytes(f.payload().try_into().unwrap());
+        assert!(prev.is_none_or(|p| n > p), "in order");
+        prev = Some(n);
+        got += 1;
+    }
+    assert!(got > 0 && got < sent, "the queue held {got} of {sent}");
+    tx.send(&numbered(sent)).unwrap();
+    std::thread::sleep(Duration::from_millis(50));
+    let last = small
+        .try_recv_stamped()
+        .unwrap()
+        .expect("the frame after the flood");
+    assert_eq!(last.event, BusEvent::Frame(numbered(sent)));
+    assert_eq!(last.dropped, Some(u64::from(sent - got)), "received {got}");
+}
+
+#[test]
 fn a_capture_by_the_rig_replays_with_canplayer() {
     let dir = temp_dir("vcan-canplayer");
     let log = dir.join("capture.log");

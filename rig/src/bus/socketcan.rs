@@ -139,6 +139,124 @@ impl SocketCanBus {
     pub fn iface(&self) -> &str {
         &self.iface
     }
+
+    fn fd(&self) -> std::os::fd::BorrowedFd<'_> {
+        use std::os::fd::AsFd;
+        match &self.socket {
+            Sock::Classic(s) => s.as_fd(),
+            Sock::Fd(s) => s.as_fd(),
+        }
+    }
+
+    fn io_err(&self, e: nix::errno::Errno) -> TransportError {
+        TransportError::Io {
+            iface: self.iface.clone(),
+            source: e.into(),
+        }
+    }
+
+    /// Sets the socket up for a bus logger that reads in batches: the kernel stamps every frame
+    /// as it arrives (`SO_TIMESTAMPNS`) and counts the frames it drops because the receive queue
+    /// is full (`SO_RXQ_OVFL`); the queue is asked to hold `queue_bytes` (the kernel may grant
+    /// less, up to `net.core.rmem_max`, unless the process has CAP_NET_ADMIN).
+    pub fn enable_logging(&self, queue_bytes: usize) -> Result<(), TransportError> {
+        use nix::sys::socket::{setsockopt, sockopt};
+        let fd = self.fd();
+        if setsockopt(&fd, sockopt::RcvBufForce, &queue_bytes).is_err() {
+            setsockopt(&fd, sockopt::RcvBuf, &queue_bytes).map_err(|e| self.io_err(e))?;
+        }
+        setsockopt(&fd, sockopt::ReceiveTimestampns, &true).map_err(|e| self.io_err(e))?;
+        setsockopt(&fd, sockopt::RxqOvfl, &1).map_err(|e| self.io_err(e))?;
+        Ok(())
+    }
+
+    /// The next frame already queued, with the time the kernel received it, without waiting
+    /// (`None` when the queue is empty). Needs [`SocketCanBus::enable_logging`]. Remote,
+    /// extended and FD frames are skipped, as [`Transport::recv`] does.
+    pub fn try_recv_stamped(&mut self) -> Result<Option<Stamped>, TransportError> {
+        use nix::sys::socket::{recvmsg, ControlMessageOwned, MsgFlags};
+        use std::io::IoSliceMut;
+        use std::os::fd::AsRawFd;
+        let mut raw = [0u8; 72];
+        let mut cmsg = nix::cmsg_space!(nix::sys::time::TimeSpec, u32);
+        loop {
+            let (n, t_ns, dropped) = {
+                let mut iov = [IoSliceMut::new(&mut raw)];
+                let msg = match recvmsg::<()>(
+                    self.fd().as_raw_fd(),
+                    &mut iov,
+                    Some(&mut cmsg),
+                    MsgFlags::MSG_DONTWAIT,
+                ) {
+                    Ok(m) => m,
+                    Err(nix::errno::Errno::EAGAIN) => return Ok(None),
+                    Err(nix::errno::Errno::EINTR) => continue,
+                    Err(e) => return Err(self.io_err(e)),
+                };
+                let mut t_ns = None;
+                let mut dropped = None;
+                for c in msg.cmsgs().map_err(|e| self.io_err(e))? {
+                    match c {
+                        ControlMessageOwned::ScmTimestampns(ts) => {
+                            t_ns = Some(ts.tv_sec() * 1_000_000_000 + ts.tv_nsec())
+                        }
+                        ControlMessageOwned::RxqOvfl(d) => dropped = Some(d),
+                        _ => {}
+                    }
+                }
+                (msg.bytes, t_ns, dropped)
+            };
+            if let Some(ev) = parse_raw_frame(&raw[..n]) {
+                return Ok(Some(Stamped {
+                    event: ev,
+                    t_ns: t_ns.unwrap_or_else(realtime_ns),
+                    dropped: dropped.map(u64::from),
+                }));
+            }
+        }
+    }
+}
+
+/// A received frame with the kernel's receive time.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Stamped {
+    /// What was received.
+    pub event: BusEvent,
+    /// When the kernel received it (CLOCK_REALTIME, ns since the epoch).
+    pub t_ns: i64,
+    /// Frames the kernel dropped on this socket so far because its queue was full. The kernel
+    /// puts the count on each frame it queues after a drop (`None` before the first drop), so
+    /// drops show on the next frame that gets through.
+    pub dropped: Option<u64>,
+}
+
+fn realtime_ns() -> i64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as i64)
+}
+
+const CAN_EFF_FLAG: u32 = 0x8000_0000;
+const CAN_RTR_FLAG: u32 = 0x4000_0000;
+const CAN_ERR_FLAG: u32 = 0x2000_0000;
+const CAN_ERR_MASK: u32 = 0x1FFF_FFFF;
+
+/// Reads a `struct can_frame` (16 bytes: id in host order, length, three bytes, 8 data bytes) as
+/// the rig's frame; `None` for remote and extended frames and for anything that is not a
+/// classic frame (an FD frame is 72 bytes).
+pub fn parse_raw_frame(raw: &[u8]) -> Option<BusEvent> {
+    if raw.len() != 16 {
+        return None;
+    }
+    let id = u32::from_ne_bytes(raw[..4].try_into().ok()?);
+    if id & CAN_ERR_FLAG != 0 {
+        return Some(BusEvent::ErrorFrame(id & CAN_ERR_MASK));
+    }
+    if id & (CAN_EFF_FLAG | CAN_RTR_FLAG) != 0 {
+        return None;
+    }
+    let len = usize::from(raw[4]).min(8);
+    Frame::from_payload(id & 0x7FF, &raw[8..8 + len]).map(BusEvent::Frame)
 }
 
 /// Converts a socketcan frame to the codec's frame (`None` for remote and extended frames).
@@ -284,5 +402,54 @@ pub fn vcan(iface: &str, up: bool) -> anyhow::Result<String> {
             bail!("cannot delete {iface}: {err}");
         }
         Ok(format!("{iface} deleted"))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn raw(id: u32, data: &[u8]) -> [u8; 16] {
+        let mut b = [0u8; 16];
+        b[..4].copy_from_slice(&id.to_ne_bytes());
+        b[4] = data.len() as u8;
+        b[8..8 + data.len()].copy_from_slice(data);
+        b
+    }
+
+    #[test]
+    fn a_raw_classic_frame_reads_as_the_socketcan_crate_reads_it() {
+        for (id, data) in [
+            (0x100u32, &[1u8, 2, 3, 4, 5, 6, 7, 8][..]),
+            (0x7FF, &[0xAA][..]),
+            (0x000, &[][..]),
+        ] {
+            let ours = parse_raw_frame(&raw(id, data));
+            let f = CanFrame::new(StandardId::new(id as u16).unwrap(), data).unwrap();
+            assert_eq!(ours, from_socketcan(&f), "id {id:#x}");
+            let Some(BusEvent::Frame(fr)) = ours else {
+                panic!("not a frame")
+            };
+            assert_eq!((fr.id, fr.payload()), (id, data));
+        }
+    }
+
+    #[test]
+    fn error_remote_extended_and_fd_frames_are_told_apart() {
+        let err = 0x2000_0000u32 | 0x04;
+        assert_eq!(
+            parse_raw_frame(&raw(err, &[0; 8])),
+            Some(BusEvent::ErrorFrame(0x04))
+        );
+        assert_eq!(parse_raw_frame(&raw(0x4000_0100, &[])), None, "remote");
+        assert_eq!(parse_raw_frame(&raw(0x8000_0100, &[1])), None, "extended");
+        assert_eq!(parse_raw_frame(&[0u8; 72]), None, "FD");
+        // A length beyond 8 is the kernel's to prevent; it is clamped, never read past.
+        let mut b = raw(0x101, &[9; 8]);
+        b[4] = 15;
+        let Some(BusEvent::Frame(f)) = parse_raw_frame(&b) else {
+            panic!("not a frame")
+        };
+        assert_eq!(f.payload(), &[9; 8]);
     }
 }
