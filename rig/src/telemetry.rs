@@ -11,7 +11,8 @@
 //! hash of the run folder (see [`TelemetryConfig::prefix`]). [`cleanup`] removes both.
 //!
 //! Conventions: SI units, simulated time in seconds; the MCAP log time of a message is the
-//! sample's simulated time in nanoseconds.
+//! sample's simulated time in nanoseconds; messages are CDR (little-endian) under `ros2msg`
+//! schemas named `ifoc_msgs/msg/PlantSample` and `ifoc_msgs/msg/ControllerSample`.
 
 use crate::trace::TraceRow;
 use iceoryx2::node::NodeCreationFailure;
@@ -22,7 +23,7 @@ use iceoryx2::prelude::*;
 use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenOrCreateError;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
 use ifoc_protocol::{FaultCode, NodeState};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use std::collections::{BTreeMap, VecDeque};
 use std::fs::File;
 use std::io::{self, BufWriter};
@@ -33,7 +34,7 @@ use std::time::{Duration, Instant};
 
 /// What the plant did in one step, as it publishes it. SI units.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, ZeroCopySend)]
 #[type_name("ifoc::PlantSample")]
 pub struct PlantSample {
     /// Step counter: 0 for the first sample of a run, then one more per step.
@@ -66,7 +67,7 @@ pub struct PlantSample {
 
 /// What the controller did in one step, as it publishes it. SI units.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, ZeroCopySend)]
 #[type_name("ifoc::ControllerSample")]
 pub struct ControllerSample {
     /// Step counter: 0 for the first sample of a run, then one more per step.
@@ -129,8 +130,9 @@ pub trait TelemetrySample: Copy + core::fmt::Debug + ZeroCopySend + Serialize + 
     const STREAM: &'static str;
     /// The MCAP schema name.
     const SCHEMA_NAME: &'static str;
-    /// A JSON Schema of the JSON form of a sample (the MCAP schema, encoding `jsonschema`).
-    const JSON_SCHEMA: &'static str;
+    /// The sample as a ROS 2 message definition (the MCAP schema, encoding `ros2msg`): the
+    /// struct's fields in order, which is how CDR lays them out.
+    const MSG_SCHEMA: &'static str;
     /// The step counter.
     fn seq(&self) -> u64;
     /// Simulated time (s).
@@ -139,21 +141,23 @@ pub trait TelemetrySample: Copy + core::fmt::Debug + ZeroCopySend + Serialize + 
 
 impl TelemetrySample for PlantSample {
     const STREAM: &'static str = "plant";
-    const SCHEMA_NAME: &'static str = "ifoc.PlantSample";
-    const JSON_SCHEMA: &'static str = r#"{"title":"ifoc.PlantSample","type":"object","properties":{
-"seq":{"type":"integer","description":"step counter"},
-"t":{"type":"number","description":"simulated time (s)"},
-"x1":{"type":"number","description":"q-axis rotor flux (Wb)"},
-"x2":{"type":"number","description":"d-axis rotor flux (Wb)"},
-"w":{"type":"number","description":"rotor speed (rad/s)"},
-"t_m":{"type":"number","description":"load torque (N m)"},
-"t_e":{"type":"number","description":"electrical torque (N m)"},
-"u1":{"type":"number","description":"slip frequency applied (rad/s)"},
-"u2":{"type":"number","description":"d-axis current applied (A)"},
-"u3":{"type":"number","description":"q-axis current applied (A)"},
-"overruns":{"type":"integer","description":"missed deadlines so far"},
-"state":{"type":"integer","description":"0 init, 1 ready, 2 running, 3 fault, 4 safe stop"},
-"fault":{"type":"integer","description":"0 none, 1 command timeout, 2 feedback timeout, 3 E2E, 4 overrun, 5 stopped by rig"}}}"#;
+    const SCHEMA_NAME: &'static str = "ifoc_msgs/msg/PlantSample";
+    const MSG_SCHEMA: &'static str = "\
+# What the plant emulator did in one step. SI units.
+uint64 seq      # step counter
+float64 t       # simulated time (s)
+float64 x1      # q-axis rotor flux (Wb)
+float64 x2      # d-axis rotor flux (Wb)
+float64 w       # rotor speed (rad/s)
+float64 t_m     # load torque (N m)
+float64 t_e     # electrical torque (N m)
+float64 u1      # slip frequency applied (rad/s)
+float64 u2      # d-axis current applied (A)
+float64 u3      # q-axis current applied (A)
+uint64 overruns # missed deadlines so far
+uint8 state     # 0 init, 1 ready, 2 running, 3 fault, 4 safe stop
+uint8 fault     # 0 none, 1 command timeout, 2 feedback timeout, 3 E2E, 4 overrun, 5 stopped by rig
+";
     fn seq(&self) -> u64 {
         self.seq
     }
@@ -164,20 +168,22 @@ impl TelemetrySample for PlantSample {
 
 impl TelemetrySample for ControllerSample {
     const STREAM: &'static str = "controller";
-    const SCHEMA_NAME: &'static str = "ifoc.ControllerSample";
-    const JSON_SCHEMA: &'static str = r#"{"title":"ifoc.ControllerSample","type":"object","properties":{
-"seq":{"type":"integer","description":"step counter"},
-"t":{"type":"number","description":"simulated time (s)"},
-"w_meas":{"type":"number","description":"measured speed (rad/s)"},
-"w_ref":{"type":"number","description":"speed reference (rad/s)"},
-"integral":{"type":"number","description":"PI integral state (rad)"},
-"u1":{"type":"number","description":"slip frequency sent (rad/s)"},
-"u2":{"type":"number","description":"d-axis current sent (A)"},
-"u3":{"type":"number","description":"q-axis current sent (A)"},
-"c1_hat":{"type":"number","description":"estimate of c1 (1/s)"},
-"overruns":{"type":"integer","description":"missed deadlines so far"},
-"state":{"type":"integer","description":"0 init, 1 ready, 2 running, 3 fault, 4 safe stop"},
-"fault":{"type":"integer","description":"0 none, 1 command timeout, 2 feedback timeout, 3 E2E, 4 overrun, 5 stopped by rig"}}}"#;
+    const SCHEMA_NAME: &'static str = "ifoc_msgs/msg/ControllerSample";
+    const MSG_SCHEMA: &'static str = "\
+# What the controller did in one step. SI units.
+uint64 seq      # step counter
+float64 t       # simulated time (s)
+float64 w_meas  # measured speed (rad/s)
+float64 w_ref   # speed reference (rad/s)
+float64 integral # PI integral state (rad)
+float64 u1      # slip frequency sent (rad/s)
+float64 u2      # d-axis current sent (A)
+float64 u3      # q-axis current sent (A)
+float64 c1_hat  # estimate of c1 (1/s)
+uint64 overruns # missed deadlines so far
+uint8 state     # 0 init, 1 ready, 2 running, 3 fault, 4 safe stop
+uint8 fault     # 0 none, 1 command timeout, 2 feedback timeout, 3 E2E, 4 overrun, 5 stopped by rig
+";
     fn seq(&self) -> u64 {
         self.seq
     }
@@ -536,8 +542,10 @@ pub struct TraceOptions {
 /// What the recorder writes besides counting.
 #[derive(Debug, Clone, PartialEq)]
 pub struct RecorderOptions {
-    /// Writes every sample to this MCAP file (JSON messages with a JSON Schema, one channel per
-    /// stream, topics `/plant` and `/controller`).
+    /// Writes every sample to this MCAP file: one channel per stream, topics `/plant` and
+    /// `/controller`, each message the sample in CDR under its `ros2msg` schema
+    /// ([`TelemetrySample::MSG_SCHEMA`]), the format ROS 2 records in, which Foxglove and
+    /// PlotJuggler read without ROS. About 110 bytes a sample, a third of its JSON form.
     pub mcap: Option<PathBuf>,
     /// Builds trace rows from the plant samples and the controller's latest values.
     pub trace: Option<TraceOptions>,
@@ -601,9 +609,9 @@ pub enum RecordError {
     /// A sample could not be received.
     #[error("cannot receive telemetry: {0:?}")]
     Receive(ReceiveError),
-    /// A sample could not be encoded as JSON.
+    /// A sample could not be encoded as CDR.
     #[error("cannot encode a telemetry sample: {0}")]
-    Encode(#[source] serde_json::Error),
+    Encode(#[source] cdr::Error),
     /// The MCAP file could not be written.
     #[error("cannot write the MCAP file: {0}")]
     Mcap(#[source] mcap::McapError),
@@ -647,13 +655,13 @@ impl McapSink {
         let mut writer = mcap::WriteOptions::new().profile("").create(file)?;
         let meta = BTreeMap::from([("run_id".to_string(), run_id.to_string())]);
         let mut channel = |name: &str, schema: &str, topic: &str| {
-            let id = writer.add_schema(name, "jsonschema", schema.as_bytes())?;
-            writer.add_channel(id, topic, "json", &meta)
+            let id = writer.add_schema(name, "ros2msg", schema.as_bytes())?;
+            writer.add_channel(id, topic, "cdr", &meta)
         };
-        let plant = channel(PlantSample::SCHEMA_NAME, PlantSample::JSON_SCHEMA, "/plant")?;
+        let plant = channel(PlantSample::SCHEMA_NAME, PlantSample::MSG_SCHEMA, "/plant")?;
         let controller = channel(
             ControllerSample::SCHEMA_NAME,
-            ControllerSample::JSON_SCHEMA,
+            ControllerSample::MSG_SCHEMA,
             "/controller",
         )?;
         writer.write_metadata(&mcap::records::Metadata {
@@ -670,7 +678,8 @@ impl McapSink {
 
     fn write<T: TelemetrySample>(&mut self, channel_id: u16, s: &T) -> Result<(), RecordError> {
         self.buf.clear();
-        serde_json::to_writer(&mut self.buf, s).map_err(RecordError::Encode)?;
+        cdr::serialize_into::<_, _, _, cdr::CdrLe>(&mut self.buf, s, cdr::Infinite)
+            .map_err(RecordError::Encode)?;
         let log_time = sim_time_ns(s.t());
         let header = mcap::records::MessageHeader {
             channel_id,
@@ -1116,24 +1125,40 @@ mod tests {
         (h, stop)
     }
 
-    /// Per topic: the `seq` of every message, in file order.
-    fn mcap_seqs(path: &StdPath) -> BTreeMap<String, Vec<u64>> {
+    /// Every message of the file, decoded from CDR, per topic in file order; checks the
+    /// schemas, the encodings and that the log time is the simulated time.
+    fn mcap_samples(path: &StdPath) -> (Vec<PlantSample>, Vec<ControllerSample>) {
         let bytes = std::fs::read(path).unwrap();
-        let mut out: BTreeMap<String, Vec<u64>> = BTreeMap::new();
+        let (mut plants, mut controllers) = (Vec::new(), Vec::new());
         for m in mcap::MessageStream::new(&bytes).unwrap() {
             let m = m.unwrap();
-            assert_eq!(m.channel.message_encoding, "json");
-            let v: serde_json::Value = serde_json::from_slice(&m.data).unwrap();
-            let seq = v["seq"].as_u64().unwrap();
-            let t = v["t"].as_f64().unwrap();
+            assert_eq!(m.channel.message_encoding, "cdr");
+            let schema = m.channel.schema.as_ref().expect("a schema");
+            assert_eq!(schema.encoding, "ros2msg");
+            let t = match m.channel.topic.as_str() {
+                "/plant" => {
+                    assert_eq!(schema.name, PlantSample::SCHEMA_NAME);
+                    let s: PlantSample = cdr::deserialize(&m.data).unwrap();
+                    plants.push(s);
+                    s.t
+                }
+                "/controller" => {
+                    assert_eq!(schema.name, ControllerSample::SCHEMA_NAME);
+                    let s: ControllerSample = cdr::deserialize(&m.data).unwrap();
+                    controllers.push(s);
+                    s.t
+                }
+                other => panic!("unexpected topic {other}"),
+            };
             assert_eq!(m.log_time, sim_time_ns(t), "log time is the simulated time");
-            out.entry(m.channel.topic.clone()).or_default().push(seq);
         }
         let summary = mcap::Summary::read(&bytes).unwrap().expect("a summary");
         let stats = summary.stats.expect("statistics");
-        let total: usize = out.values().map(Vec::len).sum();
-        assert_eq!(stats.message_count, total as u64);
-        out
+        assert_eq!(
+            stats.message_count,
+            (plants.len() + controllers.len()) as u64
+        );
+        (plants, controllers)
     }
 
     #[test]
@@ -1163,9 +1188,9 @@ mod tests {
         assert_eq!(rec.counts.plant_received, N);
         assert_eq!(rec.counts.plant_lost, 0);
         assert!(rec.counts.is_complete(), "{:?}", rec.counts);
-        let seqs = mcap_seqs(&mcap_path);
-        assert_eq!(seqs["/plant"], (0..N).collect::<Vec<_>>());
-        assert!(!seqs.contains_key("/controller"));
+        let (plants, controllers) = mcap_samples(&mcap_path);
+        assert_eq!(plants, (0..N).map(|k| plant(k, 1e-4)).collect::<Vec<_>>());
+        assert!(controllers.is_empty());
         drop(publisher);
         cleanup(&dir).unwrap();
         std::fs::remove_dir_all(&dir).unwrap();
@@ -1211,9 +1236,17 @@ mod tests {
         assert_eq!(rec.counts.plant_received, STEPS);
         assert_eq!(rec.counts.controller_received, STEPS / 10);
         assert!(rec.counts.is_complete(), "{:?}", rec.counts);
-        let seqs = mcap_seqs(&mcap_path);
-        assert_eq!(seqs["/plant"], (0..STEPS).collect::<Vec<_>>());
-        assert_eq!(seqs["/controller"], (0..STEPS / 10).collect::<Vec<_>>());
+        let (plants, controllers) = mcap_samples(&mcap_path);
+        assert_eq!(
+            plants,
+            (0..STEPS).map(|k| plant(k, 1e-4)).collect::<Vec<_>>()
+        );
+        assert_eq!(
+            controllers,
+            (0..STEPS / 10)
+                .map(|k| controller(k, 1e-3))
+                .collect::<Vec<_>>()
+        );
         // One row per 10 plant steps, each with the controller sample of the same instant.
         assert_eq!(rec.trace.len(), (STEPS / 10) as usize);
         for (i, row) in rec.trace.iter().enumerate() {

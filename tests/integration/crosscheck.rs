@@ -79,3 +79,58 @@ fn fig4_matches_scipy_before_the_jump_and_in_the_jump_load() {
     assert!(dx2 <= 1e-3, "d-flux differs by {dx2} Wb before the jump");
     println!("before t = {before:.2} s: |Δw| ≤ {dw:.2e} rad/s, |Δiq| ≤ {diq:.2e} A, |Δx2| ≤ {dx2:.2e} Wb; jump loads {:.5} vs {:.5} N·m", ja[0].load_nm, jb[0].load_nm);
 }
+
+/// The recorder's MCAP file read by the format's own Python libraries (`mcap`,
+/// `mcap-ros2-support`), which know nothing of the rig: every message decodes from its `ros2msg`
+/// schema, `seq` has no gap, and the trace the rig wrote from the same samples matches the
+/// decoded plant samples exactly.
+#[test]
+fn the_mcap_recording_decodes_with_the_mcap_libraries_and_matches_the_trace() {
+    let root = repo_root();
+    let dir = temp_dir("crosscheck-mcap");
+    let out = rig(&[
+        "bench",
+        "telemetry",
+        "--seconds",
+        "0.5",
+        "--out",
+        dir.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "rig bench telemetry: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("report.json")).unwrap()).unwrap();
+    let py = Command::new(python())
+        .arg(root.join("scripts/crosscheck/mcap_witness.py"))
+        .arg(&dir)
+        .output()
+        .expect("run the MCAP witness");
+    let stdout = String::from_utf8_lossy(&py.stdout);
+    assert!(
+        py.status.success(),
+        "mcap_witness.py: {stdout}{}",
+        String::from_utf8_lossy(&py.stderr)
+    );
+    let w: serde_json::Value = serde_json::from_str(stdout.trim()).expect("the witness's JSON");
+    assert_eq!(w["messages"]["/plant"], report["plant"]["received"], "{w}");
+    assert_eq!(
+        w["messages"]["/controller"], report["controller"]["received"],
+        "{w}"
+    );
+    assert_eq!(w["messages"]["/plant"], 5000, "{w}");
+    let rows = std::fs::read_to_string(dir.join("trace.csv"))
+        .unwrap()
+        .lines()
+        .count()
+        - 1;
+    assert_eq!(w["rows_checked"], rows, "{w}");
+    assert!(rows >= 500, "{rows} trace rows");
+    assert_eq!(
+        w["schemas"]["/plant"],
+        serde_json::json!(["ifoc_msgs/msg/PlantSample", "ros2msg", "cdr"])
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}
