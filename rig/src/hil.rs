@@ -219,6 +219,7 @@ fn finish(
         },
         "events": out.events.iter().map(|(t, w)| json!({"t": t, "what": w})).collect::<Vec<_>>(),
         "stopped_by_rig": out.stopped,
+        "policy": crate::rt::thread_policy(),
     });
     if let Some(a) = out.answer {
         v["answer_us"] = a.to_json();

@@ -216,11 +216,22 @@ pub struct ProcessRun {
     pub cleanup: String,
     /// Command-to-feedback times as the bus monitor saw them.
     pub round_trip: RoundTripMonitor,
+    /// The scheduling policy of the rig's own threads (monitor, recorder, supervision), and
+    /// the real-time policy it was started with and left, if any.
+    pub rig_policy: (String, Option<String>),
 }
 
 /// Starts both nodes on `opts.bus`, runs the scenario file `scenario` and stops them. A
 /// `kill_process` fault of the scenario is carried out by the rig at its simulated time.
 pub fn run_processes(scenario_path: &Path, s: &Scenario, opts: &RunOptions) -> Result<ProcessRun> {
+    // The rig's own threads never compete with the nodes' loops: whatever policy the rig was
+    // started with, it and every thread and process it starts from here run SCHED_OTHER (the
+    // nodes take their own priority, `--rt-priority`).
+    let left = crate::rt::drop_realtime().map_err(|e| anyhow::anyhow!(e))?;
+    if let Some(p) = &left {
+        eprintln!("rig run: started under {p}; its own threads run SCHED_OTHER, the nodes take --rt-priority");
+    }
+    let rig_policy = (crate::rt::thread_policy(), left);
     let run_id = (std::process::id() & 0xFFFF) as u16;
     let mut port = SocketCanBus::open(&opts.bus)?;
     // The control port only sends: with no filter the kernel would queue it a copy of every
@@ -405,6 +416,7 @@ pub fn run_processes(scenario_path: &Path, s: &Scenario, opts: &RunOptions) -> R
         recording,
         cleanup,
         round_trip,
+        rig_policy,
     })
 }
 
@@ -477,6 +489,8 @@ pub fn run_and_report(
         // adds its send and receive.
         "can_round_trip_us": pr.round_trip.hist.to_json(),
         "lockstep": opts.node_args.iter().any(|a| a == "--lockstep"),
+        "rig_policy": pr.rig_policy.0,
+        "rig_started_under": pr.rig_policy.1,
         "wall_s": pr.wall_s,
         "time_scale": opts.time_scale,
         "interrupted": pr.interrupted,

@@ -73,6 +73,54 @@ pub fn apply(s: &RtSettings) -> Vec<String> {
     out
 }
 
+/// The calling thread's scheduling policy: `SCHED_OTHER`, `SCHED_FIFO 80`, `SCHED_RR 10`, …
+pub fn thread_policy() -> String {
+    use thread_priority::{
+        thread_native_id, thread_schedule_policy_param, NormalThreadSchedulePolicy,
+        RealtimeThreadSchedulePolicy as Rt, ThreadSchedulePolicy as P,
+    };
+    match thread_schedule_policy_param(thread_native_id()) {
+        Ok((P::Realtime(p), param)) => {
+            let name = match p {
+                Rt::Fifo => "SCHED_FIFO",
+                Rt::RoundRobin => "SCHED_RR",
+                Rt::Deadline => "SCHED_DEADLINE",
+            };
+            format!("{name} {}", param.sched_priority)
+        }
+        Ok((P::Normal(NormalThreadSchedulePolicy::Other), _)) => "SCHED_OTHER".into(),
+        Ok((P::Normal(NormalThreadSchedulePolicy::Batch), _)) => "SCHED_BATCH".into(),
+        Ok((P::Normal(NormalThreadSchedulePolicy::Idle), _)) => "SCHED_IDLE".into(),
+        Err(e) => format!("unknown ({e:?})"),
+    }
+}
+
+/// Puts the calling thread on the time-sharing policy (SCHED_OTHER) if it runs under a
+/// real-time one. Threads and processes it starts afterwards inherit the policy, so a
+/// supervisor started from a real-time thread (`chrt -f 80 rig run`, or a benchmark's
+/// real-time loop) does not hand that priority to its own housekeeping threads, which would
+/// then compete with the real-time loops it supervises. Returns the policy it left, if any.
+pub fn drop_realtime() -> Result<Option<String>, String> {
+    use thread_priority::{
+        set_thread_priority_and_policy, thread_native_id, NormalThreadSchedulePolicy,
+        ThreadPriority, ThreadSchedulePolicy,
+    };
+    let before = thread_policy();
+    if !before.starts_with("SCHED_FIFO")
+        && !before.starts_with("SCHED_RR")
+        && !before.starts_with("SCHED_DEADLINE")
+    {
+        return Ok(None);
+    }
+    set_thread_priority_and_policy(
+        thread_native_id(),
+        ThreadPriority::Crossplatform(0u8.try_into().map_err(|e| format!("{e:?}"))?),
+        ThreadSchedulePolicy::Normal(NormalThreadSchedulePolicy::Other),
+    )
+    .map_err(|e| format!("cannot leave {before}: {e:?}"))?;
+    Ok(Some(before))
+}
+
 /// Monotonic time now (ns).
 pub fn now_ns() -> i64 {
     let t = clock_gettime(ClockId::CLOCK_MONOTONIC).unwrap_or(TimeSpec::new(0, 0));
@@ -231,6 +279,34 @@ impl LatencyHistogram {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_thread_leaves_a_real_time_policy_and_what_it_starts_inherits_that() {
+        // In a thread of its own: the policy is per thread.
+        std::thread::spawn(|| {
+            let took = apply(&RtSettings {
+                fifo_priority: Some(10),
+                ..Default::default()
+            });
+            if !nix::unistd::geteuid().is_root() && thread_policy() == "SCHED_OTHER" {
+                // Without the right to real-time scheduling there is nothing to leave.
+                assert_eq!(drop_realtime(), Ok(None), "{took:?}");
+                return;
+            }
+            assert_eq!(thread_policy(), "SCHED_FIFO 10", "{took:?}");
+            // A thread started now inherits SCHED_FIFO 10 ...
+            let inherited = std::thread::spawn(thread_policy).join().unwrap();
+            assert_eq!(inherited, "SCHED_FIFO 10");
+            assert_eq!(drop_realtime(), Ok(Some("SCHED_FIFO 10".into())));
+            assert_eq!(thread_policy(), "SCHED_OTHER");
+            // ... and one started after the drop does not.
+            let after = std::thread::spawn(thread_policy).join().unwrap();
+            assert_eq!(after, "SCHED_OTHER");
+            assert_eq!(drop_realtime(), Ok(None), "nothing left to drop");
+        })
+        .join()
+        .unwrap();
+    }
 
     #[test]
     fn quantiles_of_a_known_distribution() {

@@ -594,7 +594,26 @@ fn rig_run(
     scale: &str,
     extra: &[&str],
 ) -> (std::process::Output, serde_json::Value) {
-    let o = Command::new(rig_bin())
+    rig_run_under(&[], scenario, out, scale, extra)
+}
+
+/// Runs `rig run` through `prefix` (a command that runs its arguments, such as `chrt`).
+fn rig_run_under(
+    prefix: &[&str],
+    scenario: &std::path::Path,
+    out: &std::path::Path,
+    scale: &str,
+    extra: &[&str],
+) -> (std::process::Output, serde_json::Value) {
+    let mut cmd = match prefix.split_first() {
+        Some((first, rest)) => {
+            let mut c = Command::new(first);
+            c.args(rest).arg(rig_bin());
+            c
+        }
+        None => Command::new(rig_bin()),
+    };
+    let o = cmd
         .args([
             "run",
             scenario.to_str().unwrap(),
@@ -749,11 +768,23 @@ fn a_lockstep_run_measures_every_round_trip() {
          [[expect]]\nkind = \"speed_error\"\nmax = 15.0\nafter = 1.0\n",
     )
     .unwrap();
-    let (o, r) = rig_run(&scenario, &dir, "0.1", &["--lockstep"]);
+    // Started under a real-time policy, as from a benchmark's loop: the rig leaves it, so its
+    // own threads never compete with the nodes, which take the priority they are given.
+    let (o, r) = rig_run_under(
+        &["chrt", "-f", "70"],
+        &scenario,
+        &dir,
+        "0.1",
+        &["--lockstep", "--rt-priority", "60"],
+    );
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     assert_eq!(r["passed"], true, "{}", r["expectations"]);
     let e = &r["extra"];
     assert_eq!(e["lockstep"], true);
+    assert_eq!(e["rig_started_under"], "SCHED_FIFO 70");
+    assert_eq!(e["rig_policy"], "SCHED_OTHER");
+    assert_eq!(e["controller"]["policy"], "SCHED_FIFO 60");
+    assert_eq!(e["plant"]["policy"], "SCHED_FIFO 60");
     let periods = e["controller"]["steps"].as_u64().unwrap();
     let rt = &e["controller"]["round_trip_us"];
     let measured = rt["count"].as_u64().unwrap();

@@ -240,7 +240,13 @@ pub fn raw_echo(
         .stderr(Stdio::inherit())
         .spawn()
         .with_context(|| format!("cannot start {}", exe.display()))?;
-    let r = raw_echo_client(bus, cycles, period, rt);
+    // In a thread of its own: its real-time policy must not pass to the processes this one
+    // starts afterwards (the rig's run would otherwise inherit SCHED_FIFO for its own threads).
+    let r = std::thread::scope(|s| {
+        s.spawn(|| raw_echo_client(bus, cycles, period, rt))
+            .join()
+            .unwrap_or_else(|_| Err(anyhow::anyhow!("the raw echo client panicked")))
+    });
     let _ = child.kill();
     let _ = child.wait();
     r
@@ -259,6 +265,8 @@ pub struct RigFigures {
     pub period_us: f64,
     /// Telemetry samples lost (plant + controller).
     pub telemetry_lost: u64,
+    /// Scheduling policies in the run: controller, plant, and the rig's own threads.
+    pub policies: [String; 3],
     /// The run's folder.
     pub run_dir: PathBuf,
 }
@@ -270,7 +278,13 @@ pub fn rig_figures(report: &Value, run_dir: &Path) -> Result<RigFigures> {
         Percentiles::from_json(v).with_context(|| format!("the run's report has no {what}"))
     };
     let t = &report["extra"]["telemetry"];
+    let policy = |v: &Value| v.as_str().unwrap_or("unknown").to_string();
     Ok(RigFigures {
+        policies: [
+            policy(&c["policy"]),
+            policy(&report["extra"]["plant"]["policy"]),
+            policy(&report["extra"]["rig_policy"]),
+        ],
         wakeup: pick(&c["wakeup_latency_us"], "controller wake-up latency")?,
         round_trip: pick(
             &c["round_trip_us"],
@@ -448,6 +462,16 @@ pub fn run(exe: &Path, opts: &RtBenchOptions) -> Result<RtBenchReport> {
     )
     .with_context(|| format!("{} is not JSON", report_path.display()))?;
     let rig = rig_figures(&report, &run_dir)?;
+    // Like against like: both nodes at the baselines' priority, nothing of the rig's beside them.
+    let want = format!("SCHED_FIFO {}", opts.priority);
+    if rig.policies[..2] != [want.clone(), want.clone()] || rig.policies[2] != "SCHED_OTHER" {
+        bail!(
+            "the rig's run did not have the benchmark's scheduling: controller {}, plant {} (want {want}), the rig's own threads {} (want SCHED_OTHER)",
+            rig.policies[0],
+            rig.policies[1],
+            rig.policies[2]
+        );
+    }
     let none = |what: &str| anyhow::anyhow!("no {what} samples");
     let cyclictest_latency = Percentiles::of(&cyc).ok_or_else(|| none("cyclictest"))?;
     let raw_round_trip = Percentiles::of(&raw.round_trip).ok_or_else(|| none("raw echo"))?;
@@ -515,8 +539,15 @@ pub fn markdown(r: &RtBenchReport) -> String {
         );
     }
     s += &format!(
-        "\nLate answers: raw {}, rig {}; telemetry samples lost in the rig's run: {}.\n",
-        r.raw_late, r.rig.round_trip_late, r.rig.telemetry_lost
+        "\nLate answers: raw {}, rig {}; telemetry samples lost in the rig's run: {}.\n\
+         Scheduling in the rig's run: controller {}, plant {}, the rig's own threads (bus monitor, \
+         recorder, supervision) {}.\n",
+        r.raw_late,
+        r.rig.round_trip_late,
+        r.rig.telemetry_lost,
+        r.rig.policies[0],
+        r.rig.policies[1],
+        r.rig.policies[2]
     );
     s
 }
