@@ -114,6 +114,69 @@ impl RoundTripMonitor {
     }
 }
 
+/// Wakes the rig's own threads in the middle of the control period, away from its start, where
+/// the controller sends its command and the plant answers: on a machine with few CPUs even the
+/// timer interrupt that wakes a housekeeping thread would otherwise land in the middle of the
+/// command-to-feedback exchange now and then. The period's phase comes from the commands on the
+/// bus (their kernel receive times, as the bus monitor reads them); until the first one, and
+/// for a controller that has stopped sending, it is plain sleeping.
+#[derive(Debug)]
+pub struct QuietPhase {
+    /// Kernel receive time of the latest command seen (CLOCK_REALTIME ns; 0: none yet).
+    last_command_ns: std::sync::atomic::AtomicI64,
+    /// The control period in wall time (ns).
+    period_ns: i64,
+}
+
+impl QuietPhase {
+    /// For a control loop of `period` (wall time).
+    pub fn new(period: Duration) -> Self {
+        Self {
+            last_command_ns: std::sync::atomic::AtomicI64::new(0),
+            period_ns: (period.as_nanos() as i64).max(1),
+        }
+    }
+
+    /// A command was on the bus at `t_ns` (CLOCK_REALTIME ns).
+    pub fn command_at(&self, t_ns: i64) {
+        self.last_command_ns.store(t_ns, Ordering::Relaxed);
+    }
+
+    /// The first mid-period instant at least `at_least` after `now_ns`, given a command at
+    /// `last_ns`; `None` without a recent command (none, or none for the last second).
+    pub fn next_quiet(&self, last_ns: i64, now_ns: i64, at_least: Duration) -> Option<i64> {
+        let p = self.period_ns;
+        if last_ns == 0 || now_ns - last_ns > 1_000_000_000 {
+            return None;
+        }
+        let earliest = now_ns + at_least.as_nanos() as i64;
+        let k = (earliest - last_ns - p / 2 + p - 1).div_euclid(p).max(0);
+        Some(last_ns + p / 2 + k * p)
+    }
+
+    /// Sleeps at least `at_least`, until the middle of a control period when the phase is
+    /// known.
+    pub fn sleep(&self, at_least: Duration) {
+        use nix::time::{clock_nanosleep, ClockId, ClockNanosleepFlags};
+        let now = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| d.as_nanos() as i64);
+        let last = self.last_command_ns.load(Ordering::Relaxed);
+        match self.next_quiet(last, now, at_least) {
+            Some(t) => {
+                let ts = nix::sys::time::TimeSpec::new(t / 1_000_000_000, t % 1_000_000_000);
+                // An interrupted sleep only wakes early; the callers loop anyway.
+                let _ = clock_nanosleep(
+                    ClockId::CLOCK_REALTIME,
+                    ClockNanosleepFlags::TIMER_ABSTIME,
+                    &ts,
+                );
+            }
+            None => std::thread::sleep(at_least),
+        }
+    }
+}
+
 /// How often the bus monitor drains its socket. It sleeps in between instead of waking for
 /// every frame (each frame carries the kernel's receive time, so nothing is lost by waiting): a
 /// thread woken twice per control period would compete with the nodes for the CPU.
@@ -127,12 +190,14 @@ fn monitor(
     log_path: &Path,
     stop: Arc<AtomicBool>,
     seen: Arc<Mutex<BusLog>>,
+    quiet: Arc<QuietPhase>,
 ) -> Result<std::thread::JoinHandle<Result<RoundTripMonitor>>> {
     let mut port = SocketCanBus::open(bus)?;
     port.enable_logging(MONITOR_QUEUE_BYTES)?;
     let file = std::fs::File::create(log_path)
         .with_context(|| format!("cannot create {}", log_path.display()))?;
     let bus = bus.to_string();
+    let command_id = codec().id(MessageKind::CurrentCommand);
     Ok(std::thread::spawn(move || {
         let mut w = std::io::BufWriter::new(file);
         let mut rtt = RoundTripMonitor::default();
@@ -149,6 +214,9 @@ fn monitor(
                 };
                 write_frame(&mut w, (st.t_ns / 1000) as u64, &bus, &f)?;
                 rtt.on_frame(&f, st.t_ns);
+                if f.id == command_id {
+                    quiet.command_at(st.t_ns);
+                }
                 let name = codec().kind_of(f.id).map_or("unknown", |k| k.name());
                 match s.frames.get_mut(name) {
                     Some(n) => *n += 1,
@@ -168,7 +236,7 @@ fn monitor(
             if stopping {
                 break;
             }
-            std::thread::sleep(MONITOR_POLL);
+            quiet.sleep(MONITOR_POLL);
         }
         w.flush()?;
         Ok(rtt)
@@ -241,11 +309,15 @@ pub fn run_processes(scenario_path: &Path, s: &Scenario, opts: &RunOptions) -> R
         .with_context(|| format!("cannot create {}", opts.out.display()))?;
     let stop = Arc::new(AtomicBool::new(false));
     let seen = Arc::new(Mutex::new(BusLog::default()));
+    let quiet = Arc::new(QuietPhase::new(Duration::from_secs_f64(
+        1.0 / s.rates.control_hz / opts.time_scale,
+    )));
     let mon = monitor(
         &opts.bus,
         &opts.out.join("bus.log"),
         Arc::clone(&stop),
         Arc::clone(&seen),
+        Arc::clone(&quiet),
     )?;
     let interrupted = Arc::new(AtomicBool::new(false));
     {
@@ -272,6 +344,7 @@ pub fn run_processes(scenario_path: &Path, s: &Scenario, opts: &RunOptions) -> R
     // which says when its subscribers exist.
     let rec_thread = {
         let stop = Arc::clone(&rec_stop);
+        let quiet = Arc::clone(&quiet);
         std::thread::spawn(move || -> Result<crate::telemetry::Recording> {
             let mut recorder = match crate::telemetry::Recorder::open(&tcfg, &ropts) {
                 Ok(r) => {
@@ -283,7 +356,7 @@ pub fn run_processes(scenario_path: &Path, s: &Scenario, opts: &RunOptions) -> R
                     return Err(e.into());
                 }
             };
-            recorder.run_until(&stop)?;
+            recorder.run_until_with(&stop, |d| quiet.sleep(d))?;
             Ok(recorder.finish()?)
         })
     };
@@ -330,7 +403,7 @@ pub fn run_processes(scenario_path: &Path, s: &Scenario, opts: &RunOptions) -> R
                 s.controller_state
             );
         }
-        std::thread::sleep(Duration::from_millis(20));
+        quiet.sleep(Duration::from_millis(20));
     }
     let start = Instant::now();
     rig_control(&mut port, RigCommand::Start, run_id, opts.time_scale)?;
@@ -375,7 +448,7 @@ pub fn run_processes(scenario_path: &Path, s: &Scenario, opts: &RunOptions) -> R
             exits.push("the run overran its wall-time budget and was stopped".into());
             break;
         }
-        std::thread::sleep(Duration::from_millis(20));
+        quiet.sleep(Duration::from_millis(20));
     }
     let wall_s = start.elapsed().as_secs_f64();
     let mut summaries = [Value::Null, Value::Null];
@@ -525,6 +598,33 @@ mod tests {
                 cmd_echo: echo,
             }))
             .frame
+    }
+
+    #[test]
+    fn housekeeping_wakes_in_the_middle_of_a_control_period() {
+        let ms = 1_000_000i64;
+        let q = QuietPhase::new(Duration::from_millis(10));
+        let last = 1_000_000 * ms;
+        let at = |now_after: i64, at_least_ms: u64| {
+            q.next_quiet(last, last + now_after, Duration::from_millis(at_least_ms))
+        };
+        // The next mid-period instant that is far enough away.
+        assert_eq!(at(ms / 10, 1), Some(last + 5 * ms));
+        assert_eq!(at(2 * ms, 5), Some(last + 15 * ms));
+        assert_eq!(at(0, 5), Some(last + 5 * ms));
+        assert_eq!(at(0, 20), Some(last + 25 * ms));
+        assert_eq!(at(33 * ms, 5), Some(last + 45 * ms));
+        for now_after in (0..500).map(|i| i * 337_000) {
+            for at_least in [1, 5, 20] {
+                let t = at(now_after, at_least).unwrap();
+                assert!(t >= last + now_after + at_least as i64 * ms);
+                assert!(t < last + now_after + at_least as i64 * ms + 10 * ms);
+                assert_eq!((t - last).rem_euclid(10 * ms), 5 * ms);
+            }
+        }
+        // No command yet, or none for a second: plain sleeping.
+        assert_eq!(q.next_quiet(0, last, Duration::from_millis(5)), None);
+        assert_eq!(at(1_001 * ms, 5), None);
     }
 
     #[test]

@@ -823,6 +823,16 @@ impl Recorder {
     /// [`RecorderOptions::poll_interval`] whenever there was nothing. Set `stop` after the last
     /// publish: everything published before it is recorded.
     pub fn run_until(&mut self, stop: &AtomicBool) -> Result<(), RecordError> {
+        self.run_until_with(stop, std::thread::sleep)
+    }
+
+    /// As [`Recorder::run_until`], with `wait(poll_interval)` doing the waiting: a caller that
+    /// knows when the real-time loops are busy can wake the recorder away from those times.
+    pub fn run_until_with(
+        &mut self,
+        stop: &AtomicBool,
+        mut wait: impl FnMut(Duration),
+    ) -> Result<(), RecordError> {
         loop {
             let stopping = stop.load(Ordering::Acquire);
             let n = self.poll()?;
@@ -830,7 +840,7 @@ impl Recorder {
                 if stopping {
                     return Ok(());
                 }
-                std::thread::sleep(self.poll_interval);
+                wait(self.poll_interval);
             }
         }
     }
