@@ -173,57 +173,84 @@ pub fn rk4_step(p: &MotorParams, x: &MotorState, u: &MotorInputs, t_m: f64, h: f
 /// `x⁺ = P x + Q (b0 + bT T_m)` with `P = Σ_{j≤4} (hA)^j / j!` and `Q = h Σ_{j≤3} (hA)^j / (j+1)!`,
 /// so building `P` and `Q` once per input change (the control rate) and applying them at every
 /// plant step gives the same result as [`rk4_step`] (to rounding) for a fraction of the cost.
+///
+/// The rotor fluxes do not depend on the speed, so `A` — and with it every power of `hA`, `P`
+/// and `Q` — is block lower triangular: entries (0,2) and (1,2) are zero. The map is built and
+/// applied on the seven other entries only, `Q` by Horner's rule
+/// (`Q/h = I + M(I/2 + M(I/6 + M/24))`, `P = I + M Q/h`, `M = hA`), which about halves the
+/// arithmetic of an input change and of a step.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Rk4Map {
+    /// `P`; entries (0,2) and (1,2) are zero.
     p: [[f64; 3]; 3],
+    /// `Q b0`.
     c: [f64; 3],
-    d: [f64; 3],
+    /// `Q bT`: only its last entry is nonzero.
+    d2: f64,
 }
 
-fn mat_mul(a: &[[f64; 3]; 3], b: &[[f64; 3]; 3]) -> [[f64; 3]; 3] {
-    let mut out = [[0.0; 3]; 3];
-    for (i, row) in out.iter_mut().enumerate() {
-        for (j, v) in row.iter_mut().enumerate() {
-            *v = a[i][0] * b[0][j] + a[i][1] * b[1][j] + a[i][2] * b[2][j];
-        }
+/// `a b` for block lower triangular 3×3 matrices (zero entries (0,2) and (1,2)); the product
+/// is one too.
+#[inline]
+fn lbt_mul(a: &[[f64; 3]; 3], b: &[[f64; 3]; 3]) -> [[f64; 3]; 3] {
+    [
+        [
+            a[0][0] * b[0][0] + a[0][1] * b[1][0],
+            a[0][0] * b[0][1] + a[0][1] * b[1][1],
+            0.0,
+        ],
+        [
+            a[1][0] * b[0][0] + a[1][1] * b[1][0],
+            a[1][0] * b[0][1] + a[1][1] * b[1][1],
+            0.0,
+        ],
+        [
+            a[2][0] * b[0][0] + a[2][1] * b[1][0] + a[2][2] * b[2][0],
+            a[2][0] * b[0][1] + a[2][1] * b[1][1] + a[2][2] * b[2][1],
+            a[2][2] * b[2][2],
+        ],
+    ]
+}
+
+/// `k I + m` for a block lower triangular `m`.
+#[inline]
+fn plus_identity(k: f64, mut m: [[f64; 3]; 3]) -> [[f64; 3]; 3] {
+    for (i, row) in m.iter_mut().enumerate() {
+        row[i] += k;
     }
-    out
+    m
 }
 
 impl Rk4Map {
     /// The map of one step of `h` seconds with inputs `u`.
     pub fn new(params: &MotorParams, u: &MotorInputs, h: f64) -> Self {
         let k = params.c4 * params.c5;
-        let ha = [
+        let m = [
             [-params.c1 * h, -u.u1 * h, 0.0],
             [u.u1 * h, -params.c1 * h, 0.0],
             [-k * u.u2 * h, k * u.u3 * h, -params.c3 * h],
         ];
-        let a2 = mat_mul(&ha, &ha);
-        let a3 = mat_mul(&a2, &ha);
-        let a4 = mat_mul(&a3, &ha);
-        let mut p = [[0.0; 3]; 3];
-        let mut q = [[0.0; 3]; 3];
-        for i in 0..3 {
-            for j in 0..3 {
-                let id = if i == j { 1.0 } else { 0.0 };
-                p[i][j] = id + ha[i][j] + a2[i][j] / 2.0 + a3[i][j] / 6.0 + a4[i][j] / 24.0;
-                q[i][j] = h * (id + ha[i][j] / 2.0 + a2[i][j] / 6.0 + a3[i][j] / 24.0);
+        // S = I/6 + M/24, then S = I/2 + M S, then S = I + M S = Q/h.
+        let mut s = m;
+        for row in s.iter_mut() {
+            for v in row.iter_mut() {
+                *v *= 1.0 / 24.0;
             }
         }
-        let b0 = [params.c2 * u.u3, params.c2 * u.u2, 0.0];
-        let bt = [0.0, 0.0, -params.c4];
-        let apply = |v: [f64; 3]| {
-            [
-                q[0][0] * v[0] + q[0][1] * v[1] + q[0][2] * v[2],
-                q[1][0] * v[0] + q[1][1] * v[1] + q[1][2] * v[2],
-                q[2][0] * v[0] + q[2][1] * v[1] + q[2][2] * v[2],
-            ]
-        };
+        let s = plus_identity(1.0 / 6.0, s);
+        let s = plus_identity(0.5, lbt_mul(&m, &s));
+        let s = plus_identity(1.0, lbt_mul(&m, &s));
+        let p = plus_identity(1.0, lbt_mul(&m, &s));
+        // Q b0 with b0 = [c2 u3, c2 u2, 0], and Q bT with bT = [0, 0, −c4].
+        let (b0, b1) = (params.c2 * u.u3, params.c2 * u.u2);
         Self {
             p,
-            c: apply(b0),
-            d: apply(bt),
+            c: [
+                h * (s[0][0] * b0 + s[0][1] * b1),
+                h * (s[1][0] * b0 + s[1][1] * b1),
+                h * (s[2][0] * b0 + s[2][1] * b1),
+            ],
+            d2: -h * s[2][2] * params.c4,
         }
     }
 
@@ -232,9 +259,9 @@ impl Rk4Map {
     pub fn apply(&self, x: &MotorState, t_m: f64) -> MotorState {
         let p = &self.p;
         MotorState {
-            x1: p[0][0] * x.x1 + p[0][1] * x.x2 + p[0][2] * x.w + self.c[0] + self.d[0] * t_m,
-            x2: p[1][0] * x.x1 + p[1][1] * x.x2 + p[1][2] * x.w + self.c[1] + self.d[1] * t_m,
-            w: p[2][0] * x.x1 + p[2][1] * x.x2 + p[2][2] * x.w + self.c[2] + self.d[2] * t_m,
+            x1: p[0][0] * x.x1 + p[0][1] * x.x2 + self.c[0],
+            x2: p[1][0] * x.x1 + p[1][1] * x.x2 + self.c[1],
+            w: p[2][0] * x.x1 + p[2][1] * x.x2 + p[2][2] * x.w + self.c[2] + self.d2 * t_m,
         }
     }
 }
