@@ -230,6 +230,15 @@ impl LatencyHistogram {
         self.max_ns = self.max_ns.max(ns);
     }
 
+    /// Adds every latency `other` recorded.
+    pub fn merge(&mut self, other: &LatencyHistogram) {
+        for (a, b) in self.buckets.iter_mut().zip(other.buckets.iter()) {
+            *a += b;
+        }
+        self.count += other.count;
+        self.max_ns = self.max_ns.max(other.max_ns);
+    }
+
     /// Raises the recorded maximum to `ns` (for a source that reports its maximum apart).
     pub fn raise_max(&mut self, ns: i64) {
         self.max_ns = self.max_ns.max(ns);

@@ -545,7 +545,8 @@ pub struct RecorderOptions {
     /// Writes every sample to this MCAP file: one channel per stream, topics `/plant` and
     /// `/controller`, each message the sample in CDR under its `ros2msg` schema
     /// ([`TelemetrySample::MSG_SCHEMA`]), the format ROS 2 records in, which Foxglove and
-    /// PlotJuggler read without ROS. About 110 bytes a sample, a third of its JSON form.
+    /// PlotJuggler read without ROS: 94 bytes of message a sample, and a file about half
+    /// the size of the same samples in JSON.
     pub mcap: Option<PathBuf>,
     /// Builds trace rows from the plant samples and the controller's latest values.
     pub trace: Option<TraceOptions>,

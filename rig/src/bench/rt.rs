@@ -12,8 +12,11 @@
 //!    the plant process's feedback that echoes it (the plant decodes, checks, applies the
 //!    command, integrates one control period, encodes and stamps the answer).
 //!
-//! Both loops run at the same period and priority, with memory locked. The ratios are what
-//! matter: inside an emulated VM every figure is about ten times a real machine's.
+//! Both loops run at the same period and priority, with memory locked. Each baseline runs in two
+//! halves, one before and one after the rig's run, pooled. The rig's run itself leaves the
+//! real-time policy for its own threads (bus monitor, recorder, supervision), so only the two
+//! node processes run at the benchmark's priority, as the baselines' processes do. The ratios
+//! are what matter: inside an emulated VM every figure is about ten times a real machine's.
 
 use crate::rt::{apply, now_ns, LatencyHistogram, PeriodicTimer, RtSettings};
 use anyhow::{bail, Context, Result};
@@ -360,7 +363,7 @@ pub struct RtBenchReport {
     pub period_us: f64,
     /// SCHED_FIFO priority used.
     pub priority: u8,
-    /// The cyclictest command line.
+    /// The cyclictest command line (run twice, before and after the rig's run).
     pub cyclictest: String,
     /// cyclictest's wake-up latency.
     pub cyclictest_latency: Percentiles,
@@ -414,9 +417,15 @@ pub fn run(exe: &Path, opts: &RtBenchOptions) -> Result<RtBenchReport> {
         lock_memory: true,
         cpu: None,
     };
-    eprintln!("[bench rt] 1/3 cyclictest, {cycles} cycles of {period_us} µs");
-    let (cyc, cyc_cmd) = cyclictest(cycles, period_us as u64, opts.priority)?;
-    eprintln!("[bench rt] 2/3 raw-socket echo over {}", opts.bus);
+    // Each baseline runs in two halves, before and after the rig's run, so that a machine whose
+    // speed drifts during the benchmark (a VM on a shared host does) weighs on both sides alike.
+    let halves = [cycles / 2, cycles - cycles / 2];
+    eprintln!(
+        "[bench rt] 1/5 cyclictest, {} cycles of {period_us} µs",
+        halves[0]
+    );
+    let (mut cyc, cyc_cmd) = cyclictest(halves[0], period_us as u64, opts.priority)?;
+    eprintln!("[bench rt] 2/5 raw-socket echo over {}", opts.bus);
     let prio = opts.priority.to_string();
     let server_args: Vec<String> = [
         "bench",
@@ -429,9 +438,9 @@ pub fn run(exe: &Path, opts: &RtBenchOptions) -> Result<RtBenchReport> {
     .iter()
     .map(|a| a.to_string())
     .collect();
-    let raw = raw_echo(exe, &server_args, &opts.bus, cycles, period, &rt)?;
+    let mut raw = raw_echo(exe, &server_args, &opts.bus, halves[0], period, &rt)?;
     eprintln!(
-        "[bench rt] 3/3 rig run --lockstep {}",
+        "[bench rt] 3/5 rig run --lockstep {}",
         opts.scenario.display()
     );
     let run_dir = opts.out.join("run");
@@ -455,6 +464,14 @@ pub fn run(exe: &Path, opts: &RtBenchOptions) -> Result<RtBenchReport> {
     if st.code() == Some(2) || st.code().is_none() {
         bail!("rig run failed ({st}); see its messages above");
     }
+    eprintln!("[bench rt] 4/5 raw-socket echo, second half");
+    let raw2 = raw_echo(exe, &server_args, &opts.bus, halves[1], period, &rt)?;
+    raw.round_trip.merge(&raw2.round_trip);
+    raw.wakeup.merge(&raw2.wakeup);
+    raw.late += raw2.late;
+    eprintln!("[bench rt] 5/5 cyclictest, second half");
+    let (cyc2, _) = cyclictest(halves[1], period_us as u64, opts.priority)?;
+    cyc.merge(&cyc2);
     let report_path = run_dir.join("report.json");
     let report: Value = serde_json::from_str(
         &std::fs::read_to_string(&report_path)
@@ -478,7 +495,7 @@ pub fn run(exe: &Path, opts: &RtBenchOptions) -> Result<RtBenchReport> {
     Ok(RtBenchReport {
         period_us,
         priority: opts.priority,
-        cyclictest: cyc_cmd,
+        cyclictest: format!("{cyc_cmd}, twice"),
         cyclictest_latency,
         raw_loop_latency: Percentiles::of(&raw.wakeup).ok_or_else(|| none("raw loop"))?,
         raw_round_trip,
