@@ -419,6 +419,11 @@ pub fn run(exe: &Path, opts: &RtBenchOptions) -> Result<RtBenchReport> {
     };
     // Each baseline runs in two halves, before and after the rig's run, so that a machine whose
     // speed drifts during the benchmark (a VM on a shared host does) weighs on both sides alike.
+    if cycles < 2 {
+        bail!(
+            "--cycles {cycles}: the benchmark needs at least 2 (each baseline runs in two halves)"
+        );
+    }
     let halves = [cycles / 2, cycles - cycles / 2];
     eprintln!(
         "[bench rt] 1/5 cyclictest, {} cycles of {period_us} µs",

@@ -20,6 +20,9 @@ pub struct SocketCanBus {
     socket: Sock,
     /// The socket's receive timeout (`SO_RCVTIMEO`) as last set.
     rcv_timeout: Option<Duration>,
+    /// Room for a received frame's control messages (receive time, drop count), made by
+    /// [`SocketCanBus::enable_logging`].
+    cmsg: Vec<u8>,
 }
 
 enum Sock {
@@ -118,6 +121,7 @@ impl SocketCanBus {
             iface: iface.into(),
             socket,
             rcv_timeout: None,
+            cmsg: Vec::new(),
         })
     }
 
@@ -159,7 +163,7 @@ impl SocketCanBus {
     /// as it arrives (`SO_TIMESTAMPNS`) and counts the frames it drops because the receive queue
     /// is full (`SO_RXQ_OVFL`); the queue is asked to hold `queue_bytes` (the kernel may grant
     /// less, up to `net.core.rmem_max`, unless the process has CAP_NET_ADMIN).
-    pub fn enable_logging(&self, queue_bytes: usize) -> Result<(), TransportError> {
+    pub fn enable_logging(&mut self, queue_bytes: usize) -> Result<(), TransportError> {
         use nix::sys::socket::{setsockopt, sockopt};
         let fd = self.fd();
         if setsockopt(&fd, sockopt::RcvBufForce, &queue_bytes).is_err() {
@@ -167,6 +171,7 @@ impl SocketCanBus {
         }
         setsockopt(&fd, sockopt::ReceiveTimestampns, &true).map_err(|e| self.io_err(e))?;
         setsockopt(&fd, sockopt::RxqOvfl, &1).map_err(|e| self.io_err(e))?;
+        self.cmsg = nix::cmsg_space!(nix::sys::time::TimeSpec, u32);
         Ok(())
     }
 
@@ -178,24 +183,29 @@ impl SocketCanBus {
         use std::io::IoSliceMut;
         use std::os::fd::AsRawFd;
         let mut raw = [0u8; 72];
-        let mut cmsg = nix::cmsg_space!(nix::sys::time::TimeSpec, u32);
+        let fd = self.fd().as_raw_fd();
         loop {
             let (n, t_ns, dropped) = {
                 let mut iov = [IoSliceMut::new(&mut raw)];
-                let msg = match recvmsg::<()>(
-                    self.fd().as_raw_fd(),
-                    &mut iov,
-                    Some(&mut cmsg),
-                    MsgFlags::MSG_DONTWAIT,
-                ) {
+                let cmsg = (!self.cmsg.is_empty()).then_some(self.cmsg.as_mut_slice());
+                let msg = match recvmsg::<()>(fd, &mut iov, cmsg, MsgFlags::MSG_DONTWAIT) {
                     Ok(m) => m,
                     Err(nix::errno::Errno::EAGAIN) => return Ok(None),
                     Err(nix::errno::Errno::EINTR) => continue,
-                    Err(e) => return Err(self.io_err(e)),
+                    Err(e) => {
+                        return Err(TransportError::Io {
+                            iface: self.iface.clone(),
+                            source: e.into(),
+                        })
+                    }
                 };
                 let mut t_ns = None;
                 let mut dropped = None;
-                for c in msg.cmsgs().map_err(|e| self.io_err(e))? {
+                let cmsgs = msg.cmsgs().map_err(|e| TransportError::Io {
+                    iface: self.iface.clone(),
+                    source: e.into(),
+                })?;
+                for c in cmsgs {
                     match c {
                         ControlMessageOwned::ScmTimestampns(ts) => {
                             t_ns = Some(ts.tv_sec() * 1_000_000_000 + ts.tv_nsec())
