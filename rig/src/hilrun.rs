@@ -158,11 +158,8 @@ impl QuietPhase {
     /// known.
     pub fn sleep(&self, at_least: Duration) {
         use nix::time::{clock_nanosleep, ClockId, ClockNanosleepFlags};
-        let now = std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)
-            .map_or(0, |d| d.as_nanos() as i64);
         let last = self.last_command_ns.load(Ordering::Relaxed);
-        match self.next_quiet(last, now, at_least) {
+        match self.next_quiet(last, crate::rt::realtime_ns(), at_least) {
             Some(t) => {
                 let ts = nix::sys::time::TimeSpec::new(t / 1_000_000_000, t % 1_000_000_000);
                 // An interrupted sleep only wakes early; the callers loop anyway.
@@ -217,7 +214,8 @@ fn monitor(
                 if f.id == command_id {
                     quiet.command_at(st.t_ns);
                 }
-                let name = codec().kind_of(f.id).map_or("unknown", |k| k.name());
+                let kind = codec().kind_of(f.id);
+                let name = kind.map_or("unknown", |k| k.name());
                 match s.frames.get_mut(name) {
                     Some(n) => *n += 1,
                     None => {
@@ -225,10 +223,18 @@ fn monitor(
                     }
                 }
                 s.bits += 47 + 8 * u64::from(f.len);
-                if let Ok(Message::Status { node, status }) = codec().decode(&f) {
-                    match node {
-                        ifoc_protocol::Node::Plant => s.plant_state = Some(status.state),
-                        ifoc_protocol::Node::Controller => s.controller_state = Some(status.state),
+                let is_status = matches!(
+                    kind,
+                    Some(MessageKind::PlantStatus | MessageKind::ControllerStatus)
+                );
+                if is_status {
+                    if let Ok(Message::Status { node, status }) = codec().decode(&f) {
+                        match node {
+                            ifoc_protocol::Node::Plant => s.plant_state = Some(status.state),
+                            ifoc_protocol::Node::Controller => {
+                                s.controller_state = Some(status.state)
+                            }
+                        }
                     }
                 }
             }

@@ -102,16 +102,16 @@ pub fn thread_policy() -> String {
 /// then compete with the real-time loops it supervises. Returns the policy it left, if any.
 pub fn drop_realtime() -> Result<Option<String>, String> {
     use thread_priority::{
-        set_thread_priority_and_policy, thread_native_id, NormalThreadSchedulePolicy,
-        ThreadPriority, ThreadSchedulePolicy,
+        set_thread_priority_and_policy, thread_native_id, thread_schedule_policy,
+        NormalThreadSchedulePolicy, ThreadPriority, ThreadSchedulePolicy,
     };
-    let before = thread_policy();
-    if !before.starts_with("SCHED_FIFO")
-        && !before.starts_with("SCHED_RR")
-        && !before.starts_with("SCHED_DEADLINE")
-    {
+    if !matches!(
+        thread_schedule_policy(),
+        Ok(ThreadSchedulePolicy::Realtime(_))
+    ) {
         return Ok(None);
     }
+    let before = thread_policy();
     set_thread_priority_and_policy(
         thread_native_id(),
         ThreadPriority::Crossplatform(0u8.try_into().map_err(|e| format!("{e:?}"))?),
@@ -119,6 +119,13 @@ pub fn drop_realtime() -> Result<Option<String>, String> {
     )
     .map_err(|e| format!("cannot leave {before}: {e:?}"))?;
     Ok(Some(before))
+}
+
+/// Wall-clock time now (CLOCK_REALTIME, ns since the epoch): the clock of the kernel's frame
+/// receive timestamps.
+pub fn realtime_ns() -> i64 {
+    let t = clock_gettime(ClockId::CLOCK_REALTIME).unwrap_or(TimeSpec::new(0, 0));
+    t.tv_sec() * 1_000_000_000 + t.tv_nsec()
 }
 
 /// Monotonic time now (ns).

@@ -60,12 +60,7 @@ impl SocketCanBus {
     /// Waits until a frame can be read, at most `timeout` (ns resolution); false on timeout.
     fn wait_readable(&self, timeout: Duration) -> Result<bool, nix::errno::Errno> {
         use nix::poll::{ppoll, PollFd, PollFlags};
-        use std::os::fd::AsFd;
-        let fd = match &self.socket {
-            Sock::Classic(s) => s.as_fd(),
-            Sock::Fd(s) => s.as_fd(),
-        };
-        let mut fds = [PollFd::new(fd, PollFlags::POLLIN)];
+        let mut fds = [PollFd::new(self.fd(), PollFlags::POLLIN)];
         let ts = nix::sys::time::TimeSpec::from_duration(timeout);
         Ok(ppoll(&mut fds, Some(ts), None)? > 0)
     }
@@ -152,13 +147,6 @@ impl SocketCanBus {
         }
     }
 
-    fn io_err(&self, e: nix::errno::Errno) -> TransportError {
-        TransportError::Io {
-            iface: self.iface.clone(),
-            source: e.into(),
-        }
-    }
-
     /// Sets the socket up for a bus logger that reads in batches: the kernel stamps every frame
     /// as it arrives (`SO_TIMESTAMPNS`) and counts the frames it drops because the receive queue
     /// is full (`SO_RXQ_OVFL`); the queue is asked to hold `queue_bytes` (the kernel may grant
@@ -167,10 +155,10 @@ impl SocketCanBus {
         use nix::sys::socket::{setsockopt, sockopt};
         let fd = self.fd();
         if setsockopt(&fd, sockopt::RcvBufForce, &queue_bytes).is_err() {
-            setsockopt(&fd, sockopt::RcvBuf, &queue_bytes).map_err(|e| self.io_err(e))?;
+            setsockopt(&fd, sockopt::RcvBuf, &queue_bytes).map_err(io_err(&self.iface))?;
         }
-        setsockopt(&fd, sockopt::ReceiveTimestampns, &true).map_err(|e| self.io_err(e))?;
-        setsockopt(&fd, sockopt::RxqOvfl, &1).map_err(|e| self.io_err(e))?;
+        setsockopt(&fd, sockopt::ReceiveTimestampns, &true).map_err(io_err(&self.iface))?;
+        setsockopt(&fd, sockopt::RxqOvfl, &1).map_err(io_err(&self.iface))?;
         self.cmsg = nix::cmsg_space!(nix::sys::time::TimeSpec, u32);
         Ok(())
     }
@@ -192,19 +180,11 @@ impl SocketCanBus {
                     Ok(m) => m,
                     Err(nix::errno::Errno::EAGAIN) => return Ok(None),
                     Err(nix::errno::Errno::EINTR) => continue,
-                    Err(e) => {
-                        return Err(TransportError::Io {
-                            iface: self.iface.clone(),
-                            source: e.into(),
-                        })
-                    }
+                    Err(e) => return Err(io_err(&self.iface)(e)),
                 };
                 let mut t_ns = None;
                 let mut dropped = None;
-                let cmsgs = msg.cmsgs().map_err(|e| TransportError::Io {
-                    iface: self.iface.clone(),
-                    source: e.into(),
-                })?;
+                let cmsgs = msg.cmsgs().map_err(io_err(&self.iface))?;
                 for c in cmsgs {
                     match c {
                         ControlMessageOwned::ScmTimestampns(ts) => {
@@ -219,7 +199,7 @@ impl SocketCanBus {
             if let Some(ev) = parse_raw_frame(&raw[..n]) {
                 return Ok(Some(Stamped {
                     event: ev,
-                    t_ns: t_ns.unwrap_or_else(realtime_ns),
+                    t_ns: t_ns.unwrap_or_else(crate::rt::realtime_ns),
                     dropped: dropped.map(u64::from),
                 }));
             }
@@ -240,10 +220,12 @@ pub struct Stamped {
     pub dropped: Option<u64>,
 }
 
-fn realtime_ns() -> i64 {
-    std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map_or(0, |d| d.as_nanos() as i64)
+/// Maps a system call's error on `iface` to a [`TransportError`].
+fn io_err(iface: &str) -> impl Fn(nix::errno::Errno) -> TransportError + '_ {
+    move |e| TransportError::Io {
+        iface: iface.to_string(),
+        source: e.into(),
+    }
 }
 
 const CAN_EFF_FLAG: u32 = 0x8000_0000;
