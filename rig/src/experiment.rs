@@ -93,6 +93,41 @@ pub struct Measurements {
     pub rows: usize,
 }
 
+/// Whether a run covered what it was asked to: its whole duration, with every value finite.
+///
+/// A run that stopped early (interrupted, a node that died without a fault scheduling it, a
+/// trace that ends before the scenario does) is *incomplete*; a trace with a NaN or an infinite
+/// value has *diverged*. Either fails the run, whatever its expectations say.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Validity {
+    /// The run covered its whole duration (no reason below).
+    pub complete: bool,
+    /// Why it is incomplete, one line each.
+    pub incomplete: Vec<String>,
+    /// The first non-finite trace value, if any.
+    pub diverged: Option<Divergence>,
+    /// Simulated time the trace covers, from its first to its last row (s).
+    pub covered_s: f64,
+}
+
+/// The first non-finite value of a trace.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Divergence {
+    /// When (s), the row's time.
+    pub t: f64,
+    /// Which trace column (its CSV name).
+    pub quantity: String,
+    /// The value, as text (`NaN`, `inf`, `-inf`).
+    pub value: String,
+}
+
+impl Validity {
+    /// A run that covered its duration with every value finite.
+    pub fn ok(&self) -> bool {
+        self.complete && self.diverged.is_none()
+    }
+}
+
 /// A run's report: `report.json`.
 #[derive(Debug, Clone, Serialize)]
 pub struct RunReport {
@@ -108,17 +143,30 @@ pub struct RunReport {
     pub measurements: Measurements,
     /// Every expectation with its outcome.
     pub expectations: Vec<ExpectOutcome>,
-    /// All expectations held.
+    /// Whether the run covered its duration with finite values.
+    pub validity: Validity,
+    /// The run is valid and all expectations held.
     pub passed: bool,
     /// Mode-specific figures (counters, timing), free-form.
     pub extra: serde_json::Value,
 }
 
-fn max_abs_after(rows: &[TraceRow], after: f64, f: impl Fn(&TraceRow) -> f64) -> f64 {
+/// Largest |f| over the rows at or after `after`, and how many rows that was. A non-finite value
+/// makes the maximum NaN (never skipped, as `f64::max` would).
+fn max_abs_after(rows: &[TraceRow], after: f64, f: impl Fn(&TraceRow) -> f64) -> (f64, usize) {
     rows.iter()
         .filter(|r| r.t >= after)
         .map(|r| f(r).abs())
-        .fold(0.0, f64::max)
+        .fold((0.0, 0), |(m, n), v| {
+            (
+                if v.is_nan() || m.is_nan() {
+                    f64::NAN
+                } else {
+                    m.max(v)
+                },
+                n + 1,
+            )
+        })
 }
 
 fn check_jump(
@@ -206,6 +254,96 @@ fn check_jump(
     }
 }
 
+/// The trace's columns by CSV name, for messages about a row.
+fn columns(r: &TraceRow) -> [(&'static str, f64); 14] {
+    [
+        ("t_s", r.t),
+        ("x1_wb", r.x1),
+        ("x2_wb", r.x2),
+        ("w_rad_s", r.w),
+        ("w_ref_rad_s", r.w_ref),
+        ("speed_error_rad_s", r.speed_error),
+        ("integral_rad", r.integral),
+        ("u1_rad_s", r.u1),
+        ("u2_a", r.u2),
+        ("u3_a", r.u3),
+        ("t_m_nm", r.t_m),
+        ("t_e_nm", r.t_e),
+        ("kappa", r.kappa),
+        ("r", r.r),
+    ]
+}
+
+/// The first non-finite value of a row, if any.
+pub fn first_non_finite(r: &TraceRow) -> Option<Divergence> {
+    columns(r)
+        .into_iter()
+        .find(|(_, v)| !v.is_finite())
+        .map(|(name, v)| Divergence {
+            t: r.t,
+            quantity: name.into(),
+            value: format!("{v}"),
+        })
+}
+
+/// How far a trace may end before the scenario's duration and still count as covering it: one
+/// trace interval of the slowest rate, plus rounding (s).
+pub fn coverage_slack(s: &Scenario, rows: &[TraceRow]) -> f64 {
+    let interval = match rows {
+        [.., a, b] => (b.t - a.t).abs(),
+        _ => 0.0,
+    };
+    let slowest = 1.0 / s.rates.control_hz.min(s.rates.feedback_hz);
+    interval.max(slowest) + 1e-9 * s.duration.max(1.0)
+}
+
+fn validity_of(s: &Scenario, rows: &[TraceRow]) -> Validity {
+    let diverged = rows.iter().find_map(first_non_finite);
+    let (first, last) = match rows {
+        [] => (0.0, 0.0),
+        [a, .., b] => (a.t, b.t),
+        [a] => (a.t, a.t),
+    };
+    let mut incomplete = Vec::new();
+    if rows.is_empty() {
+        incomplete.push("no trace was recorded".to_string());
+    } else if last < s.duration - coverage_slack(s, rows) {
+        incomplete.push(format!(
+            "the trace ends at t = {last} s, before the run's duration {} s",
+            s.duration
+        ));
+    }
+    Validity {
+        complete: incomplete.is_empty(),
+        incomplete,
+        diverged,
+        covered_s: last - first,
+    }
+}
+
+impl RunReport {
+    /// Marks the run incomplete (a node that died, an interruption): it fails, whatever its
+    /// expectations say.
+    pub fn mark_incomplete(&mut self, reason: impl Into<String>) {
+        self.validity.complete = false;
+        self.validity.incomplete.push(reason.into());
+        self.passed = false;
+    }
+
+    /// One line on why the run is not valid, if it is not.
+    pub fn invalid_reason(&self) -> Option<String> {
+        let v = &self.validity;
+        let mut parts: Vec<String> = v.incomplete.clone();
+        if let Some(d) = &v.diverged {
+            parts.push(format!(
+                "diverged at t = {} s: {} = {}",
+                d.t, d.quantity, d.value
+            ));
+        }
+        (!parts.is_empty()).then(|| parts.join("; "))
+    }
+}
+
 /// Evaluates a trace of scenario `s` produced in `mode`.
 pub fn evaluate(
     s: &Scenario,
@@ -220,10 +358,11 @@ pub fn evaluate(
         kappa: s.kappa.initial,
     };
     let jumps = detect_jumps(rows, cl.torque_scale(), &JumpConfig::default());
+    let validity = validity_of(s, rows);
     let measurements = Measurements {
         hysteresis_nm: hysteresis_width(&jumps),
-        max_speed_error: max_abs_after(rows, 1.0, |r| r.w_ref - r.w),
-        max_iq: max_abs_after(rows, 0.0, |r| r.u3),
+        max_speed_error: max_abs_after(rows, 1.0, |r| r.w_ref - r.w).0,
+        max_iq: max_abs_after(rows, 0.0, |r| r.u3).0,
         rows: rows.len(),
         jumps,
     };
@@ -262,7 +401,7 @@ pub fn evaluate(
             ExpectKind::SpeedError | ExpectKind::IqBound => {
                 let after = e.after.unwrap_or(0.0);
                 let max = e.max.unwrap_or(0.0);
-                let (what, unit, m) = if e.kind == ExpectKind::SpeedError {
+                let (what, unit, (m, n)) = if e.kind == ExpectKind::SpeedError {
                     (
                         "|w_ref − w|",
                         "rad/s",
@@ -271,15 +410,21 @@ pub fn evaluate(
                 } else {
                     ("|u3|", "A", max_abs_after(rows, after, |r| r.u3))
                 };
+                // A window that holds no sample checks nothing, and a NaN is no bound.
+                let pass = n > 0 && m <= max;
                 ExpectOutcome {
                     kind: e.kind,
-                    pass: m <= max,
-                    measured: Some(m),
+                    pass,
+                    measured: (n > 0).then_some(m),
                     predicted: Some(max),
                     accepted: Some([0.0, max]),
-                    detail: format!(
-                        "max {what} after t = {after} s is {m:.4} {unit}; bound {max} {unit}"
-                    ),
+                    detail: if n == 0 {
+                        format!("no trace sample at or after t = {after} s: nothing was checked")
+                    } else {
+                        format!(
+                            "max {what} over {n} samples after t = {after} s is {m:.4} {unit}; bound {max} {unit}"
+                        )
+                    },
                 }
             }
         })
@@ -288,7 +433,8 @@ pub fn evaluate(
         schema_version: REPORT_SCHEMA_VERSION,
         mode: mode.into(),
         prediction: predicted_folds(s, s.kappa.initial, s.speed_ref.initial),
-        passed: expectations.iter().all(|e| e.pass),
+        passed: validity.ok() && expectations.iter().all(|e| e.pass),
+        validity,
         scenario: s.clone(),
         measurements,
         expectations,

@@ -550,13 +550,13 @@ fn run(cli: Cli) -> Result<ExitCode> {
     }
 }
 
-/// Prints a run's summary and where its folder is; exit code 1 when an expectation failed.
+/// Prints a run's summary and where its folder is; the exit code says how it ended
+/// ([`ifoc_rig::exit`]).
 fn report_outcome(report: &ifoc_rig::experiment::RunReport, dir: &std::path::Path) -> ExitCode {
     print!("{}", ifoc_rig::output::summary_markdown(report));
     println!("\nwritten to {}", dir.display());
-    if report.passed {
-        ExitCode::SUCCESS
-    } else {
-        ExitCode::from(1)
+    if let Some(why) = report.invalid_reason() {
+        eprintln!("rig: the run is not valid: {why}");
     }
+    ifoc_rig::exit::code(ifoc_rig::exit::of_report(report))
 }

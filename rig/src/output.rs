@@ -8,6 +8,162 @@ use std::fmt::Write as _;
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 
+/// Files a folder may hold for the rig to replace it: what a run or a campaign writes. A folder
+/// holding anything else is not the rig's, and is never replaced.
+const RIG_FILES: &[&str] = &[
+    MARKER,
+    "report.json",
+    "summary.md",
+    "trace.csv",
+    "timeseries.svg",
+    "bus.log",
+    "telemetry.mcap",
+    "iceoryx2-run",
+    "campaign.json",
+    "junit.xml",
+    "cases",
+];
+
+/// The empty file that marks a folder as written by the rig.
+pub const MARKER: &str = ".ifoc-rig";
+
+/// A results folder written aside and moved into place whole: until [`Staging::commit`], the
+/// files go to a hidden sibling (`.NAME.partial-PID`), so an interruption, a crash or a full
+/// disk leaves the previous results untouched and never mixes old and new. `commit` swaps the
+/// two atomically (`renameat2(RENAME_EXCHANGE)`) and then removes the old one.
+///
+/// Dropped without `commit` (an error on the way), the partial folder is removed; a crash of
+/// the whole process leaves it behind under its hidden name, for a look at what was recorded.
+#[derive(Debug)]
+pub struct Staging {
+    final_dir: PathBuf,
+    dir: PathBuf,
+    done: bool,
+}
+
+impl Staging {
+    /// Starts writing the folder `final_dir` aside. Refuses a `final_dir` that exists and is not
+    /// a folder the rig wrote (it would be replaced).
+    pub fn new(final_dir: &Path) -> Result<Staging> {
+        let name = final_dir
+            .file_name()
+            .filter(|n| *n != "." && *n != "..")
+            .with_context(|| {
+                format!(
+                    "{}: the output folder needs a name of its own (not `.`, `..` or `/`)",
+                    final_dir.display()
+                )
+            })?
+            .to_string_lossy()
+            .into_owned();
+        check_replaceable(final_dir)?;
+        let parent = match final_dir.parent() {
+            Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
+            _ => PathBuf::from("."),
+        };
+        std::fs::create_dir_all(&parent)
+            .with_context(|| format!("cannot create {}", parent.display()))?;
+        let dir = parent.join(format!(".{name}.partial-{}", std::process::id()));
+        if dir.exists() {
+            std::fs::remove_dir_all(&dir)
+                .with_context(|| format!("cannot remove {}", dir.display()))?;
+        }
+        std::fs::create_dir(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
+        std::fs::write(dir.join(MARKER), b"")
+            .with_context(|| format!("cannot write in {}", dir.display()))?;
+        Ok(Staging {
+            final_dir: final_dir.to_path_buf(),
+            dir,
+            done: false,
+        })
+    }
+
+    /// Where the files go until the commit.
+    pub fn path(&self) -> &Path {
+        &self.dir
+    }
+
+    /// Where the folder ends up.
+    pub fn final_path(&self) -> &Path {
+        &self.final_dir
+    }
+
+    /// Moves the folder into place, replacing the previous one at once.
+    pub fn commit(mut self) -> Result<PathBuf> {
+        sync_dir(&self.dir)?;
+        if self.final_dir.exists() {
+            check_replaceable(&self.final_dir)?;
+            nix::fcntl::renameat2(
+                nix::fcntl::AT_FDCWD,
+                &self.dir,
+                nix::fcntl::AT_FDCWD,
+                &self.final_dir,
+                nix::fcntl::RenameFlags::RENAME_EXCHANGE,
+            )
+            .with_context(|| {
+                format!(
+                    "cannot move {} into place at {}",
+                    self.dir.display(),
+                    self.final_dir.display()
+                )
+            })?;
+            // `dir` now holds the previous results.
+            std::fs::remove_dir_all(&self.dir).with_context(|| {
+                format!("cannot remove the previous results {}", self.dir.display())
+            })?;
+        } else {
+            std::fs::rename(&self.dir, &self.final_dir).with_context(|| {
+                format!(
+                    "cannot move {} into place at {}",
+                    self.dir.display(),
+                    self.final_dir.display()
+                )
+            })?;
+        }
+        self.done = true;
+        Ok(self.final_dir.clone())
+    }
+}
+
+impl Drop for Staging {
+    fn drop(&mut self) {
+        if !self.done {
+            let _ = std::fs::remove_dir_all(&self.dir);
+        }
+    }
+}
+
+fn sync_dir(dir: &Path) -> Result<()> {
+    // Files are flushed by their writers; the folder's entries are made durable here.
+    let f = std::fs::File::open(dir).with_context(|| format!("cannot open {}", dir.display()))?;
+    f.sync_all()
+        .with_context(|| format!("cannot sync {}", dir.display()))
+}
+
+/// A folder the rig may replace: missing, empty, or holding only what the rig writes.
+fn check_replaceable(dir: &Path) -> Result<()> {
+    let entries = match std::fs::read_dir(dir) {
+        Ok(e) => e,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(()),
+        Err(e) if e.kind() == std::io::ErrorKind::NotADirectory => {
+            anyhow::bail!("{}: exists and is not a folder", dir.display())
+        }
+        Err(e) => return Err(e).with_context(|| format!("cannot read {}", dir.display())),
+    };
+    for e in entries {
+        let e = e.with_context(|| format!("cannot read {}", dir.display()))?;
+        let name = e.file_name();
+        if !RIG_FILES.iter().any(|f| name == *f) {
+            anyhow::bail!(
+                "{}: exists and holds {:?}, which the rig did not write; refusing to replace it (choose another --out)",
+                dir.display(),
+                name
+            );
+        }
+    }
+    Ok(())
+}
+
 /// The files written for one run.
 #[derive(Debug, Clone)]
 pub struct RunFiles {
@@ -40,6 +196,10 @@ pub fn summary_markdown(r: &RunReport) -> String {
         r.expectations.len()
     );
     let _ = writeln!(s);
+    if let Some(why) = r.invalid_reason() {
+        let _ = writeln!(s, "**The run is not valid**: {why}.");
+        let _ = writeln!(s);
+    }
     if let Some(p) = &r.prediction {
         let _ = writeln!(
             s,
@@ -140,8 +300,10 @@ pub fn write_run(dir: &Path, report: &RunReport, rows: &[TraceRow]) -> Result<Ru
     Ok(files)
 }
 
-/// Simulates `s` in-process, evaluates it and writes its run folder; returns the report.
+/// Simulates `s` in-process, evaluates it and writes its run folder `dir` (written aside and
+/// moved into place whole); returns the report.
 pub fn run_sim(s: &crate::scenario::Scenario, decimation: u32, dir: &Path) -> Result<RunReport> {
+    let staging = Staging::new(dir)?;
     let mut rows =
         Vec::with_capacity((s.duration * s.rates.plant_hz / f64::from(decimation)) as usize + 2);
     let wall = std::time::Instant::now();
@@ -154,6 +316,7 @@ pub fn run_sim(s: &crate::scenario::Scenario, decimation: u32, dir: &Path) -> Re
         "realtime_factor": outcome.t_end / wall_s,
     });
     let report = crate::experiment::evaluate(s, "sim", &rows, extra);
-    write_run(dir, &report, &rows)?;
+    write_run(staging.path(), &report, &rows)?;
+    staging.commit()?;
     Ok(report)
 }
