@@ -79,6 +79,10 @@ pub struct Jump {
     pub iq_before: f64,
     /// q-current after (A).
     pub iq_after: f64,
+    /// κ in force at the jump instant (the first sample at or after it).
+    pub kappa: f64,
+    /// Speed reference in force at the jump instant (rad/s).
+    pub w_ref: f64,
 }
 
 fn moving_average(x: &[f64], half: usize) -> Vec<f64> {
@@ -105,6 +109,20 @@ fn interp_at(rows: &[TraceRow], i: usize, frac: f64, f: impl Fn(&TraceRow) -> f6
 
 /// Finds the jumps in a trace. `torque_scale_nm` is c5 c2 (u2⁰)² / c1 (N·m per unit of r*).
 pub fn detect_jumps(rows: &[TraceRow], torque_scale_nm: f64, cfg: &JumpConfig) -> Vec<Jump> {
+    match rows.first() {
+        Some(first) => detect_jumps_in(rows, first.t, torque_scale_nm, cfg),
+        None => Vec::new(),
+    }
+}
+
+/// [`detect_jumps`] on a stretch of a trace that began at `origin` (s): the settling time is
+/// counted from the trace's start, not the stretch's.
+fn detect_jumps_in(
+    rows: &[TraceRow],
+    origin: f64,
+    torque_scale_nm: f64,
+    cfg: &JumpConfig,
+) -> Vec<Jump> {
     if rows.len() < 8 {
         return Vec::new();
     }
@@ -165,7 +183,7 @@ pub fn detect_jumps(rows: &[TraceRow], torque_scale_nm: f64, cfg: &JumpConfig) -
                 break;
             }
         }
-        if !steady || rows[a].t - rows[0].t < cfg.settle_s {
+        if !steady || rows[a].t - origin < cfg.settle_s {
             continue;
         }
         let mid = 0.5 * (r0 + r1);
@@ -180,6 +198,8 @@ pub fn detect_jumps(rows: &[TraceRow], torque_scale_nm: f64, cfg: &JumpConfig) -
         let span = (2.0 * cfg.merge_gap_s / dt).round() as usize;
         let (p, q) = (k.saturating_sub(span), (k + span).min(n - 1));
         let load_rate_nm_s = (rows[q].t_m - rows[p].t_m) / (rows[q].t - rows[p].t);
+        // The first sample at or after the jump instant.
+        let at = &rows[if frac > 0.0 { k + 1 } else { k }];
         out.push(Jump {
             direction: if dr > 0.0 {
                 Direction::Up
@@ -195,9 +215,113 @@ pub fn detect_jumps(rows: &[TraceRow], torque_scale_nm: f64, cfg: &JumpConfig) -
             r_after: r1,
             iq_before: rows[a].u3,
             iq_after: rows[b].u3,
+            kappa: at.kappa,
+            w_ref: at.w_ref,
         });
     }
     out
+}
+
+/// The jump detector over a trace that arrives row by row, in bounded memory: it holds a window
+/// of the trace (a few tens of seconds of it), runs [`detect_jumps`]'s algorithm on the window,
+/// keeps the jumps whose instant falls in the window's core, and slides on keeping an overlap
+/// of [`StreamingJumps::OVERLAP_S`] on each side of the core. Every window computation at a
+/// core sample sees the same samples as the whole-trace detector would (the moving average,
+/// the rate, the merge gap, the settling time and the load-rate span all reach less than the
+/// overlap), so the jumps are the same as [`detect_jumps`] on the whole trace, except for a
+/// fast transition lasting longer than the overlap, which no drive of the rig's range makes
+/// (a test compares both on the shipped scenarios and on synthetic traces).
+#[derive(Debug, Clone)]
+pub struct StreamingJumps {
+    cfg: JumpConfig,
+    torque_scale_nm: f64,
+    buf: Vec<TraceRow>,
+    origin: Option<f64>,
+    /// Rows held before a window is processed (0: not yet known, needs the sample interval).
+    window_rows: usize,
+    min_window_rows: usize,
+    overlap_rows: usize,
+    /// Jumps before this instant are already reported (s).
+    done_until: f64,
+    jumps: Vec<Jump>,
+}
+
+impl StreamingJumps {
+    /// Overlap kept on each side of a window's core (s): the settling time, the merge gap and
+    /// load-rate span, the smoothing windows, and 10 s for a transition's widening.
+    pub const OVERLAP_S: f64 = 12.0;
+
+    /// A detector for a drive of torque scale `torque_scale_nm`.
+    pub fn new(torque_scale_nm: f64, cfg: JumpConfig) -> Self {
+        Self::with_min_window(torque_scale_nm, cfg, 1 << 16)
+    }
+
+    /// The same with windows of at least `min_window_rows` rows (small in tests, to slide often).
+    pub fn with_min_window(torque_scale_nm: f64, cfg: JumpConfig, min_window_rows: usize) -> Self {
+        StreamingJumps {
+            cfg,
+            torque_scale_nm,
+            buf: Vec::new(),
+            origin: None,
+            window_rows: 0,
+            min_window_rows: min_window_rows.max(16),
+            overlap_rows: 0,
+            done_until: f64::NEG_INFINITY,
+            jumps: Vec::new(),
+        }
+    }
+
+    /// Takes the next row (times non-decreasing).
+    pub fn push(&mut self, row: &TraceRow) {
+        self.origin.get_or_insert(row.t);
+        self.buf.push(*row);
+        if self.buf.len() >= self.window_rows.max(self.min_window_rows) {
+            self.slide();
+        }
+    }
+
+    fn slide(&mut self) {
+        if self.window_rows == 0 {
+            let n = self.buf.len();
+            let dt = (self.buf[n - 1].t - self.buf[0].t) / (n - 1) as f64;
+            if !(dt.is_finite() && dt > 0.0) {
+                // No time base yet (or a broken one): keep a bounded tail and wait.
+                let keep = self.min_window_rows / 2;
+                self.buf.drain(..n - keep);
+                return;
+            }
+            let overlap = (Self::OVERLAP_S / dt).ceil();
+            self.overlap_rows = if overlap < 1e9 {
+                overlap as usize
+            } else {
+                1 << 30
+            };
+            self.window_rows = (4 * self.overlap_rows).max(self.min_window_rows);
+            if self.buf.len() < self.window_rows {
+                return;
+            }
+        }
+        let n = self.buf.len();
+        let core_end = self.buf[n - self.overlap_rows].t;
+        self.take(core_end);
+        self.buf.drain(..n - 2 * self.overlap_rows);
+    }
+
+    fn take(&mut self, core_end: f64) {
+        let origin = self.origin.unwrap_or(0.0);
+        for j in detect_jumps_in(&self.buf, origin, self.torque_scale_nm, &self.cfg) {
+            if j.t_jump >= self.done_until && j.t_jump < core_end {
+                self.jumps.push(j);
+            }
+        }
+        self.done_until = core_end;
+    }
+
+    /// Every jump of the trace, in time order.
+    pub fn finish(mut self) -> Vec<Jump> {
+        self.take(f64::INFINITY);
+        self.jumps
+    }
 }
 
 /// Width of the hysteresis loop: the first jump up's load minus the next jump down's (N·m).
@@ -283,6 +407,79 @@ mod tests {
             })
             .collect();
         assert!(detect_jumps(&rows, 5.0, &JumpConfig::default()).is_empty());
+    }
+
+    /// The same jumps, to rounding: the moving average's prefix sums start at another sample in
+    /// each window, which moves values by a few ulps of the sums.
+    pub(crate) fn assert_same(a: &[Jump], b: &[Jump], window: usize) {
+        assert_eq!(a.len(), b.len(), "window {window}: {a:?} vs {b:?}");
+        for (x, y) in a.iter().zip(b) {
+            assert_eq!(x.direction, y.direction, "window {window}");
+            assert_eq!(
+                (x.t_start, x.t_end),
+                (y.t_start, y.t_end),
+                "window {window}"
+            );
+            for (p, q) in [
+                (x.t_jump, y.t_jump),
+                (x.load_nm, y.load_nm),
+                (x.load_rate_nm_s, y.load_rate_nm_s),
+                (x.r_before, y.r_before),
+                (x.r_after, y.r_after),
+                (x.kappa, y.kappa),
+                (x.w_ref, y.w_ref),
+            ] {
+                assert!(
+                    (p - q).abs() <= 1e-9 * q.abs().max(1.0),
+                    "window {window}: {x:?} vs {y:?}"
+                );
+            }
+        }
+    }
+
+    fn streamed(rows: &[TraceRow], window: usize) -> Vec<Jump> {
+        let mut d = StreamingJumps::with_min_window(5.0, JumpConfig::default(), window);
+        for r in rows {
+            d.push(r);
+        }
+        d.finish()
+    }
+
+    #[test]
+    fn the_streaming_detector_finds_what_the_whole_trace_detector_finds() {
+        // Jumps up and down every 20 s over 200 s of a 1 kHz trace, some near window edges.
+        let rows: Vec<TraceRow> = (0..200_000)
+            .map(|i| {
+                let t = i as f64 * 1e-3;
+                let mut r = 0.1 + 0.001 * t;
+                for k in 0..10 {
+                    let tj = 7.0 + 20.0 * k as f64 + 0.37 * k as f64;
+                    let sign = if k % 2 == 0 { 1.0 } else { -1.0 };
+                    r += sign * 0.8 / (1.0 + (-(t - tj) / 0.05).exp());
+                }
+                TraceRow {
+                    t,
+                    t_m: 0.01 * t,
+                    r,
+                    u3: 4.0 * r,
+                    kappa: 4.0,
+                    w_ref: 100.0,
+                    ..Default::default()
+                }
+            })
+            .collect();
+        let whole = detect_jumps(&rows, 5.0, &JumpConfig::default());
+        assert_eq!(whole.len(), 10, "{whole:?}");
+        for window in [16, 1000, 30_000, 1 << 16, 1 << 20] {
+            assert_same(&streamed(&rows, window), &whole, window);
+        }
+        // A trace too short for a window is detected at the end.
+        let short = &rows[..30_000];
+        assert_same(
+            &streamed(short, 1 << 16),
+            &detect_jumps(short, 5.0, &JumpConfig::default()),
+            1 << 16,
+        );
     }
 
     #[test]

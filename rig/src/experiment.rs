@@ -4,8 +4,8 @@
 //! the trace, the predicted folds at the κ and speed reference in force at each jump, and every
 //! `[[expect]]` of the scenario with measured and predicted values side by side.
 
-use crate::analysis::{detect_jumps, hysteresis_width, Direction, Jump, JumpConfig};
-use crate::scenario::{ExpectKind, Scenario};
+use crate::analysis::{hysteresis_width, Direction, Jump, JumpConfig, StreamingJumps};
+use crate::scenario::{ExpectKind, FaultKind, Scenario};
 use crate::theory::{fold_loads, ClosedLoop};
 use crate::trace::TraceRow;
 use serde::Serialize;
@@ -151,30 +151,38 @@ pub struct RunReport {
     pub extra: serde_json::Value,
 }
 
-/// Largest |f| over the rows at or after `after`, and how many rows that was. A non-finite value
-/// makes the maximum NaN (never skipped, as `f64::max` would).
-fn max_abs_after(rows: &[TraceRow], after: f64, f: impl Fn(&TraceRow) -> f64) -> (f64, usize) {
-    rows.iter()
-        .filter(|r| r.t >= after)
-        .map(|r| f(r).abs())
-        .fold((0.0, 0), |(m, n), v| {
-            (
-                if v.is_nan() || m.is_nan() {
-                    f64::NAN
-                } else {
-                    m.max(v)
-                },
-                n + 1,
-            )
-        })
+/// A running maximum of |value| over the samples at or after a time, with their count. A
+/// non-finite value makes the maximum NaN (never skipped, as `f64::max` would).
+#[derive(Debug, Clone, Copy)]
+struct MaxAbsAfter {
+    after: f64,
+    max: f64,
+    n: usize,
 }
 
-fn check_jump(
-    s: &Scenario,
-    e: &crate::scenario::Expect,
-    jumps: &[Jump],
-    rows: &[TraceRow],
-) -> ExpectOutcome {
+impl MaxAbsAfter {
+    fn new(after: f64) -> Self {
+        MaxAbsAfter {
+            after,
+            max: 0.0,
+            n: 0,
+        }
+    }
+
+    fn push(&mut self, t: f64, v: f64) {
+        if t >= self.after {
+            let v = v.abs();
+            self.max = if v.is_nan() || self.max.is_nan() {
+                f64::NAN
+            } else {
+                self.max.max(v)
+            };
+            self.n += 1;
+        }
+    }
+}
+
+fn check_jump(s: &Scenario, e: &crate::scenario::Expect, jumps: &[Jump]) -> ExpectOutcome {
     let dir = if e.kind == ExpectKind::JumpUp {
         Direction::Up
     } else {
@@ -194,10 +202,7 @@ fn check_jump(
             ),
         };
     };
-    let at = rows
-        .iter()
-        .find(|r| r.t >= j.t_jump)
-        .unwrap_or(&rows[rows.len() - 1]);
+    let at = j;
     let folds = predicted_folds(s, at.kappa, at.w_ref);
     let (predicted, q) = match (e.load, folds) {
         (Some(l), f) => (Some(l), f.map_or(0.0, |f| f.quantization_nm)),
@@ -286,38 +291,202 @@ pub fn first_non_finite(r: &TraceRow) -> Option<Divergence> {
         })
 }
 
-/// How far a trace may end before the scenario's duration and still count as covering it: one
-/// trace interval of the slowest rate, plus rounding (s).
-pub fn coverage_slack(s: &Scenario, rows: &[TraceRow]) -> f64 {
-    let interval = match rows {
-        [.., a, b] => (b.t - a.t).abs(),
-        _ => 0.0,
-    };
-    let slowest = 1.0 / s.rates.control_hz.min(s.rates.feedback_hz);
-    interval.max(slowest) + 1e-9 * s.duration.max(1.0)
+/// When the trace must reach for the run to count as covering its scenario: the duration, or
+/// the instant a `kill_process` fault of the plant ends it (the plant is what is traced; the
+/// scenario asked for that end).
+pub fn expected_end(s: &Scenario) -> f64 {
+    s.faults
+        .iter()
+        .filter(|f| f.kind == FaultKind::KillProcess && f.target.as_deref() == Some("plant"))
+        .map(|f| f.at)
+        .fold(s.duration, f64::min)
 }
 
-fn validity_of(s: &Scenario, rows: &[TraceRow]) -> Validity {
-    let diverged = rows.iter().find_map(first_non_finite);
-    let (first, last) = match rows {
-        [] => (0.0, 0.0),
-        [a, .., b] => (a.t, b.t),
-        [a] => (a.t, a.t),
-    };
-    let mut incomplete = Vec::new();
-    if rows.is_empty() {
-        incomplete.push("no trace was recorded".to_string());
-    } else if last < s.duration - coverage_slack(s, rows) {
-        incomplete.push(format!(
-            "the trace ends at t = {last} s, before the run's duration {} s",
-            s.duration
-        ));
+/// A trace checked row by row as it is recorded, in memory that does not grow with the run's
+/// length: validity (coverage, the first non-finite value), the jumps (by
+/// [`StreamingJumps`]), the measurements and every expectation's window. [`evaluate`] is the
+/// same over a trace held whole; every mode goes through this.
+#[derive(Debug, Clone)]
+pub struct Evaluator<'a> {
+    s: &'a Scenario,
+    jumps: StreamingJumps,
+    rows: usize,
+    first_t: f64,
+    last_t: f64,
+    prev_t: f64,
+    diverged: Option<Divergence>,
+    speed_error: MaxAbsAfter,
+    iq: MaxAbsAfter,
+    /// One per `[[expect]]` (used by the bounds only).
+    windows: Vec<MaxAbsAfter>,
+}
+
+impl<'a> Evaluator<'a> {
+    /// An evaluator for a trace of `s`.
+    pub fn new(s: &'a Scenario) -> Self {
+        let cl = ClosedLoop {
+            motor: s.motor,
+            drive: s.drive,
+            w_ref: s.speed_ref.initial,
+            kappa: s.kappa.initial,
+        };
+        Evaluator {
+            s,
+            jumps: StreamingJumps::new(cl.torque_scale(), JumpConfig::default()),
+            rows: 0,
+            first_t: 0.0,
+            last_t: 0.0,
+            prev_t: 0.0,
+            diverged: None,
+            speed_error: MaxAbsAfter::new(1.0),
+            iq: MaxAbsAfter::new(0.0),
+            windows: s
+                .expect
+                .iter()
+                .map(|e| MaxAbsAfter::new(e.after.unwrap_or(0.0)))
+                .collect(),
+        }
     }
-    Validity {
-        complete: incomplete.is_empty(),
-        incomplete,
-        diverged,
-        covered_s: last - first,
+
+    /// Takes the next row of the trace.
+    pub fn push(&mut self, r: &TraceRow) {
+        if self.rows == 0 {
+            self.first_t = r.t;
+            self.last_t = r.t;
+        }
+        self.rows += 1;
+        self.prev_t = self.last_t;
+        self.last_t = r.t;
+        if self.diverged.is_none() {
+            self.diverged = first_non_finite(r);
+        }
+        self.jumps.push(r);
+        self.speed_error.push(r.t, r.w_ref - r.w);
+        self.iq.push(r.t, r.u3);
+        for (e, w) in self.s.expect.iter().zip(&mut self.windows) {
+            match e.kind {
+                ExpectKind::SpeedError => w.push(r.t, r.w_ref - r.w),
+                ExpectKind::IqBound => w.push(r.t, r.u3),
+                _ => {}
+            }
+        }
+    }
+
+    /// Rows taken so far.
+    pub fn rows(&self) -> usize {
+        self.rows
+    }
+
+    fn validity(&self) -> Validity {
+        let s = self.s;
+        let mut incomplete = Vec::new();
+        // One interval of the slowest loop, or of the trace, plus rounding.
+        let slack = (self.last_t - self.prev_t)
+            .abs()
+            .max(1.0 / s.rates.control_hz.min(s.rates.feedback_hz))
+            + 1e-9 * s.duration.max(1.0);
+        let end = expected_end(s);
+        if self.rows == 0 {
+            incomplete.push("no trace was recorded".to_string());
+        } else if self.last_t < end - slack {
+            incomplete.push(format!(
+                "the trace ends at t = {} s, before the run's end at {end} s",
+                self.last_t
+            ));
+        }
+        Validity {
+            complete: incomplete.is_empty(),
+            incomplete,
+            diverged: self.diverged.clone(),
+            covered_s: self.last_t - self.first_t,
+        }
+    }
+
+    /// The report of the trace taken, produced in `mode`, with mode-specific figures `extra`.
+    pub fn finish(self, mode: &str, extra: serde_json::Value) -> RunReport {
+        let s = self.s;
+        let validity = self.validity();
+        let rows = self.rows;
+        let windows = self.windows;
+        let jumps = self.jumps.finish();
+        let measurements = Measurements {
+            hysteresis_nm: hysteresis_width(&jumps),
+            max_speed_error: self.speed_error.max,
+            max_iq: self.iq.max,
+            rows,
+            jumps,
+        };
+        let expectations: Vec<ExpectOutcome> = s
+            .expect
+            .iter()
+            .zip(&windows)
+            .map(|(e, w)| match e.kind {
+                // Nothing recorded proves nothing: every check fails.
+                _ if rows == 0 => ExpectOutcome {
+                    kind: e.kind,
+                    pass: false,
+                    measured: None,
+                    predicted: None,
+                    accepted: None,
+                    detail: "no trace was recorded".into(),
+                },
+                ExpectKind::JumpUp | ExpectKind::JumpDown => check_jump(s, e, &measurements.jumps),
+                ExpectKind::NoJump => ExpectOutcome {
+                    kind: e.kind,
+                    pass: measurements.jumps.is_empty(),
+                    measured: Some(measurements.jumps.len() as f64),
+                    predicted: Some(0.0),
+                    accepted: Some([0.0, 0.0]),
+                    detail: match measurements.jumps.first() {
+                        None => "no jump in the trace".into(),
+                        Some(j) => format!(
+                            "{} jump(s); the first at t = {:.3} s, T_m = {:.4} N·m",
+                            measurements.jumps.len(),
+                            j.t_jump,
+                            j.load_nm
+                        ),
+                    },
+                },
+                ExpectKind::SpeedError | ExpectKind::IqBound => {
+                    let after = w.after;
+                    let max = e.max.unwrap_or(0.0);
+                    let (what, unit) = if e.kind == ExpectKind::SpeedError {
+                        ("|w_ref − w|", "rad/s")
+                    } else {
+                        ("|u3|", "A")
+                    };
+                    let (m, n) = (w.max, w.n);
+                    // A window that holds no sample checks nothing, and a NaN is no bound.
+                    ExpectOutcome {
+                        kind: e.kind,
+                        pass: n > 0 && m <= max,
+                        measured: (n > 0).then_some(m),
+                        predicted: Some(max),
+                        accepted: Some([0.0, max]),
+                        detail: if n == 0 {
+                            format!(
+                                "no trace sample at or after t = {after} s: nothing was checked"
+                            )
+                        } else {
+                            format!(
+                                "max {what} over {n} samples after t = {after} s is {m:.4} {unit}; bound {max} {unit}"
+                            )
+                        },
+                    }
+                }
+            })
+            .collect();
+        RunReport {
+            schema_version: REPORT_SCHEMA_VERSION,
+            mode: mode.into(),
+            prediction: predicted_folds(s, s.kappa.initial, s.speed_ref.initial),
+            passed: validity.ok() && expectations.iter().all(|e| e.pass),
+            validity,
+            scenario: s.clone(),
+            measurements,
+            expectations,
+            extra,
+        }
     }
 }
 
@@ -344,102 +513,18 @@ impl RunReport {
     }
 }
 
-/// Evaluates a trace of scenario `s` produced in `mode`.
+/// Evaluates a whole trace of scenario `s` produced in `mode` (an [`Evaluator`] fed every row).
 pub fn evaluate(
     s: &Scenario,
     mode: &str,
     rows: &[TraceRow],
     extra: serde_json::Value,
 ) -> RunReport {
-    let cl = ClosedLoop {
-        motor: s.motor,
-        drive: s.drive,
-        w_ref: s.speed_ref.initial,
-        kappa: s.kappa.initial,
-    };
-    let jumps = detect_jumps(rows, cl.torque_scale(), &JumpConfig::default());
-    let validity = validity_of(s, rows);
-    let measurements = Measurements {
-        hysteresis_nm: hysteresis_width(&jumps),
-        max_speed_error: max_abs_after(rows, 1.0, |r| r.w_ref - r.w).0,
-        max_iq: max_abs_after(rows, 0.0, |r| r.u3).0,
-        rows: rows.len(),
-        jumps,
-    };
-    let expectations: Vec<ExpectOutcome> = s
-        .expect
-        .iter()
-        .map(|e| match e.kind {
-            // Nothing recorded proves nothing: every check fails.
-            _ if rows.is_empty() => ExpectOutcome {
-                kind: e.kind,
-                pass: false,
-                measured: None,
-                predicted: None,
-                accepted: None,
-                detail: "no trace was recorded".into(),
-            },
-            ExpectKind::JumpUp | ExpectKind::JumpDown => {
-                check_jump(s, e, &measurements.jumps, rows)
-            }
-            ExpectKind::NoJump => ExpectOutcome {
-                kind: e.kind,
-                pass: measurements.jumps.is_empty(),
-                measured: Some(measurements.jumps.len() as f64),
-                predicted: Some(0.0),
-                accepted: Some([0.0, 0.0]),
-                detail: match measurements.jumps.first() {
-                    None => "no jump in the trace".into(),
-                    Some(j) => format!(
-                        "{} jump(s); the first at t = {:.3} s, T_m = {:.4} N·m",
-                        measurements.jumps.len(),
-                        j.t_jump,
-                        j.load_nm
-                    ),
-                },
-            },
-            ExpectKind::SpeedError | ExpectKind::IqBound => {
-                let after = e.after.unwrap_or(0.0);
-                let max = e.max.unwrap_or(0.0);
-                let (what, unit, (m, n)) = if e.kind == ExpectKind::SpeedError {
-                    (
-                        "|w_ref − w|",
-                        "rad/s",
-                        max_abs_after(rows, after, |r| r.w_ref - r.w),
-                    )
-                } else {
-                    ("|u3|", "A", max_abs_after(rows, after, |r| r.u3))
-                };
-                // A window that holds no sample checks nothing, and a NaN is no bound.
-                let pass = n > 0 && m <= max;
-                ExpectOutcome {
-                    kind: e.kind,
-                    pass,
-                    measured: (n > 0).then_some(m),
-                    predicted: Some(max),
-                    accepted: Some([0.0, max]),
-                    detail: if n == 0 {
-                        format!("no trace sample at or after t = {after} s: nothing was checked")
-                    } else {
-                        format!(
-                            "max {what} over {n} samples after t = {after} s is {m:.4} {unit}; bound {max} {unit}"
-                        )
-                    },
-                }
-            }
-        })
-        .collect();
-    RunReport {
-        schema_version: REPORT_SCHEMA_VERSION,
-        mode: mode.into(),
-        prediction: predicted_folds(s, s.kappa.initial, s.speed_ref.initial),
-        passed: validity.ok() && expectations.iter().all(|e| e.pass),
-        validity,
-        scenario: s.clone(),
-        measurements,
-        expectations,
-        extra,
+    let mut e = Evaluator::new(s);
+    for r in rows {
+        e.push(r);
     }
+    e.finish(mode, extra)
 }
 
 #[cfg(test)]

@@ -2,7 +2,7 @@
 //! for every mode, so a campaign can aggregate folders from any of them.
 
 use crate::experiment::RunReport;
-use crate::trace::{write_csv, TraceRow};
+use crate::trace::TraceRow;
 use anyhow::{Context, Result};
 use std::fmt::Write as _;
 use std::io::{BufWriter, Write};
@@ -264,9 +264,131 @@ pub fn summary_markdown(r: &RunReport) -> String {
     s
 }
 
-/// Writes the run folder `dir` (created if missing).
-pub fn write_run(dir: &Path, report: &RunReport, rows: &[TraceRow]) -> Result<RunFiles> {
-    std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+/// A trace written row by row to `trace.csv` as a run goes (nothing held in memory). The first
+/// write error is kept and returned by [`TraceFile::finish`]; rows after it are not written.
+#[derive(Debug)]
+pub struct TraceFile {
+    path: PathBuf,
+    w: BufWriter<std::fs::File>,
+    err: Option<std::io::Error>,
+}
+
+impl TraceFile {
+    /// Creates `path` and writes the header.
+    pub fn create(path: &Path) -> Result<TraceFile> {
+        let f = std::fs::File::create(path)
+            .with_context(|| format!("cannot write {}", path.display()))?;
+        let mut w = BufWriter::with_capacity(1 << 16, f);
+        let err = writeln!(w, "{}", crate::trace::CSV_HEADER).err();
+        Ok(TraceFile {
+            path: path.to_path_buf(),
+            w,
+            err,
+        })
+    }
+
+    /// Appends a row.
+    pub fn push(&mut self, r: &TraceRow) {
+        if self.err.is_none() {
+            self.err = r.write_csv(&mut self.w).err();
+        }
+    }
+
+    /// Flushes the file to disk; the first error of the whole trace, if any.
+    pub fn finish(mut self) -> Result<()> {
+        let r = match self.err.take() {
+            Some(e) => Err(e),
+            None => self.w.flush().and_then(|_| self.w.get_ref().sync_all()),
+        };
+        r.with_context(|| format!("cannot write {}", self.path.display()))
+    }
+}
+
+/// A bounded selection of a trace's rows for its time-series plot, taken as the rows arrive:
+/// the time span is cut into [`PlotEnvelope::BUCKETS`] buckets, and each keeps, for every
+/// plotted quantity, the row where it is smallest and the row where it is largest (plus the
+/// first and last rows of the trace). The plot decimates the same way (the extremes of each
+/// run of samples), so the picture is the one the whole trace gives, in memory independent of
+/// the run's length.
+#[derive(Debug, Clone)]
+pub struct PlotEnvelope {
+    t0: f64,
+    t1: f64,
+    buckets: Vec<[Option<(f64, TraceRow)>; 2 * PLOTTED.len()]>,
+    first: Option<TraceRow>,
+    last: Option<TraceRow>,
+}
+
+/// The quantities the time-series plot draws.
+const PLOTTED: [fn(&TraceRow) -> f64; 6] = [
+    |r| r.w,
+    |r| r.w_ref,
+    |r| r.u3,
+    |r| r.u2,
+    |r| r.t_m,
+    |r| r.t_e,
+];
+
+impl PlotEnvelope {
+    /// Buckets over the run.
+    pub const BUCKETS: usize = 2000;
+
+    /// For a trace from `t0` to `t1` (s); rows outside go to the first or last bucket.
+    pub fn new(t0: f64, t1: f64) -> Self {
+        PlotEnvelope {
+            t0,
+            t1: if t1 > t0 { t1 } else { t0 + 1.0 },
+            buckets: vec![[None; 2 * PLOTTED.len()]; Self::BUCKETS],
+            first: None,
+            last: None,
+        }
+    }
+
+    /// Takes the next row.
+    pub fn push(&mut self, r: &TraceRow) {
+        if self.first.is_none() {
+            self.first = Some(*r);
+        }
+        self.last = Some(*r);
+        let x = (r.t - self.t0) / (self.t1 - self.t0) * Self::BUCKETS as f64;
+        let i = if x.is_finite() {
+            (x.max(0.0) as usize).min(Self::BUCKETS - 1)
+        } else {
+            Self::BUCKETS - 1
+        };
+        let b = &mut self.buckets[i];
+        for (k, f) in PLOTTED.iter().enumerate() {
+            let v = f(r);
+            if !v.is_finite() {
+                continue;
+            }
+            if b[2 * k].is_none_or(|(m, _)| v < m) {
+                b[2 * k] = Some((v, *r));
+            }
+            if b[2 * k + 1].is_none_or(|(m, _)| v > m) {
+                b[2 * k + 1] = Some((v, *r));
+            }
+        }
+    }
+
+    /// The kept rows in time order, each once.
+    pub fn rows(&self) -> Vec<TraceRow> {
+        let mut out: Vec<TraceRow> = self.first.into_iter().collect();
+        for b in &self.buckets {
+            let mut rows: Vec<TraceRow> = b.iter().flatten().map(|(_, r)| *r).collect();
+            rows.sort_by(|a, b| a.t.total_cmp(&b.t));
+            out.extend(rows);
+        }
+        out.extend(self.last);
+        out.sort_by(|a, b| a.t.total_cmp(&b.t));
+        out.dedup_by(|a, b| a == b);
+        out
+    }
+}
+
+/// Writes `report.json`, `summary.md` and the time-series plot of `plot_rows` into `dir`; the
+/// trace is written already. A plot that cannot be drawn is reported and loses nothing else.
+pub fn write_report(dir: &Path, report: &RunReport, plot_rows: &[TraceRow]) -> Result<RunFiles> {
     let files = RunFiles {
         dir: dir.to_path_buf(),
         report: dir.join("report.json"),
@@ -274,49 +396,63 @@ pub fn write_run(dir: &Path, report: &RunReport, rows: &[TraceRow]) -> Result<Ru
         trace: dir.join("trace.csv"),
         plot: dir.join("timeseries.svg"),
     };
-    // The trace first: it is the raw record and must survive a failure further on.
-    let f = std::fs::File::create(&files.trace)
-        .with_context(|| format!("cannot write {}", files.trace.display()))?;
-    let mut w = BufWriter::new(f);
-    write_csv(rows, &mut w)
-        .and_then(|_| w.flush())
-        .with_context(|| format!("cannot write {}", files.trace.display()))?;
-    std::fs::write(&files.report, serde_json::to_string_pretty(report)?)
-        .with_context(|| format!("cannot write {}", files.report.display()))?;
-    std::fs::write(&files.summary, summary_markdown(report))
-        .with_context(|| format!("cannot write {}", files.summary.display()))?;
-    // Last: a plot that cannot be drawn loses nothing already written.
     let title = format!(
         "{} ({}): κ = {}",
         report.scenario.name, report.mode, report.scenario.kappa.initial
     );
-    crate::plot::run_timeseries(
+    let mut summary = summary_markdown(report);
+    if let Err(e) = crate::plot::run_timeseries(
         &files.plot,
-        rows,
+        plot_rows,
         report.prediction.as_ref(),
         &report.measurements.jumps,
         &title,
-    )?;
+    ) {
+        eprintln!("rig: no time-series plot: {e}");
+        let _ = writeln!(summary, "\nNo time-series plot: {e}.");
+    }
+    std::fs::write(&files.report, serde_json::to_string_pretty(report)?)
+        .with_context(|| format!("cannot write {}", files.report.display()))?;
+    std::fs::write(&files.summary, summary)
+        .with_context(|| format!("cannot write {}", files.summary.display()))?;
     Ok(files)
 }
 
-/// Simulates `s` in-process, evaluates it and writes its run folder `dir` (written aside and
-/// moved into place whole); returns the report.
+/// Writes the run folder `dir` (created if missing) from a trace held whole.
+pub fn write_run(dir: &Path, report: &RunReport, rows: &[TraceRow]) -> Result<RunFiles> {
+    std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    // The trace first: it is the raw record.
+    let mut trace = TraceFile::create(&dir.join("trace.csv"))?;
+    for r in rows {
+        trace.push(r);
+    }
+    trace.finish()?;
+    write_report(dir, report, rows)
+}
+
+/// Simulates `s` in-process, streaming its trace to `trace.csv` and through the evaluator (memory
+/// flat with the run's length), and writes its run folder `dir` (aside, then moved into place
+/// whole); returns the report.
 pub fn run_sim(s: &crate::scenario::Scenario, decimation: u32, dir: &Path) -> Result<RunReport> {
     let staging = Staging::new(dir)?;
-    let mut rows =
-        Vec::with_capacity((s.duration * s.rates.plant_hz / f64::from(decimation)) as usize + 2);
+    let mut trace = TraceFile::create(&staging.path().join("trace.csv"))?;
+    let mut eval = crate::experiment::Evaluator::new(s);
+    let mut envelope = PlotEnvelope::new(0.0, s.duration);
     let wall = std::time::Instant::now();
-    let outcome =
-        crate::sim::simulate(s, &crate::sim::SimOptions { decimation }, |r| rows.push(*r));
+    let outcome = crate::sim::simulate(s, &crate::sim::SimOptions { decimation }, |r| {
+        trace.push(r);
+        eval.push(r);
+        envelope.push(r);
+    });
     let wall_s = wall.elapsed().as_secs_f64();
+    trace.finish()?;
     let extra = serde_json::json!({
         "sim": outcome,
         "wall_s": wall_s,
         "realtime_factor": outcome.t_end / wall_s,
     });
-    let report = crate::experiment::evaluate(s, "sim", &rows, extra);
-    write_run(staging.path(), &report, &rows)?;
+    let report = eval.finish("sim", extra);
+    write_report(staging.path(), &report, &envelope.rows())?;
     staging.commit()?;
     Ok(report)
 }

@@ -2186,6 +2186,8 @@ mod tests {
             r_after: 1.5,
             iq_before: 2.0,
             iq_after: 6.0,
+            kappa: 4.0,
+            w_ref: 100.0,
         }
     }
 
