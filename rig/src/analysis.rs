@@ -85,17 +85,16 @@ pub struct Jump {
     pub w_ref: f64,
 }
 
+/// Centred moving average over `half` samples each side (fewer at the ends). Each window is
+/// summed on its own, in order, so a value depends only on the samples of its window: the same
+/// whichever stretch of the trace it is computed in (a running prefix sum would carry the
+/// rounding of everything before, and move threshold decisions between stretches).
 fn moving_average(x: &[f64], half: usize) -> Vec<f64> {
-    let mut prefix = Vec::with_capacity(x.len() + 1);
-    prefix.push(0.0);
-    for v in x {
-        prefix.push(prefix.last().unwrap() + v);
-    }
     (0..x.len())
         .map(|i| {
             let lo = i.saturating_sub(half);
             let hi = (i + half + 1).min(x.len());
-            (prefix[hi] - prefix[lo]) / (hi - lo) as f64
+            x[lo..hi].iter().sum::<f64>() / (hi - lo) as f64
         })
         .collect()
 }
@@ -228,7 +227,8 @@ fn detect_jumps_in(
 /// of [`StreamingJumps::OVERLAP_S`] on each side of the core. Every window computation at a
 /// core sample sees the same samples as the whole-trace detector would (the moving average,
 /// the rate, the merge gap, the settling time and the load-rate span all reach less than the
-/// overlap), so the jumps are the same as [`detect_jumps`] on the whole trace, except for a
+/// overlap, and each moving-average window is summed on its own), so the jumps are exactly
+/// those of [`detect_jumps`] on the whole trace, except for a
 /// fast transition lasting longer than the overlap, which no drive of the rig's range makes
 /// (a test compares both on the shipped scenarios and on synthetic traces).
 #[derive(Debug, Clone)]
@@ -409,34 +409,6 @@ mod tests {
         assert!(detect_jumps(&rows, 5.0, &JumpConfig::default()).is_empty());
     }
 
-    /// The same jumps, to rounding: the moving average's prefix sums start at another sample in
-    /// each window, which moves values by a few ulps of the sums.
-    pub(crate) fn assert_same(a: &[Jump], b: &[Jump], window: usize) {
-        assert_eq!(a.len(), b.len(), "window {window}: {a:?} vs {b:?}");
-        for (x, y) in a.iter().zip(b) {
-            assert_eq!(x.direction, y.direction, "window {window}");
-            assert_eq!(
-                (x.t_start, x.t_end),
-                (y.t_start, y.t_end),
-                "window {window}"
-            );
-            for (p, q) in [
-                (x.t_jump, y.t_jump),
-                (x.load_nm, y.load_nm),
-                (x.load_rate_nm_s, y.load_rate_nm_s),
-                (x.r_before, y.r_before),
-                (x.r_after, y.r_after),
-                (x.kappa, y.kappa),
-                (x.w_ref, y.w_ref),
-            ] {
-                assert!(
-                    (p - q).abs() <= 1e-9 * q.abs().max(1.0),
-                    "window {window}: {x:?} vs {y:?}"
-                );
-            }
-        }
-    }
-
     fn streamed(rows: &[TraceRow], window: usize) -> Vec<Jump> {
         let mut d = StreamingJumps::with_min_window(5.0, JumpConfig::default(), window);
         for r in rows {
@@ -471,14 +443,13 @@ mod tests {
         let whole = detect_jumps(&rows, 5.0, &JumpConfig::default());
         assert_eq!(whole.len(), 10, "{whole:?}");
         for window in [16, 1000, 30_000, 1 << 16, 1 << 20] {
-            assert_same(&streamed(&rows, window), &whole, window);
+            assert_eq!(streamed(&rows, window), whole, "window {window}");
         }
         // A trace too short for a window is detected at the end.
         let short = &rows[..30_000];
-        assert_same(
-            &streamed(short, 1 << 16),
-            &detect_jumps(short, 5.0, &JumpConfig::default()),
-            1 << 16,
+        assert_eq!(
+            streamed(short, 1 << 16),
+            detect_jumps(short, 5.0, &JumpConfig::default())
         );
     }
 

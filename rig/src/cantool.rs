@@ -146,15 +146,13 @@ fn hex(b: &[u8]) -> String {
     b.iter().map(|x| format!("{x:02X}")).collect()
 }
 
-fn print_line(o: &Value, json: bool) {
+fn print_line(o: &Value, json: bool) -> std::io::Result<()> {
     if json {
-        println!("{o}");
-        return;
+        return crate::outln!("{o}");
     }
     let t = o["t"].as_f64().unwrap_or(0.0);
     if let Some(bits) = o.get("error_frame") {
-        println!("{t:>14.6}  ERROR FRAME  class bits {bits}");
-        return;
+        return crate::outln!("{t:>14.6}  ERROR FRAME  class bits {bits}");
     }
     let values = o
         .get("values")
@@ -166,14 +164,14 @@ fn print_line(o: &Value, json: bool) {
                 .join(" ")
         })
         .unwrap_or_default();
-    println!(
+    crate::outln!(
         "{t:>14.6}  {:03X}  {:<17} {:<16} ctr={:<2} {}",
         o["id"].as_u64().unwrap_or(0),
         o["message"].as_str().unwrap_or("?"),
         o["e2e"].as_str().unwrap_or("?"),
         o["counter"].as_u64().map_or("-".into(), |c| c.to_string()),
         values
-    );
+    )
 }
 
 /// Listens on `bus`, printing every frame until `count` frames or `timeout` s of silence; with
@@ -212,7 +210,7 @@ pub fn listen(
                         .and_then(|_| w.flush())
                         .with_context(|| format!("cannot write {}", p.display()))?;
                 }
-                print_line(&insp.inspect(&ev, start.elapsed().as_secs_f64()), json);
+                print_line(&insp.inspect(&ev, start.elapsed().as_secs_f64()), json)?;
                 n += 1;
             }
             None => break,
@@ -331,7 +329,7 @@ pub fn decode_log(path: &Path, json: bool) -> Result<u64> {
         if o["e2e"] != "Ok" {
             bad += 1;
         }
-        print_line(&o, json);
+        print_line(&o, json)?;
     }
     if !json {
         eprintln!("{} frames, {bad} not ok; {}", frames.len(), insp.stats());

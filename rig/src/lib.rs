@@ -21,6 +21,7 @@ pub mod report;
 pub mod rt;
 pub mod scenario;
 pub mod sim;
+pub mod stdout;
 pub mod sweep;
 pub mod telemetry;
 pub mod theory;

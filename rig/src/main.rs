@@ -314,9 +314,9 @@ fn run(cli: Cli) -> Result<ExitCode> {
             let setup = system.resolve()?;
             let p = ifoc_rig::theory::predict(&setup.system, setup.load_nm, setup.load_max_nm);
             if json {
-                println!("{}", serde_json::to_string_pretty(&p)?);
+                ifoc_rig::outln!("{}", serde_json::to_string_pretty(&p)?)?;
             } else {
-                print!("{}", ifoc_rig::report::prediction_table(&p));
+                ifoc_rig::out!("{}", ifoc_rig::report::prediction_table(&p))?;
             }
             Ok(ExitCode::SUCCESS)
         }
@@ -326,7 +326,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
                 .with_context(|| format!("cannot create {}", args.out.display()))?;
             let written = cli::write_plots(&setup, &args.out, args.kappa_max, args.grid as usize)?;
             for f in written {
-                println!("{}", f.display());
+                ifoc_rig::outln!("{}", f.display())?;
             }
             Ok(ExitCode::SUCCESS)
         }
@@ -336,7 +336,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
                 .out
                 .unwrap_or_else(|| PathBuf::from("out").join(&scenario.name));
             let report = ifoc_rig::output::run_sim(&scenario, args.decimation, &dir)?;
-            Ok(report_outcome(&report, &dir))
+            report_outcome(&report, &dir)
         }
         Command::Campaign(args) => {
             let c = ifoc_rig::campaign::Campaign::from_file(&args.campaign)?;
@@ -359,8 +359,8 @@ fn run(cli: Cli) -> Result<ExitCode> {
             let r = ifoc_rig::campaign::run(&c, threads, args.decimation, || bar.inc(1));
             bar.finish_and_clear();
             ifoc_rig::campaign::write(&dir, &r)?;
-            print!("{}", ifoc_rig::campaign::summary_markdown(&r));
-            println!("\nwritten to {}", dir.display());
+            ifoc_rig::out!("{}", ifoc_rig::campaign::summary_markdown(&r))?;
+            ifoc_rig::outln!("\nwritten to {}", dir.display())?;
             Ok(if r.passed == r.cases {
                 ExitCode::SUCCESS
             } else {
@@ -379,7 +379,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
                 eprintln!("rig run: the SocketCAN path is unavailable: {e}");
                 eprintln!("rig run: running the scenario in-process instead (rig sim); on a Linux machine with CAN, `sudo rig vcan up {}` enables the real path", args.bus);
                 let report = ifoc_rig::output::run_sim(&scenario, 10, &dir)?;
-                return Ok(report_outcome(&report, &dir));
+                return report_outcome(&report, &dir);
             }
             let mut node_args = Vec::new();
             if let Some(p) = args.rt_priority {
@@ -398,7 +398,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
                 out: dir.clone(),
             };
             let report = ifoc_rig::hilrun::run_and_report(&args.scenario, &scenario, &opts)?;
-            Ok(report_outcome(&report, &dir))
+            report_outcome(&report, &dir)
         }
         Command::Bench { action } => match action {
             BenchAction::Rt {
@@ -424,8 +424,8 @@ fn run(cli: Cli) -> Result<ExitCode> {
                 let md = ifoc_rig::bench::rt::markdown(&r);
                 std::fs::write(out.join("report.json"), serde_json::to_string_pretty(&r)?)?;
                 std::fs::write(out.join("summary.md"), &md)?;
-                print!("{md}");
-                println!("\nwritten to {}", out.display());
+                ifoc_rig::out!("{md}")?;
+                ifoc_rig::outln!("\nwritten to {}", out.display())?;
                 Ok(if r.jitter.within && r.round_trip.within {
                     ExitCode::SUCCESS
                 } else {
@@ -449,14 +449,14 @@ fn run(cli: Cli) -> Result<ExitCode> {
                 let r = run(&opts, &exe, &[])?;
                 let json = serde_json::to_string_pretty(&r)?;
                 std::fs::write(out.join("report.json"), &json)?;
-                println!("{json}");
-                println!(
+                ifoc_rig::outln!("{json}")?;
+                ifoc_rig::outln!(
                     "\n{} plant + {} controller samples recorded, {} lost; recorder thread {:.2} % of one core",
                     r.plant.received,
                     r.controller.received,
                     r.lost,
                     100.0 * r.recorder_cpu_share
-                );
+                )?;
                 Ok(if r.lost == 0 {
                     ExitCode::SUCCESS
                 } else {
@@ -494,7 +494,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
                 VcanAction::Up { name } => ifoc_rig::bus::socketcan::vcan(&name, true)?,
                 VcanAction::Down { name } => ifoc_rig::bus::socketcan::vcan(&name, false)?,
             };
-            println!("{msg}");
+            ifoc_rig::outln!("{msg}")?;
             Ok(ExitCode::SUCCESS)
         }
         Command::Can { action } => match action {
@@ -538,9 +538,9 @@ fn run(cli: Cli) -> Result<ExitCode> {
                 .unwrap_or_else(ifoc_rig::parallel::default_threads);
             let r = ifoc_rig::sweep::sweep(&scenario, &args.rates, direction, threads);
             if args.json {
-                println!("{}", serde_json::to_string_pretty(&r)?);
+                ifoc_rig::outln!("{}", serde_json::to_string_pretty(&r)?)?;
             } else {
-                print!("{}", ifoc_rig::report::sweep_table(&r));
+                ifoc_rig::out!("{}", ifoc_rig::report::sweep_table(&r))?;
             }
             Ok(match r.extrapolation_error {
                 Some(e) if e <= ifoc_rig::sweep::EXTRAPOLATION_TOLERANCE => ExitCode::SUCCESS,
@@ -552,11 +552,14 @@ fn run(cli: Cli) -> Result<ExitCode> {
 
 /// Prints a run's summary and where its folder is; the exit code says how it ended
 /// ([`ifoc_rig::exit`]).
-fn report_outcome(report: &ifoc_rig::experiment::RunReport, dir: &std::path::Path) -> ExitCode {
-    print!("{}", ifoc_rig::output::summary_markdown(report));
-    println!("\nwritten to {}", dir.display());
+fn report_outcome(
+    report: &ifoc_rig::experiment::RunReport,
+    dir: &std::path::Path,
+) -> Result<ExitCode> {
+    ifoc_rig::out!("{}", ifoc_rig::output::summary_markdown(report))?;
+    ifoc_rig::outln!("\nwritten to {}", dir.display())?;
     if let Some(why) = report.invalid_reason() {
         eprintln!("rig: the run is not valid: {why}");
     }
-    ifoc_rig::exit::code(ifoc_rig::exit::of_report(report))
+    Ok(ifoc_rig::exit::code(ifoc_rig::exit::of_report(report)))
 }

@@ -63,6 +63,7 @@ impl Staging {
         };
         std::fs::create_dir_all(&parent)
             .with_context(|| format!("cannot create {}", parent.display()))?;
+        warn_stale_partials(&parent, &name);
         let dir = parent.join(format!(".{name}.partial-{}", std::process::id()));
         if dir.exists() {
             std::fs::remove_dir_all(&dir)
@@ -129,6 +130,31 @@ impl Drop for Staging {
     fn drop(&mut self) {
         if !self.done {
             let _ = std::fs::remove_dir_all(&self.dir);
+        }
+    }
+}
+
+/// Says which partial folders of `name` in `parent` belong to processes that are gone: what an
+/// interrupted or crashed run left (kept for a look at what it recorded; never read as results).
+fn warn_stale_partials(parent: &Path, name: &str) {
+    let prefix = format!(".{name}.partial-");
+    let Ok(entries) = std::fs::read_dir(parent) else {
+        return;
+    };
+    for e in entries.flatten() {
+        let file = e.file_name();
+        let Some(pid) = file
+            .to_str()
+            .and_then(|f| f.strip_prefix(&prefix))
+            .and_then(|p| p.parse::<u32>().ok())
+        else {
+            continue;
+        };
+        if pid != std::process::id() && !Path::new(&format!("/proc/{pid}")).exists() {
+            eprintln!(
+                "rig: {} holds the partial results of a run that did not finish (process {pid} is gone); they are not results: look at them or remove the folder",
+                parent.join(&file).display()
+            );
         }
     }
 }
@@ -430,6 +456,16 @@ pub fn write_run(dir: &Path, report: &RunReport, rows: &[TraceRow]) -> Result<Ru
     write_report(dir, report, rows)
 }
 
+/// The process's peak resident memory so far (bytes), if the kernel says.
+pub fn peak_rss_bytes() -> Option<u64> {
+    use nix::sys::resource::{getrusage, UsageWho};
+    // Linux reports ru_maxrss in KiB.
+    getrusage(UsageWho::RUSAGE_SELF)
+        .ok()
+        .and_then(|u| u64::try_from(u.max_rss()).ok())
+        .map(|kib| kib * 1024)
+}
+
 /// Simulates `s` in-process, streaming its trace to `trace.csv` and through the evaluator (memory
 /// flat with the run's length), and writes its run folder `dir` (aside, then moved into place
 /// whole); returns the report.
@@ -450,6 +486,7 @@ pub fn run_sim(s: &crate::scenario::Scenario, decimation: u32, dir: &Path) -> Re
         "sim": outcome,
         "wall_s": wall_s,
         "realtime_factor": outcome.t_end / wall_s,
+        "peak_rss_bytes": peak_rss_bytes(),
     });
     let report = eval.finish("sim", extra);
     write_report(staging.path(), &report, &envelope.rows())?;

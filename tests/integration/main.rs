@@ -4,3 +4,4 @@ mod crosscheck;
 mod faults;
 mod predict_cli;
 mod scenarios;
+mod validity;
