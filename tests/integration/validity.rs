@@ -69,19 +69,13 @@ fn a_diverged_trace_fails_and_names_the_instant() {
 fn an_expectation_whose_window_holds_no_sample_fails() {
     let mut s = load("fig3_tuned_ramp.toml");
     let rows = rows_of(&s);
-    let base = s
-        .expect
-        .iter()
-        .position(|e| e.max.is_some())
-        .map(|i| s.expect[i].clone());
-    let mut e = base.unwrap_or_else(|| ifoc_rig::scenario::Expect {
+    let mut e = ifoc_rig::scenario::Expect {
         kind: ifoc_rig::scenario::ExpectKind::SpeedError,
         tolerance: None,
         load: None,
         max: Some(1e6),
         after: None,
-    });
-    e.max = Some(1e6);
+    };
     for after in [1e9, f64::NAN, s.duration + 1.0] {
         e.after = Some(after);
         s.expect = vec![e.clone()];
