@@ -66,7 +66,7 @@ fn full_prediction(c: &mut Criterion) {
         kappa: 4.0,
     };
     c.bench_function("predict_kappa4", |b| {
-        b.iter(|| predict(black_box(&cl), 2.5, 10.0))
+        b.iter(|| predict(black_box(&cl), 2.5, 10.0).unwrap())
     });
 }
 

@@ -312,7 +312,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
     match cli.command {
         Command::Predict { system, json } => {
             let setup = system.resolve()?;
-            let p = ifoc_rig::theory::predict(&setup.system, setup.load_nm, setup.load_max_nm);
+            let p = ifoc_rig::theory::predict(&setup.system, setup.load_nm, setup.load_max_nm)?;
             if json {
                 println!("{}", serde_json::to_string_pretty(&p)?);
             } else {

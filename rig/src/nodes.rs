@@ -86,7 +86,8 @@ pub fn initial_point(s: &Scenario) -> (MotorState, f64) {
         .iter()
         .copied()
         .find(|&r| {
-            crate::theory::hopf::classify(&cl.jacobian(r)) == crate::theory::hopf::Stability::Stable
+            crate::theory::hopf::classify(&cl.jacobian(r))
+                == Ok(crate::theory::hopf::Stability::Stable)
         })
         .or_else(|| roots.as_slice().first().copied())
         .unwrap_or(0.0);

@@ -142,6 +142,7 @@ const THREE_EQ: RGBColor = RGBColor(255, 127, 14);
 const CERTIFIED: RGBColor = RGBColor(44, 160, 44);
 const HOPF_LOSE: RGBColor = RGBColor(255, 127, 14);
 const HOPF_GAIN: RGBColor = RGBColor(148, 103, 189);
+const HOPF_SADDLE: RGBColor = RGBColor(140, 86, 75);
 const GREY: RGBColor = RGBColor(110, 110, 110);
 const THREE_EQ_ALPHA: f64 = 0.25;
 const CERTIFIED_ALPHA: f64 = 0.55;
@@ -744,7 +745,7 @@ pub fn branch_diagram(path: &Path, cl: &ClosedLoop, r_max: f64) -> Result<(), Pl
         .into_iter()
         .filter(|&(r, _)| r <= r_max)
         .collect();
-    let hopf = hopf_points(cl, r_max, 4000);
+    let hopf = hopf_points(cl, r_max, 4000).map_err(|e| invalid(path, e.to_string()))?;
 
     let n = 2000;
     let mut rs: Vec<f64> = std::iter::once(r_max * 1e-4)
@@ -759,7 +760,7 @@ pub fn branch_diagram(path: &Path, cl: &ClosedLoop, r_max: f64) -> Result<(), Pl
     let mut runs: Vec<(bool, Vec<(f64, f64)>)> = Vec::new();
     for &r in &rs {
         let p = (f(kappa, r), r);
-        let stable = match classify(&cl.jacobian(r)) {
+        let stable = match classify(&cl.jacobian(r)).map_err(|e| invalid(path, e.to_string()))? {
             Stability::Stable => true,
             Stability::Unstable => false,
             Stability::Critical => runs.last().is_none_or(|run| run.0),
@@ -1182,6 +1183,7 @@ pub fn hopf_locus(
         let at = ClosedLoop { kappa, ..*cl };
         points.extend(
             hopf_points(&at, r_max_for(&at, r_star_max), 4000)
+                .map_err(|e| invalid(path, e.to_string()))?
                 .into_iter()
                 .filter(|h| h.load_nm <= load_max_nm),
         );
@@ -1196,24 +1198,36 @@ pub fn hopf_locus(
     } else {
         format!("no Hopf point in range — {}", drive_label(cl))
     };
-    let groups: Vec<HopfGroup> = [
-        (true, HOPF_LOSE, "Hopf point, stability lost as r rises"),
+    // Crossings that change stability, by direction, and those on the unstable middle branch.
+    type Kind = fn(&HopfPoint) -> bool;
+    let kinds: [(Kind, RGBColor, &'static str); 3] = [
         (
-            false,
+            |h| h.changes_stability && h.pair_enters_rhp_with_rising_r,
+            HOPF_LOSE,
+            "Hopf point, stability lost as r rises",
+        ),
+        (
+            |h| h.changes_stability && !h.pair_enters_rhp_with_rising_r,
             HOPF_GAIN,
             "Hopf point, stability regained as r rises",
         ),
-    ]
-    .into_iter()
-    .map(|(loses, colour, label)| {
-        let pts = points
-            .iter()
-            .filter(|h| h.loses_stability_with_rising_r == loses)
-            .map(|h| (h.kappa, h.load_nm))
-            .collect();
-        (colour, label, pts)
-    })
-    .collect();
+        (
+            |h| !h.changes_stability,
+            HOPF_SADDLE,
+            "complex pair crossing on an unstable equilibrium",
+        ),
+    ];
+    let groups: Vec<HopfGroup> = kinds
+        .into_iter()
+        .map(|(kind, colour, label)| {
+            let pts = points
+                .iter()
+                .filter(|h| kind(h))
+                .map(|h| (h.kappa, h.load_nm))
+                .collect();
+            (colour, label, pts)
+        })
+        .collect();
 
     // How far the Hopf loads are from the lower fold at the same κ (they hug it).
     let fold_gap = points
@@ -1913,7 +1927,7 @@ mod tests {
         let dir = tmp_dir("branch-hopf");
         let path = dir.join("hopf.svg");
         let cl = hopf_drive(6.0);
-        let hopf = hopf_points(&cl, 3.0, 4000);
+        let hopf = hopf_points(&cl, 3.0, 4000).unwrap();
         assert!(!hopf.is_empty());
         branch_diagram(&path, &cl, 3.0).unwrap();
         let svg = read_svg(&path);
@@ -1947,9 +1961,13 @@ mod tests {
         let (_, r2) = fold_currents(20.0).unwrap();
         // Just past the lower fold the branch is unstable (a complex pair in the right
         // half-plane) and it is stable again by r = 1.1.
-        assert_eq!(classify(&cl.jacobian(r2 * 1.001)), Stability::Unstable);
-        assert_eq!(classify(&cl.jacobian(1.1)), Stability::Stable);
+        assert_eq!(
+            classify(&cl.jacobian(r2 * 1.001)).unwrap(),
+            Stability::Unstable
+        );
+        assert_eq!(classify(&cl.jacobian(1.1)).unwrap(), Stability::Stable);
         let located = hopf_points(&cl, 3.0, 4000)
+            .unwrap()
             .iter()
             .any(|h| h.r > r2 && h.r < 1.1);
         let marker = "stability change at no fold or located Hopf point";

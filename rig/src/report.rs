@@ -145,29 +145,49 @@ pub fn prediction_table(p: &Prediction) -> String {
     if p.hopf.is_empty() {
         let _ = writeln!(
             s,
-            "Hopf bifurcations: none on this branch for loads up to {:.3} N·m",
+            "Hopf crossings: none on any branch for loads up to {:.3} N·m",
             p.load_max_nm
         );
     } else {
         let _ = writeln!(
             s,
-            "Hopf bifurcations on this branch (loads up to {:.3} N·m):",
+            "Hopf crossings (a complex pair on the imaginary axis), all branches, loads up to {:.3} N·m:",
             p.load_max_nm
         );
+        let _ = writeln!(
+            s,
+            "  {:>9} {:>9} {:>9} {:>10} {:>9}  {:<6}  {:<44} other eigenvalues (1/s)",
+            "T_m N·m", "r*", "r", "ω rad/s", "f Hz", "branch", "as the current rises"
+        );
         for h in &p.hopf {
+            let what = match (h.changes_stability, h.pair_enters_rhp_with_rising_r) {
+                (true, true) => "stability lost",
+                (true, false) => "stability regained",
+                (false, true) => "pair enters RHP (equilibrium stays unstable)",
+                (false, false) => "pair leaves RHP (equilibrium stays unstable)",
+            };
+            let others: Vec<String> = h
+                .other_eigenvalues
+                .iter()
+                .map(|[re, im]| {
+                    if *im == 0.0 {
+                        format!("{re:.4}")
+                    } else {
+                        format!("{re:.4}{im:+.4}i")
+                    }
+                })
+                .collect();
             let _ = writeln!(
                 s,
-                "  T_m = {:>9.4} N·m  r* = {:.6}  r = {:.6}  ω = {:.3} rad/s ({:.3} Hz)  {}",
+                "  {:>9.4} {:>9.6} {:>9.6} {:>10.3} {:>9.3}  {:<6}  {:<44} {}",
                 h.load_nm,
                 h.r_star,
                 h.r,
                 h.omega,
                 h.omega / std::f64::consts::TAU,
-                if h.loses_stability_with_rising_r {
-                    "stability lost as the current rises"
-                } else {
-                    "stability regained as the current rises"
-                }
+                h.branch.name(),
+                what,
+                others.join(", ")
             );
         }
     }

@@ -15,6 +15,8 @@
 //! - (41), the lower fold load f(r2), is correct as printed.
 
 use super::closed_loop::fold_polynomial;
+use super::error::{finite, TheoryError};
+use serde::Serialize;
 
 /// The load map (43): `r* = f(r) = κ r (r² + 1) / (κ² r² + 1)`.
 #[inline]
@@ -30,14 +32,17 @@ pub fn f_prime(kappa: f64, r: f64) -> f64 {
 }
 
 /// The positive roots `r1 < r2` of (47), from (48):
-/// `r = [√((κ−1)(κ+3)) ∓ √((κ+1)(κ−3))] / (2κ)`. `None` for κ ≤ 3 (no fold).
+/// `r = [√((κ−1)(κ+3)) ∓ √((κ+1)(κ−3))] / (2κ)`. `None` for κ ≤ 3 (no fold), and for a κ
+/// that is not finite or so large that the roots are not (nothing to compute;
+/// [`ClosedLoop::validate`](super::ClosedLoop::validate) refuses such a κ with a typed error).
 pub fn fold_currents(kappa: f64) -> Option<(f64, f64)> {
-    if kappa <= 3.0 {
+    if !(kappa > 3.0 && kappa.is_finite()) {
         return None;
     }
     let a = ((kappa - 1.0) * (kappa + 3.0)).sqrt();
     let b = ((kappa + 1.0) * (kappa - 3.0)).sqrt();
-    Some(((a - b) / (2.0 * kappa), (a + b) / (2.0 * kappa)))
+    let (r1, r2) = ((a - b) / (2.0 * kappa), (a + b) / (2.0 * kappa));
+    (r1.is_finite() && r2.is_finite()).then_some((r1, r2))
 }
 
 /// The fold loads `(r*_down, r*_up) = (f(r2), f(r1))`: on a rising load the operating point
@@ -68,6 +73,52 @@ pub fn corrected_42(kappa: f64) -> f64 {
     let b = ((kappa + 1.0) * (kappa - 3.0)).sqrt();
     let d = (a * a * b * b).sqrt();
     (a - b) * (3.0 * (1.0 - kappa * kappa) + d) / (2.0 * kappa * kappa * (1.0 - kappa * kappa + d))
+}
+
+/// Which piece of the equilibrium branch an equilibrium lies on, by its current r.
+///
+/// For κ > 3, f increases on (0, r1], decreases on [r1, r2] and increases on [r2, ∞) (the fold
+/// currents (48)). In the branch diagram (r* across, r up) that is three pieces: the **lower**
+/// branch r < r1 (small current, where the drive starts and which ends at the upper fold — the
+/// jump up on a rising load), the **middle** branch r1 < r < r2 (where f decreases: det J < 0, a
+/// saddle, always unstable) and the **upper** branch r > r2 (large current, which ends at the
+/// lower fold — the drop back on a falling load). A current exactly at a fold belongs to the
+/// branch below it. For κ ≤ 3, f is monotonic and the branch is a **single** piece. The branch is
+/// odd in r, so a negative current is classified by |r|.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Branch {
+    /// κ > 3, |r| ≤ r1: below the upper fold.
+    Lower,
+    /// κ > 3, r1 < |r| ≤ r2: between the folds, det J ≤ 0.
+    Middle,
+    /// κ > 3, |r| > r2: above the lower fold.
+    Upper,
+    /// κ ≤ 3: f is monotonic, there is one piece.
+    Single,
+}
+
+impl Branch {
+    /// The piece of the branch of degree of tuning `kappa` on which current `r` lies.
+    pub fn of(kappa: f64, r: f64) -> Branch {
+        let r = r.abs();
+        match fold_currents(kappa) {
+            None => Branch::Single,
+            Some((r1, _)) if r <= r1 => Branch::Lower,
+            Some((_, r2)) if r <= r2 => Branch::Middle,
+            Some(_) => Branch::Upper,
+        }
+    }
+
+    /// The name used in tables and JSON: `lower`, `middle`, `upper` or `single`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Branch::Lower => "lower",
+            Branch::Middle => "middle",
+            Branch::Upper => "upper",
+            Branch::Single => "single",
+        }
+    }
 }
 
 /// Up to three real roots of the cubic (38), `κ r³ − r* κ² r² + κ r − r* = 0`, ascending.
@@ -108,26 +159,48 @@ fn bisect(kappa: f64, target: f64, mut lo: f64, mut hi: f64) -> f64 {
     0.5 * (lo + hi)
 }
 
-/// All real roots of (38) for degree of tuning `kappa` > 0 and normalised load `r_star`.
+/// All real roots of (38) for a finite degree of tuning `kappa` > 0 and a finite normalised
+/// load `r_star`; [`TheoryError`] for any other input, or if no bracket of the roots is
+/// representable in f64.
 ///
 /// f is odd and positive for r > 0, so the roots have the sign of r*; f is monotonic between the
-/// fold currents (48), so each monotonic piece holds at most one root, found by bisection. This
-/// never misses or duplicates a root, even at a fold where two roots merge.
-pub fn equilibrium_currents(kappa: f64, r_star: f64) -> Roots {
+/// fold currents (48), so each monotonic piece holds at most one root, found by bisection (at
+/// most 200 halvings). This never misses or duplicates a root, even at a fold where two roots
+/// merge.
+pub fn try_equilibrium_currents(kappa: f64, r_star: f64) -> Result<Roots, TheoryError> {
+    finite("κ", kappa)?;
+    finite("the normalised load r*", r_star)?;
+    if kappa <= 0.0 {
+        return Err(TheoryError::OutOfDomain {
+            what: "κ",
+            value: kappa,
+            domain: "κ > 0",
+        });
+    }
     let mut out = Roots {
         len: 0,
         r: [0.0; 3],
     };
     if r_star == 0.0 {
         out.push(0.0);
-        return out;
+        return Ok(out);
     }
     let sign = r_star.signum();
     let t = r_star.abs();
-    // f(r) ≥ r/κ·(r²+1)/(r²+1/κ²) ≥ r/κ for κ ≥ 1, and ≥ κ r for κ < 1: an upper bracket.
+    // f(r) ≥ r/κ·(r²+1)/(r²+1/κ²) ≥ r/κ for κ ≥ 1, and ≥ κ r for κ < 1: an upper bracket. The
+    // doubling is bounded by the f64 range (2100 doublings reach infinity from any positive
+    // start), and a bracket that does not stay finite is an error.
     let mut hi = t * kappa.max(1.0 / kappa) + 1.0;
-    while f(kappa, hi) < t {
+    let mut doublings = 0;
+    while !(f(kappa, hi) >= t) {
         hi *= 2.0;
+        doublings += 1;
+        if !hi.is_finite() || doublings > 2100 {
+            return Err(TheoryError::NonFinite {
+                what: "the upper bracket of the roots of (38)",
+                value: hi,
+            });
+        }
     }
     let mut pieces = [(0.0, hi); 3];
     let mut n_pieces = 1;
@@ -156,7 +229,20 @@ pub fn equilibrium_currents(kappa: f64, r_star: f64) -> Roots {
     if sign < 0.0 {
         out.r[..out.len].reverse();
     }
-    out
+    for &r in out.as_slice() {
+        finite("a root of (38)", r)?;
+    }
+    Ok(out)
+}
+
+/// [`try_equilibrium_currents`] for callers that have validated their input: no roots where
+/// that returns an error (a κ or r* that is not finite, κ ≤ 0), so it never hangs or returns a
+/// NaN root.
+pub fn equilibrium_currents(kappa: f64, r_star: f64) -> Roots {
+    try_equilibrium_currents(kappa, r_star).unwrap_or(Roots {
+        len: 0,
+        r: [0.0; 3],
+    })
 }
 
 #[cfg(test)]

@@ -19,6 +19,7 @@
 //! This module holds the closed forms in r — equilibrium (33)–(35), Jacobian (49), determinant
 //! (50) — and the raw right-hand side they are checked against.
 
+use super::error::{finite, TheoryError};
 use ifoc_controller::DriveSettings;
 use ifoc_plant::MotorParams;
 use nalgebra::{Matrix4, Vector4};
@@ -39,6 +40,54 @@ pub struct ClosedLoop {
 }
 
 impl ClosedLoop {
+    /// Checks that every parameter is finite, κ > 0 and u2⁰ ≠ 0, and that the scales derived
+    /// from them (g, the torque scale, the Jacobian's largest entry) do not overflow: the
+    /// condition for every computation of the theory engine on this loop to have an answer.
+    pub fn validate(&self) -> Result<(), TheoryError> {
+        let m = &self.motor;
+        let d = &self.drive;
+        for (what, v) in [
+            ("c1", m.c1),
+            ("c2", m.c2),
+            ("c3", m.c3),
+            ("c4", m.c4),
+            ("c5", m.c5),
+            ("u2⁰", d.u2_0),
+            ("kp", d.kp),
+            ("ki", d.ki),
+            ("w_ref", self.w_ref),
+            ("κ", self.kappa),
+        ] {
+            finite(what, v)?;
+        }
+        if self.kappa <= 0.0 {
+            return Err(TheoryError::OutOfDomain {
+                what: "κ",
+                value: self.kappa,
+                domain: "κ > 0",
+            });
+        }
+        if d.u2_0 == 0.0 {
+            return Err(TheoryError::OutOfDomain {
+                what: "u2⁰",
+                value: d.u2_0,
+                domain: "u2⁰ ≠ 0",
+            });
+        }
+        finite("g = κ c1 / u2⁰", self.g())?;
+        finite("the torque scale c5 c2 (u2⁰)² / c1", self.torque_scale())?;
+        finite(
+            "the zero-torque load (c3/c4) w_ref",
+            self.load_for_r_star(0.0),
+        )?;
+        // The Jacobian's entries are largest in kp c4 c5 u2⁰ and its products with r.
+        finite(
+            "the Jacobian (49) entry kp c4 c5 u2⁰",
+            d.kp * m.c4 * m.c5 * d.u2_0,
+        )?;
+        Ok(())
+    }
+
     /// `g = κ c1 / u2⁰`, the coefficient of the bilinear terms of (8)–(9) (1/(A·s)).
     #[inline]
     pub fn g(&self) -> f64 {

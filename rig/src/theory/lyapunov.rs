@@ -23,6 +23,7 @@
 //! Δ3 against (26), and the certificate against a direct search for an m with Q(m) ≻ 0.
 
 use super::closed_loop::ClosedLoop;
+use super::hopf::SCHUR_MAX_ITERATIONS;
 use nalgebra::{Matrix4, SymmetricEigen};
 use serde::Serialize;
 
@@ -148,7 +149,9 @@ impl LyapunovTerms {
             (f64::NAN, f64::NAN)
         };
         let from = lower.max(m1);
-        let holds = m2.is_finite() && m2 > from || m2 == f64::INFINITY;
+        // Terms that are not finite (an input that overflows) prove nothing: not certified.
+        let computable = [p2, p1, p0, self.m0()].iter().all(|v| v.is_finite());
+        let holds = computable && (m2.is_finite() && m2 > from || m2 == f64::INFINITY);
         let interval = holds.then_some((from, m2));
         let witness = interval.map(|(lo, hi)| {
             if hi.is_finite() {
@@ -164,7 +167,8 @@ impl LyapunovTerms {
             holds,
             m_interval: interval,
             m_witness: witness,
-            min_eig_q: witness.map(|m| min_eigenvalue(&self.q(m))),
+            min_eig_q: witness.and_then(|m| min_eigenvalue(&self.q(m))),
+            computable,
         }
     }
 }
@@ -190,9 +194,16 @@ pub fn p2() -> Matrix4<f64> {
     Matrix4::from_diagonal(&nalgebra::Vector4::new(1.0, 1.0, 0.0, 0.0))
 }
 
-/// Smallest eigenvalue of a symmetric matrix.
-pub fn min_eigenvalue(q: &Matrix4<f64>) -> f64 {
-    SymmetricEigen::new(*q).eigenvalues.min()
+/// Smallest eigenvalue of a symmetric matrix; `None` if an entry is not finite or the
+/// iteration (bounded by [`SCHUR_MAX_ITERATIONS`]) does not converge (nalgebra's
+/// `SymmetricEigen::new` iterates without bound and never ends on a NaN entry).
+pub fn min_eigenvalue(q: &Matrix4<f64>) -> Option<f64> {
+    if q.iter().any(|v| !v.is_finite()) {
+        return None;
+    }
+    SymmetricEigen::try_new(*q, f64::EPSILON, SCHUR_MAX_ITERATIONS)
+        .map(|e| e.eigenvalues.min())
+        .filter(|v| v.is_finite())
 }
 
 /// Outcome of Theorem 1 at one equilibrium.
@@ -210,8 +221,12 @@ pub struct Certificate {
     pub m_interval: Option<(f64, f64)>,
     /// One m in it.
     pub m_witness: Option<f64>,
-    /// Smallest eigenvalue of Q at the witness (> 0 when the certificate holds).
+    /// Smallest eigenvalue of Q at the witness (> 0 when the certificate holds); `None` without
+    /// a witness or where it is not computable.
     pub min_eig_q: Option<f64>,
+    /// Whether the terms of p(m) and m0 are finite; where they are not, the certificate does
+    /// not hold.
+    pub computable: bool,
 }
 
 #[cfg(test)]
@@ -265,8 +280,8 @@ mod tests {
                     }
                 }
                 // V is positive definite for m > 0 and only semi-definite at m = 0.
-                assert!(min_eigenvalue(&(p + p2() * 0.1)) > 0.0);
-                assert!(min_eigenvalue(&p).abs() < 1e-9 * p.abs().max());
+                assert!(min_eigenvalue(&(p + p2() * 0.1)).unwrap() > 0.0);
+                assert!(min_eigenvalue(&p).unwrap().abs() < 1e-9 * p.abs().max());
             }
         }
     }
@@ -297,7 +312,7 @@ mod tests {
     fn exists_pd_m(t: &LyapunovTerms) -> bool {
         (0..4000).any(|i| {
             let m = 10f64.powf(-6.0 + 14.0 * i as f64 / 4000.0);
-            min_eigenvalue(&t.q(m)) > 0.0
+            min_eigenvalue(&t.q(m)).unwrap() > 0.0
         })
     }
 
@@ -314,7 +329,10 @@ mod tests {
                     // The scan is finite; the closed form can find intervals narrower than it.
                     if c.holds {
                         let m = c.m_witness.unwrap();
-                        assert!(m > 0.0 && min_eigenvalue(&t.q(m)) > 0.0, "witness fails");
+                        assert!(
+                            m > 0.0 && min_eigenvalue(&t.q(m)).unwrap() > 0.0,
+                            "witness fails"
+                        );
                     } else {
                         assert!(
                             !direct,

@@ -7,10 +7,12 @@
 
 pub mod branch;
 pub mod closed_loop;
+pub mod error;
 pub mod hopf;
 pub mod lyapunov;
 pub mod predict;
 
 pub use branch::{equilibrium_currents, f, fold_currents, fold_loads};
 pub use closed_loop::ClosedLoop;
+pub use error::TheoryError;
 pub use predict::{predict, Prediction};

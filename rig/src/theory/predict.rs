@@ -1,13 +1,17 @@
 //! The whole prediction for one operating condition: what `rig predict` prints.
 
-use super::branch::{equilibrium_currents, fold_currents, fold_loads};
+use super::branch::{equilibrium_currents, fold_currents, fold_loads, try_equilibrium_currents};
 use super::closed_loop::ClosedLoop;
+use super::error::{finite, TheoryError};
 use super::hopf::{classify, eigenvalues, hopf_points, HopfPoint, Stability};
 use super::lyapunov::{Certificate, LyapunovTerms};
 use serde::Serialize;
 
-/// Bumped whenever a field of the JSON output changes meaning or is removed.
-pub const SCHEMA_VERSION: u32 = 1;
+/// Bumped whenever a field of the JSON output changes meaning or is removed. Version 2: Hopf
+/// points on every piece of the branch, with their branch, the direction of the pair and the
+/// other eigenvalues (`loses_stability_with_rising_r` replaced by
+/// `pair_enters_rhp_with_rising_r` and `changes_stability`).
+pub const SCHEMA_VERSION: u32 = 2;
 
 /// One equilibrium of (8)–(11).
 #[derive(Debug, Clone, Serialize)]
@@ -81,7 +85,7 @@ pub struct Prediction {
     pub folds: Option<Folds>,
     /// Theorem-1 margin at this load, if κ = 1 is certified here.
     pub margin: Option<Margin>,
-    /// Hopf points on the branch for loads up to `load_max_nm`.
+    /// Hopf points on every piece of the branch for loads up to `load_max_nm`.
     pub hopf: Vec<HopfPoint>,
     /// Upper end of the load range scanned for Hopf points (N·m).
     pub load_max_nm: f64,
@@ -89,7 +93,11 @@ pub struct Prediction {
 
 /// Whether Theorem 1 certifies global stability at load `r_star` for `cl`: there must be a
 /// single equilibrium (global stability excludes others) and the certificate must hold there.
+/// A loop that does not validate ([`ClosedLoop::validate`]) is not certified.
 pub fn certified(cl: &ClosedLoop, r_star: f64) -> bool {
+    if cl.validate().is_err() {
+        return false;
+    }
     let roots = equilibrium_currents(cl.kappa, r_star);
     match roots.as_slice() {
         [r] => LyapunovTerms::new(cl, *r).certificate().holds,
@@ -99,8 +107,12 @@ pub fn certified(cl: &ClosedLoop, r_star: f64) -> bool {
 
 /// The largest interval `[κ_low, κ_high]` ∋ 1 on which the certificate holds at load `r_star`,
 /// searching κ in `[lo, hi]`: a geometric scan outwards from 1 (120 points per decade), then
-/// bisection of the first failure. `None` if κ = 1 itself is not certified.
+/// bisection of the first failure. `None` if κ = 1 itself is not certified, or the search range
+/// is not a finite `0 < lo < 1 < hi` (then there is no bounded search to make).
 pub fn margin(cl: &ClosedLoop, r_star: f64, lo: f64, hi: f64) -> Option<Margin> {
+    if !(lo > 0.0 && lo < 1.0 && hi > 1.0 && hi.is_finite()) {
+        return None;
+    }
     let at = |k: f64| certified(&ClosedLoop { kappa: k, ..*cl }, r_star);
     if !at(1.0) {
         return None;
@@ -148,27 +160,35 @@ fn bisect_edge(at: &impl Fn(f64) -> bool, mut good: f64, mut bad: f64) -> f64 {
 }
 
 /// Analyses the closed loop `cl` at load `load_nm`, scanning for Hopf points up to
-/// `load_max_nm`.
-pub fn predict(cl: &ClosedLoop, load_nm: f64, load_max_nm: f64) -> Prediction {
-    let r_star = cl.r_star_for_load(load_nm);
-    let equilibria: Vec<Equilibrium> = equilibrium_currents(cl.kappa, r_star)
+/// `load_max_nm`. An error if `cl` does not validate ([`ClosedLoop::validate`]), a load is not
+/// finite, or an equilibrium's eigenvalues or the Hopf scan are not computable: never a hang, and
+/// never a NaN in place of an answer.
+pub fn predict(cl: &ClosedLoop, load_nm: f64, load_max_nm: f64) -> Result<Prediction, TheoryError> {
+    cl.validate()?;
+    finite("the load T_m", load_nm)?;
+    finite("the upper end of the Hopf scan load_max", load_max_nm)?;
+    let r_star = finite("the normalised load r*", cl.r_star_for_load(load_nm))?;
+    let equilibria = try_equilibrium_currents(cl.kappa, r_star)?
         .as_slice()
         .iter()
         .map(|&r| {
             let x = cl.equilibrium(r);
             let j = cl.jacobian(r);
-            Equilibrium {
+            for v in x.iter() {
+                finite("an equilibrium state (39)", *v)?;
+            }
+            Ok(Equilibrium {
                 r,
                 x: [x[0], x[1], x[2], x[3]],
                 iq: x[3],
                 slip: cl.kappa * cl.motor.c1 * x[3] / cl.drive.u2_0,
                 flux: x[0].hypot(x[1]),
-                eigenvalues: eigenvalues(&j).iter().map(|z| [z.re, z.im]).collect(),
-                stability: classify(&j),
+                eigenvalues: eigenvalues(&j)?.iter().map(|z| [z.re, z.im]).collect(),
+                stability: classify(&j)?,
                 certificate: LyapunovTerms::new(cl, r).certificate(),
-            }
+            })
         })
-        .collect();
+        .collect::<Result<Vec<Equilibrium>, TheoryError>>()?;
     let operating_point = equilibria
         .iter()
         .enumerate()
@@ -189,14 +209,18 @@ pub fn predict(cl: &ClosedLoop, load_nm: f64, load_max_nm: f64) -> Prediction {
             }
         });
     // Scan r up to where the load reaches load_max on the branch (f(r) ≥ r/κ for large r).
-    let r_star_max = cl.r_star_for_load(load_max_nm).max(r_star);
-    let r_max = equilibrium_currents(cl.kappa, r_star_max.max(1e-9))
+    let r_star_max = finite(
+        "the normalised load at load_max",
+        cl.r_star_for_load(load_max_nm),
+    )?
+    .max(r_star);
+    let r_max = try_equilibrium_currents(cl.kappa, r_star_max.max(1e-9))?
         .as_slice()
         .last()
         .copied()
         .unwrap_or(1.0)
         .max(fold_currents(cl.kappa).map_or(0.0, |(_, r2)| 1.5 * r2));
-    Prediction {
+    Ok(Prediction {
         schema_version: SCHEMA_VERSION,
         system: *cl,
         load_nm,
@@ -207,7 +231,7 @@ pub fn predict(cl: &ClosedLoop, load_nm: f64, load_max_nm: f64) -> Prediction {
         operating_point,
         folds,
         margin: margin(cl, r_star, 0.01, 100.0),
-        hopf: hopf_points(cl, r_max, 4000),
+        hopf: hopf_points(cl, r_max, 4000)?,
         load_max_nm,
-    }
+    })
 }
