@@ -1,5 +1,6 @@
 //! End-to-end tests of the rig: one test binary made of modules.
 
+mod auto07p;
 mod crosscheck;
 mod faults;
 mod predict_cli;
