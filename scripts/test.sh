@@ -1,12 +1,11 @@
 #!/usr/bin/env bash
 # The rig's whole test suite, as CI runs it: formatting, lints (warnings denied), every unit and
-# end-to-end test, the scipy, cantools and AUTO-07p cross-checks, and the SocketCAN suite on vcan.
+# end-to-end test, the scipy and cantools cross-checks, and the SocketCAN suite on vcan.
 #
 # The SocketCAN suite runs natively where the kernel can create a vcan interface, otherwise
 # inside a small VM booting Debian's kernel (scripts/vm/run.sh). If neither works, this script
 # fails: the SocketCAN tests are never skipped.
-# Installs what it needs itself (Python venv, AUTO-07p, VM packages and kernel); safe on a fresh
-# machine.
+# Installs what it needs itself (Python venv, VM packages and kernel); safe on a fresh machine.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 repo="$(pwd)"
