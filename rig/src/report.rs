@@ -215,7 +215,12 @@ pub fn sweep_table(r: &crate::sweep::SweepReport) -> String {
     for p in &r.points {
         match (p.jump_load_nm, p.delay_nm) {
             (Some(l), Some(d)) => {
-                let _ = writeln!(s, "  {:>12.5} {:>14.5} {:>12.5}", p.rate_nm_s, l, d);
+                let note = if p.possible {
+                    ""
+                } else {
+                    "  not a passage: wrong side of the fold, left out of the fit"
+                };
+                let _ = writeln!(s, "  {:>12.5} {:>14.5} {:>12.5}{note}", p.rate_nm_s, l, d);
             }
             _ => {
                 let _ = writeln!(s, "  {:>12.5} {:>14} {:>12}", p.rate_nm_s, "no jump", "–");
@@ -226,12 +231,32 @@ pub fn sweep_table(r: &crate::sweep::SweepReport) -> String {
         (Some(f), Some(e)) => {
             let _ = writeln!(
                 s,
-                "fit T_jump = T0 + a·rate^p: T0 = {:.5} N·m, a = {:.4}, p = {:.3} (rms {:.2e} N·m)",
-                f.t0_nm, f.a, f.exponent, f.rms_nm
+                "fit T_jump = T0 + a·rate^p ({}): T0 = {:.5} N·m, a = {:.4}, p = {:.3} (rms {:.2e} N·m)",
+                match r.direction {
+                    crate::analysis::Direction::Up => "rising: a ≥ 0, T0 ≥ fold",
+                    crate::analysis::Direction::Down => "falling: a ≤ 0, T0 ≤ fold",
+                },
+                f.t0_nm,
+                f.a,
+                f.exponent,
+                f.rms_nm
             );
+            if f.t0_at_bound {
+                let _ = writeln!(
+                    s,
+                    "  T0 held at the fold by its bound: without it the jumps extrapolate to {:.5} N·m, through the fold",
+                    f.t0_free_nm
+                );
+            }
+            if f.slope_at_bound {
+                let _ = writeln!(
+                    s,
+                    "  a held at 0 by its bound: the measured jumps do not move with the rate the way a delay does"
+                );
+            }
             let _ = writeln!(
                 s,
-                "zero-rate extrapolation vs static fold: {:.3} % ({}; tolerance {:.1} %)",
+                "zero-rate extrapolation (without the fold bound) vs static fold: {:.3} % ({}; tolerance {:.1} %)",
                 e * 100.0,
                 if e <= crate::sweep::EXTRAPOLATION_TOLERANCE {
                     "pass"
