@@ -18,7 +18,7 @@ fn json(args: &[&str]) -> Value {
 #[test]
 fn json_for_kappa_4_has_three_equilibria_and_both_folds() {
     let v = json(&["--kappa", "4", "--load", "2.5"]);
-    assert_eq!(v["schema_version"], 1);
+    assert_eq!(v["schema_version"], 2);
     let eq = v["equilibria"].as_array().unwrap();
     assert_eq!(eq.len(), 3);
     let stab: Vec<&str> = eq
