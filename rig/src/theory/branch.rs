@@ -192,7 +192,9 @@ pub fn try_equilibrium_currents(kappa: f64, r_star: f64) -> Result<Roots, Theory
     // start), and a bracket that does not stay finite is an error.
     let mut hi = t * kappa.max(1.0 / kappa) + 1.0;
     let mut doublings = 0;
-    while !(f(kappa, hi) >= t) {
+    // Doubles until f(hi) ≥ t; a NaN f(hi) compares as neither, so it doubles on too.
+    use std::cmp::Ordering::{Equal, Greater};
+    while !matches!(f(kappa, hi).partial_cmp(&t), Some(Greater | Equal)) {
         hi *= 2.0;
         doublings += 1;
         if !hi.is_finite() || doublings > 2100 {
