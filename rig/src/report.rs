@@ -266,8 +266,17 @@ pub fn sweep_table(r: &crate::sweep::SweepReport) -> String {
                 crate::sweep::EXTRAPOLATION_TOLERANCE * 100.0
             );
         }
+        _ if !r.static_fold_nm.is_finite() => {
+            let _ = writeln!(
+                s,
+                "no static fold in this direction (κ ≤ 3): no delay law to fit"
+            );
+        }
         _ => {
-            let _ = writeln!(s, "too few jumps to fit the delay law (need three)");
+            let _ = writeln!(
+                s,
+                "too few jumps on the possible side of the fold to fit the delay law (need three)"
+            );
         }
     }
     if let Some(p) = r.loglog_exponent {
