@@ -21,6 +21,9 @@ step "Python environment for the cross-checks (scipy, cantools)"
 py="$(bash scripts/pyenv.sh | tail -n 1)"
 export IFOC_PYTHON="$py"
 
+step "AUTO-07p for the continuation witness (apt, if missing)"
+bash scripts/crosscheck/auto07p_setup.sh
+
 step "cargo fmt --check"
 cargo fmt --all -- --check
 

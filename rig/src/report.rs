@@ -145,29 +145,49 @@ pub fn prediction_table(p: &Prediction) -> String {
     if p.hopf.is_empty() {
         let _ = writeln!(
             s,
-            "Hopf bifurcations: none on this branch for loads up to {:.3} N·m",
+            "Hopf crossings: none on any branch for loads up to {:.3} N·m",
             p.load_max_nm
         );
     } else {
         let _ = writeln!(
             s,
-            "Hopf bifurcations on this branch (loads up to {:.3} N·m):",
+            "Hopf crossings (a complex pair on the imaginary axis), all branches, loads up to {:.3} N·m:",
             p.load_max_nm
         );
+        let _ = writeln!(
+            s,
+            "  {:>9} {:>9} {:>9} {:>10} {:>9}  {:<6}  {:<44} other eigenvalues (1/s)",
+            "T_m N·m", "r*", "r", "ω rad/s", "f Hz", "branch", "as the current rises"
+        );
         for h in &p.hopf {
+            let what = match (h.changes_stability, h.pair_enters_rhp_with_rising_r) {
+                (true, true) => "stability lost",
+                (true, false) => "stability regained",
+                (false, true) => "pair enters RHP (equilibrium stays unstable)",
+                (false, false) => "pair leaves RHP (equilibrium stays unstable)",
+            };
+            let others: Vec<String> = h
+                .other_eigenvalues
+                .iter()
+                .map(|[re, im]| {
+                    if *im == 0.0 {
+                        format!("{re:.4}")
+                    } else {
+                        format!("{re:.4}{im:+.4}i")
+                    }
+                })
+                .collect();
             let _ = writeln!(
                 s,
-                "  T_m = {:>9.4} N·m  r* = {:.6}  r = {:.6}  ω = {:.3} rad/s ({:.3} Hz)  {}",
+                "  {:>9.4} {:>9.6} {:>9.6} {:>10.3} {:>9.3}  {:<6}  {:<44} {}",
                 h.load_nm,
                 h.r_star,
                 h.r,
                 h.omega,
                 h.omega / std::f64::consts::TAU,
-                if h.loses_stability_with_rising_r {
-                    "stability lost as the current rises"
-                } else {
-                    "stability regained as the current rises"
-                }
+                h.branch.name(),
+                what,
+                others.join(", ")
             );
         }
     }
@@ -195,7 +215,12 @@ pub fn sweep_table(r: &crate::sweep::SweepReport) -> String {
     for p in &r.points {
         match (p.jump_load_nm, p.delay_nm) {
             (Some(l), Some(d)) => {
-                let _ = writeln!(s, "  {:>12.5} {:>14.5} {:>12.5}", p.rate_nm_s, l, d);
+                let note = if p.possible {
+                    ""
+                } else {
+                    "  not a passage: wrong side of the fold, left out of the fit"
+                };
+                let _ = writeln!(s, "  {:>12.5} {:>14.5} {:>12.5}{note}", p.rate_nm_s, l, d);
             }
             _ => {
                 let _ = writeln!(s, "  {:>12.5} {:>14} {:>12}", p.rate_nm_s, "no jump", "–");
@@ -206,12 +231,32 @@ pub fn sweep_table(r: &crate::sweep::SweepReport) -> String {
         (Some(f), Some(e)) => {
             let _ = writeln!(
                 s,
-                "fit T_jump = T0 + a·rate^p: T0 = {:.5} N·m, a = {:.4}, p = {:.3} (rms {:.2e} N·m)",
-                f.t0_nm, f.a, f.exponent, f.rms_nm
+                "fit T_jump = T0 + a·rate^p ({}): T0 = {:.5} N·m, a = {:.4}, p = {:.3} (rms {:.2e} N·m)",
+                match r.direction {
+                    crate::analysis::Direction::Up => "rising: a ≥ 0, T0 ≥ fold",
+                    crate::analysis::Direction::Down => "falling: a ≤ 0, T0 ≤ fold",
+                },
+                f.t0_nm,
+                f.a,
+                f.exponent,
+                f.rms_nm
             );
+            if f.t0_at_bound {
+                let _ = writeln!(
+                    s,
+                    "  T0 held at the fold by its bound: without it the jumps extrapolate to {:.5} N·m, through the fold",
+                    f.t0_free_nm
+                );
+            }
+            if f.slope_at_bound {
+                let _ = writeln!(
+                    s,
+                    "  a held at 0 by its bound: the measured jumps do not move with the rate the way a delay does"
+                );
+            }
             let _ = writeln!(
                 s,
-                "zero-rate extrapolation vs static fold: {:.3} % ({}; tolerance {:.1} %)",
+                "zero-rate extrapolation (without the fold bound) vs static fold: {:.3} % ({}; tolerance {:.1} %)",
                 e * 100.0,
                 if e <= crate::sweep::EXTRAPOLATION_TOLERANCE {
                     "pass"
@@ -221,8 +266,17 @@ pub fn sweep_table(r: &crate::sweep::SweepReport) -> String {
                 crate::sweep::EXTRAPOLATION_TOLERANCE * 100.0
             );
         }
+        _ if !r.static_fold_nm.is_finite() => {
+            let _ = writeln!(
+                s,
+                "no static fold in this direction (κ ≤ 3): no delay law to fit"
+            );
+        }
         _ => {
-            let _ = writeln!(s, "too few jumps to fit the delay law (need three)");
+            let _ = writeln!(
+                s,
+                "too few jumps on the possible side of the fold to fit the delay law (need three)"
+            );
         }
     }
     if let Some(p) = r.loglog_exponent {
