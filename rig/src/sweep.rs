@@ -28,7 +28,7 @@
 //! the same law fitted without the fold bound (the slope's sign still imposed): the
 //! extrapolation check stays a real one, whichever side the data fall on.
 
-use crate::analysis::{detect_jumps, Direction, JumpConfig};
+use crate::analysis::{Direction, JumpConfig, StreamingJumps};
 use crate::experiment::predicted_folds;
 use crate::scenario::Scenario;
 use crate::sim::{simulate, SimOptions};
@@ -224,9 +224,11 @@ pub fn sweep(s: &Scenario, rates: &[f64], direction: Direction, threads: usize) 
     let scale = cl.torque_scale();
     let run = |rate: f64| {
         let sc = at_rate(s, rate);
-        let mut rows = Vec::new();
-        simulate(&sc, &SimOptions { decimation: 10 }, |r| rows.push(*r));
-        let jump = detect_jumps(&rows, scale, &JumpConfig::default())
+        // Streamed through the detector: a slow rate's long run holds no trace in memory.
+        let mut detector = StreamingJumps::new(scale, JumpConfig::default());
+        simulate(&sc, &SimOptions { decimation: 10 }, |r| detector.push(r));
+        let jump = detector
+            .finish()
             .into_iter()
             .find(|j| j.direction == direction)
             .map(|j| j.load_nm);
