@@ -3,12 +3,19 @@
 //! The bus itself protects each frame with a 15-bit CRC, but what arrives at the application can
 //! still be wrong: a frame lost in a full queue, a stale frame sent twice by a stuck sender, bytes
 //! corrupted between the controller and the application, a frame built for one message and sent
-//! with another's identifier, or a sender that fell silent. Each message therefore carries
+//! with another's identifier, a frame of another run on the same bus, or a sender that fell
+//! silent. Each message therefore carries
 //!
 //! - an **alive counter**, 4 bits, that the sender increments by 1 modulo 16 for every frame of
 //!   that message, and
-//! - a **CRC-8 SAE J1850** in byte 7 over the data id (the 2-byte message identifier,
-//!   little-endian) followed by bytes 0..=6 (see [`crate::crc`]).
+//! - a **CRC-8 SAE J1850** in byte 7 over the data id followed by bytes 0..=6 (see
+//!   [`crate::crc`] for the CRC itself).
+//!
+//! The data id is 6 bytes that are never sent: the 2-byte message identifier (little-endian)
+//! followed by the 4-byte **run identity** (little-endian), a number the two nodes of one run
+//! share (AUTOSAR folds its Data ID into the CRC the same way). A frame stamped for another run
+//! fails the check like a corrupted one; identity 0 is the unbound identity of the tools
+//! (`rig can send` without `--run-id`, the cantools witness), which no run uses.
 //!
 //! An [`E2eSender`] per message stamps both into an encoded frame. An [`E2eReceiver`] per message
 //! classifies every received frame ([`E2eStatus`]) and counts the classes in [`RxStats`]:
@@ -19,9 +26,21 @@
 //! | `Lost { missed }` | CRC good, counter jumped by `missed + 1` | yes |
 //! | `RepeatedCounter` | CRC good, counter unchanged: the same frame again | no |
 //! | `WrongCrc` | CRC mismatch | no |
+//! | `WrongRun` | CRC mismatch that matches a foreign run identity (see below) | no |
 //! | `WrongLength` | not 8 bytes | no |
 //! | `UnknownId` | not this receiver's message | no |
 //! | `ErrorFrame` | an error frame reported by the transport | no |
+//!
+//! **Telling a foreign run from corruption.** The CRC is affine over GF(2), so folding the
+//! identity r into it is the same as XORing an 8-bit fingerprint L(r), which depends on r only,
+//! onto the CRC of the frame under identity 0: CRC(id ‖ r ‖ d) = CRC(id ‖ 0 ‖ d) ⊕ L(r). A
+//! receiver that sees a mismatch therefore recovers the fingerprint of the identity the frame
+//! was stamped with, `byte 7 ⊕ CRC(id ‖ 0 ‖ d)`. It classifies the mismatch as `WrongRun` when
+//! that fingerprint is L(0) (a frame of a tool) or equals the fingerprint of the previous
+//! mismatch on this receiver (a second frame of the same foreign stream), and as `WrongCrc`
+//! otherwise: the first frame of a foreign run counts as a CRC error, every later one as a frame
+//! of another run, and a random corruption is taken for a foreign frame with probability 2/256.
+//! Either way the frame is rejected; the class only tells the counts apart.
 //!
 //! The counter says nothing across a gap of 16 frames or more (a jump of 16 looks like +0, of 17
 //! like +1), so each receiver also watches time: with no accepted frame for longer than its
@@ -29,7 +48,7 @@
 //! start-up) is accepted whatever its counter. At 1 kHz a timeout of a few periods keeps every
 //! gap well below 16 frames.
 
-use crate::crc::e2e_crc;
+use crate::crc::crc8_j1850;
 use crate::frame::Frame;
 use crate::layout::{MessageLayout, SignalLayout};
 use crate::message::MessageKind;
@@ -37,10 +56,28 @@ use crate::message::MessageKind;
 /// Index of the CRC byte in the payload.
 const CRC_BYTE: usize = 7;
 
-/// The E2E CRC of a frame's bytes 0..=6 under a message identifier (the data id).
-fn frame_crc(id: u32, frame: &Frame) -> u8 {
+/// The E2E CRC of a frame's bytes 0..=6 under the data id: the message identifier (2 bytes,
+/// little-endian) and the run identity `run` (4 bytes, little-endian).
+pub fn frame_crc(id: u32, run: u32, frame: &Frame) -> u8 {
+    let mut bytes = [0u8; 2 + 4 + CRC_BYTE];
     // Identifiers are 11-bit (checked when the layout is built), so the low 16 bits are the id.
-    e2e_crc(id as u16, &frame.data[..CRC_BYTE])
+    bytes[..2].copy_from_slice(&(id as u16).to_le_bytes());
+    bytes[2..6].copy_from_slice(&run.to_le_bytes());
+    bytes[6..].copy_from_slice(&frame.data[..CRC_BYTE]);
+    crc8_j1850(&bytes)
+}
+
+/// Whether a frame of 8 bytes carries the CRC of its own identifier under run identity `run`
+/// (the counter is not looked at).
+pub fn crc_matches(frame: &Frame, run: u32) -> bool {
+    usize::from(frame.len) > CRC_BYTE && frame.data[CRC_BYTE] == frame_crc(frame.id, run, frame)
+}
+
+/// The 8-bit fingerprint L(r) of a run identity: what folding it into the CRC XORs onto the CRC
+/// of the same frame under identity 0 (the same for every frame, see the module documentation).
+pub fn run_fingerprint(run: u32) -> u8 {
+    let zero = Frame::new(0, [0; 8]);
+    frame_crc(0, run, &zero) ^ frame_crc(0, 0, &zero)
 }
 
 /// Why a frame cannot be stamped by a sender.
@@ -72,10 +109,12 @@ pub struct E2eSender {
     size: u8,
     counter: SignalLayout,
     next: u8,
+    run: u32,
 }
 
 impl E2eSender {
-    /// A sender for the message of `layout`; its first frame carries counter 0.
+    /// A sender for the message of `layout` under run identity 0 (see [`E2eSender::for_run`]);
+    /// its first frame carries counter 0.
     pub fn new(layout: &MessageLayout) -> Self {
         Self {
             kind: layout.kind(),
@@ -83,7 +122,19 @@ impl E2eSender {
             size: layout.size(),
             counter: *layout.counter(),
             next: 0,
+            run: 0,
         }
+    }
+
+    /// The same sender, stamping for run identity `run`.
+    pub fn for_run(mut self, run: u32) -> Self {
+        self.run = run;
+        self
+    }
+
+    /// The run identity this sender stamps with.
+    pub fn run(&self) -> u32 {
+        self.run
     }
 
     /// The message this sender stamps.
@@ -115,7 +166,7 @@ impl E2eSender {
         let mut payload = u64::from_le_bytes(frame.data);
         self.counter.insert(&mut payload, i64::from(counter));
         frame.data = payload.to_le_bytes();
-        frame.data[CRC_BYTE] = frame_crc(self.id, frame);
+        frame.data[CRC_BYTE] = frame_crc(self.id, self.run, frame);
         self.next = (counter + 1) % modulus(&self.counter);
         Ok(counter)
     }
@@ -133,6 +184,9 @@ pub enum E2eStatus {
     Ok,
     /// The CRC does not match; the frame is rejected.
     WrongCrc,
+    /// The CRC does not match this run's identity but is that of a foreign stream (another
+    /// run's, or a tool's); the frame is rejected.
+    WrongRun,
     /// Good CRC but the counter did not advance; the frame is rejected as a repeat.
     RepeatedCounter,
     /// Good CRC, but the counter jumped: `missed` frames were lost. The frame is accepted.
@@ -162,6 +216,8 @@ pub struct RxStats {
     pub ok: u64,
     /// Frames classified [`E2eStatus::WrongCrc`].
     pub wrong_crc: u64,
+    /// Frames classified [`E2eStatus::WrongRun`].
+    pub wrong_run: u64,
     /// Frames classified [`E2eStatus::RepeatedCounter`].
     pub repeated_counter: u64,
     /// Frames classified [`E2eStatus::Lost`] (each one an accepted frame after a gap).
@@ -188,6 +244,7 @@ impl RxStats {
         match status {
             E2eStatus::Ok => self.ok += 1,
             E2eStatus::WrongCrc => self.wrong_crc += 1,
+            E2eStatus::WrongRun => self.wrong_run += 1,
             E2eStatus::RepeatedCounter => self.repeated_counter += 1,
             E2eStatus::Lost { missed } => {
                 self.lost += 1;
@@ -218,6 +275,9 @@ pub struct E2eReceiver {
     reference_s: Option<f64>,
     timed_out: bool,
     stats: RxStats,
+    run: u32,
+    /// Fingerprint of the run identity of the last frame that failed the CRC.
+    last_foreign: Option<u8>,
 }
 
 impl E2eReceiver {
@@ -235,7 +295,20 @@ impl E2eReceiver {
             reference_s: None,
             timed_out: false,
             stats: RxStats::default(),
+            run: 0,
+            last_foreign: None,
         }
+    }
+
+    /// The same receiver, checking frames against run identity `run`.
+    pub fn for_run(mut self, run: u32) -> Self {
+        self.run = run;
+        self
+    }
+
+    /// The run identity this receiver checks against.
+    pub fn run(&self) -> u32 {
+        self.run
     }
 
     /// The message this receiver checks.
@@ -274,7 +347,15 @@ impl E2eReceiver {
     /// status [is accepted](E2eStatus::is_accepted).
     pub fn check(&mut self, frame: &Frame, now_s: f64) -> E2eStatus {
         self.check_timeout(now_s);
-        let status = self.classify(frame);
+        let mut status = self.classify(frame);
+        if status == E2eStatus::WrongCrc {
+            // The fingerprint of the identity the frame was stamped with, if it is intact.
+            let seen = frame.data[CRC_BYTE] ^ frame_crc(self.id, 0, frame);
+            if seen == run_fingerprint(0) || self.last_foreign == Some(seen) {
+                status = E2eStatus::WrongRun;
+            }
+            self.last_foreign = Some(seen);
+        }
         if status.is_accepted() {
             self.last_counter = Some(self.counter.extract(u64::from_le_bytes(frame.data)) as u8);
             self.reference_s = Some(now_s);
@@ -291,7 +372,7 @@ impl E2eReceiver {
         if frame.len != self.size {
             return E2eStatus::WrongLength;
         }
-        if frame.data[CRC_BYTE] != frame_crc(self.id, frame) {
+        if frame.data[CRC_BYTE] != frame_crc(self.id, self.run, frame) {
             return E2eStatus::WrongCrc;
         }
         let counter = self.counter.extract(u64::from_le_bytes(frame.data)) as u8;
@@ -374,7 +455,7 @@ mod tests {
                 counter.extract(u64::from_le_bytes(frame.data)),
                 i64::from(i % 16)
             );
-            assert_eq!(frame.data[7], frame_crc(frame.id, &frame));
+            assert_eq!(frame.data[7], frame_crc(frame.id, 0, &frame));
         }
     }
 
@@ -605,5 +686,83 @@ mod tests {
             E2eStatus::Ok,
             "any counter after reset"
         );
+    }
+
+    const RUN_A: u32 = 0x5EED_0001;
+    const RUN_B: u32 = 0x5EED_0002;
+
+    #[test]
+    fn a_frame_stamped_for_run_a_fails_for_run_b_and_counts_as_wrong_run() {
+        let codec = Codec::new();
+        let mut tx_a = codec.sender(MessageKind::CurrentCommand).for_run(RUN_A);
+        let mut rx_a = codec
+            .receiver(MessageKind::CurrentCommand, TIMEOUT)
+            .for_run(RUN_A);
+        let mut rx_b = codec
+            .receiver(MessageKind::CurrentCommand, TIMEOUT)
+            .for_run(RUN_B);
+        for i in 0..20 {
+            let frame = stamped(&codec, &mut tx_a, 1.0 + f64::from(i));
+            let t = f64::from(i) * PERIOD;
+            assert_eq!(rx_a.check(&frame, t), E2eStatus::Ok, "frame {i}, own run");
+            let status = rx_b.check(&frame, t);
+            assert!(!status.is_accepted(), "frame {i}: {status:?}");
+            // The first frame of the foreign stream cannot be told from a corruption yet.
+            let expected = if i == 0 {
+                E2eStatus::WrongCrc
+            } else {
+                E2eStatus::WrongRun
+            };
+            assert_eq!(status, expected, "frame {i}");
+        }
+        assert_eq!(rx_b.stats().wrong_crc, 1);
+        assert_eq!(rx_b.stats().wrong_run, 19);
+        assert_eq!(rx_b.stats().accepted(), 0);
+        assert!(crc_matches(&stamped(&codec, &mut tx_a, 0.0), RUN_A));
+        assert!(!crc_matches(&stamped(&codec, &mut tx_a, 0.0), RUN_B));
+    }
+
+    #[test]
+    fn a_tool_frame_of_identity_0_is_wrong_run_at_once_and_corruption_stays_wrong_crc() {
+        let (codec, mut tool, _) = link();
+        let mut rx = codec
+            .receiver(MessageKind::CurrentCommand, TIMEOUT)
+            .for_run(RUN_A);
+        assert_eq!(
+            rx.check(&stamped(&codec, &mut tool, 1.0), 0.0),
+            E2eStatus::WrongRun
+        );
+        let mut own = codec.sender(MessageKind::CurrentCommand).for_run(RUN_A);
+        // Single-bit corruptions of frames of the run itself: CRC errors, each with its own
+        // fingerprint (a one-bit error changes it), never taken for a foreign run here.
+        let mut wrong_run = 0;
+        for bit in 0..56 {
+            let mut f = stamped(&codec, &mut own, 2.0);
+            f.data[bit / 8] ^= 1 << (bit % 8);
+            if rx.check(&f, 0.0) == E2eStatus::WrongRun {
+                wrong_run += 1;
+            }
+        }
+        assert!(wrong_run <= 2, "{wrong_run} corruptions taken for a foreign run");
+        assert_eq!(rx.stats().wrong_crc + rx.stats().wrong_run, 57);
+    }
+
+    #[test]
+    fn the_identity_enters_the_crc_as_a_fingerprint_independent_of_the_frame() {
+        let (codec, mut tx, _) = link();
+        for (i, run) in [1u32, 0xFFFF_FFFF, 0x1234_5678, RUN_A].into_iter().enumerate() {
+            for slip in [-300.0, 0.0, 12.5] {
+                let f = stamped(&codec, &mut tx, slip + i as f64);
+                assert_eq!(
+                    frame_crc(f.id, run, &f) ^ frame_crc(f.id, 0, &f),
+                    run_fingerprint(run),
+                    "run {run:#x}, slip {slip}"
+                );
+            }
+        }
+        // Distinct identities give distinct CRCs on the same frame for these examples, and the
+        // fingerprint of identity 0 is 0.
+        assert_eq!(run_fingerprint(0), 0);
+        assert_ne!(run_fingerprint(RUN_A), run_fingerprint(RUN_B));
     }
 }

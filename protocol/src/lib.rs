@@ -73,10 +73,11 @@
 //!
 //! # End-to-end protection
 //!
-//! Every message carries a 4-bit alive counter and a CRC-8 SAE J1850 over its identifier and
-//! bytes 0..=6, as in AUTOSAR E2E profile 1; [`E2eSender`] stamps them and [`E2eReceiver`]
-//! classifies each received frame, counts the classes in [`RxStats`] and detects receive timeouts.
-//! See [`e2e`] for the rules.
+//! Every message carries a 4-bit alive counter and a CRC-8 SAE J1850 over its identifier, the
+//! run identity (4 bytes, never sent) and bytes 0..=6, as in AUTOSAR E2E profile 1 with its Data
+//! ID folded into the CRC; [`E2eSender`] stamps them and [`E2eReceiver`] classifies each received
+//! frame (a frame of another run among them), counts the classes in [`RxStats`] and detects
+//! receive timeouts. See [`e2e`] for the rules.
 //!
 //! # Example
 //!
@@ -109,7 +110,10 @@ pub mod message;
 
 pub use codec::{Codec, DecodeError, Encoded, Saturated, BUNDLED_DBC};
 pub use crc::{crc8_j1850, e2e_crc};
-pub use e2e::{E2eReceiver, E2eSender, E2eStatus, RxStats, StampError};
+pub use e2e::{
+    crc_matches, frame_crc, run_fingerprint, E2eReceiver, E2eSender, E2eStatus, RxStats,
+    StampError,
+};
 pub use frame::{Frame, MAX_LEN};
 pub use layout::{FromDbcError, MessageLayout, SignalLayout};
 pub use message::{

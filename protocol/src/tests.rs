@@ -432,28 +432,29 @@ fn quantization_error_is_at_most_half_a_step_over_every_range() {
 #[test]
 fn frames_match_those_of_an_independent_dbc_tool() {
     // Payloads from Python `cantools` loading the same ifoc.dbc, with the E2E CRC computed by a
-    // separate bitwise implementation of CRC-8 SAE J1850.
+    // separate bitwise implementation of CRC-8 SAE J1850 over the data id of run identity 0
+    // (as scripts/crosscheck/cantools_witness.py computes it).
     let c = codec();
     let cases: [(Message, u8, [u8; 8]); 7] = [
         (
             command(1.23, 4.0, -2.5),
             0,
-            [0x7B, 0x00, 0xA0, 0x0F, 0x3C, 0xF6, 0x00, 0xE1],
+            [0x7B, 0x00, 0xA0, 0x0F, 0x3C, 0xF6, 0x00, 0x6B],
         ),
         (
             command(-327.68, 32.767, -0.001),
             3,
-            [0x00, 0x80, 0xFF, 0x7F, 0xFF, 0xFF, 0x03, 0x97],
+            [0x00, 0x80, 0xFF, 0x7F, 0xFF, 0xFF, 0x03, 0x1D],
         ),
         (
             feedback(104.719, 12.3456),
             0,
-            [0x0F, 0x99, 0x01, 0x40, 0xE2, 0x01, 0x00, 0xC3],
+            [0x0F, 0x99, 0x01, 0x40, 0xE2, 0x01, 0x00, 0x21],
         ),
         (
             feedback(-8388.608, 1677.7215),
             0,
-            [0x00, 0x00, 0x80, 0xFF, 0xFF, 0xFF, 0x00, 0x8C],
+            [0x00, 0x00, 0x80, 0xFF, 0xFF, 0xFF, 0x00, 0x6E],
         ),
         (
             Message::Status {
@@ -468,7 +469,7 @@ fn frames_match_those_of_an_independent_dbc_tool() {
                 },
             },
             0,
-            [0x02, 0x00, 0x01, 0x02, 0x03, 0xFF, 0x00, 0x07],
+            [0x02, 0x00, 0x01, 0x02, 0x03, 0xFF, 0x00, 0x43],
         ),
         (
             Message::Status {
@@ -483,12 +484,12 @@ fn frames_match_those_of_an_independent_dbc_tool() {
                 },
             },
             0,
-            [0x04, 0x05, 0x00, 0x11, 0x00, 0x04, 0x00, 0xE7],
+            [0x04, 0x05, 0x00, 0x11, 0x00, 0x04, 0x00, 0xCB],
         ),
         (
             rig(RigCommand::Start, 4242, 1.0),
             0,
-            [0x02, 0x92, 0x10, 0xE8, 0x03, 0x00, 0x00, 0x88],
+            [0x02, 0x92, 0x10, 0xE8, 0x03, 0x00, 0x00, 0x83],
         ),
     ];
     for (message, counter, expected) in cases {

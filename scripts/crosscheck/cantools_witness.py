@@ -1,13 +1,15 @@
 #!/usr/bin/env python3
 """cantools as an independent witness of the rig's message set.
 
-    cantools_witness.py decode LOG          candump log -> one JSON object per frame
-    cantools_witness.py encode MESSAGE JSON  physical values -> frame as cansend's ID#HEX
+    cantools_witness.py decode LOG [RUN_ID]          candump log -> one JSON object per frame
+    cantools_witness.py encode MESSAGE JSON [RUN_ID]  physical values -> frame as cansend's ID#HEX
 
-Decoding uses only the DBC (protocol/ifoc.dbc) through cantools. Encoding also fills the
+Decoding uses only the DBC (protocol/ifoc.dbc) through cantools; with RUN_ID each object also
+says whether the frame's CRC is that of run identity RUN_ID ("crc_ok"). Encoding also fills the
 message's alive counter (from the JSON, default 0) and its CRC-8 (SAE J1850: polynomial 0x1D,
-initial value 0xFF, final XOR 0xFF) over the 16-bit message id, little-endian, followed by payload
-bytes 0..6 -- computed here, independently of the rig.
+initial value 0xFF, final XOR 0xFF) over the data id -- the 16-bit message id, little-endian,
+then the 32-bit run identity RUN_ID (default 0, the tools' unbound identity), little-endian --
+followed by payload bytes 0..6: computed here, independently of the rig.
 """
 import json
 import os
@@ -35,6 +37,15 @@ def crc8_j1850(data):
     return crc ^ 0xFF
 
 
+def e2e_crc(frame_id, run_id, data):
+    data_id = frame_id.to_bytes(2, "little") + run_id.to_bytes(4, "little")
+    return crc8_j1850(data_id + bytes(data[:7]))
+
+
+def run_arg(i):
+    return int(sys.argv[i], 0) if len(sys.argv) > i else None
+
+
 def main():
     db = cantools.database.load_file(DBC)
     if sys.argv[1] == "decode":
@@ -46,7 +57,11 @@ def main():
             fid, data = int(m.group(4), 16), bytes.fromhex(m.group(5))
             msg = db.get_message_by_frame_id(fid)
             values = msg.decode(data, decode_choices=False)
-            print(json.dumps({"id": fid, "message": msg.name, "values": {k: float(v) for k, v in values.items()}}))
+            out = {"id": fid, "message": msg.name, "values": {k: float(v) for k, v in values.items()}}
+            run_id = run_arg(3)
+            if run_id is not None:
+                out["crc_ok"] = len(data) == 8 and data[7] == e2e_crc(fid, run_id, data)
+            print(json.dumps(out))
     elif sys.argv[1] == "encode":
         msg = db.get_message_by_name(sys.argv[2])
         values = json.loads(sys.argv[3])
@@ -54,7 +69,7 @@ def main():
         values.setdefault(counter, 0)
         values[crc] = 0
         data = bytearray(msg.encode(values, strict=True))
-        data[7] = crc8_j1850(bytes([msg.frame_id & 0xFF, msg.frame_id >> 8]) + bytes(data[:7]))
+        data[7] = e2e_crc(msg.frame_id, run_arg(4) or 0, data)
         print(f"{msg.frame_id:03X}#{data.hex().upper()}")
     else:
         sys.exit(__doc__)
