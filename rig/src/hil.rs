@@ -15,7 +15,7 @@
 use crate::bus::socketcan::SocketCanBus;
 use crate::bus::{BusEvent, Transport};
 use crate::cantool::alive_counter;
-use crate::nodes::{codec, ControllerConfig, ControllerNode, NodeEvent, PlantConfig, PlantNode};
+use crate::nodes::{codec, ControllerConfig, ControllerNode, PlantConfig, PlantNode};
 use crate::rt::{apply, now_ns, LatencyHistogram, PeriodicTimer, RtSettings};
 use crate::scenario::ProfileCursor;
 use crate::scenario::Scenario;
@@ -36,8 +36,9 @@ pub struct NodeArgs {
     pub scenario: PathBuf,
     /// CAN interface.
     pub bus: String,
-    /// Run id the rig's `RigControl` frames carry.
-    pub run_id: u16,
+    /// The run identity: every frame of the run is protected under it, and the rig's
+    /// `RigControl` frames carry its low 16 bits as `RunId`.
+    pub run_id: u32,
     /// Simulated seconds per wall second.
     pub time_scale: f64,
     /// Real-time settings.
@@ -57,10 +58,10 @@ struct StatusTx {
 }
 
 impl StatusTx {
-    fn new(node: Node) -> Self {
+    fn new(node: Node, run: u32) -> Self {
         Self {
             node,
-            sender: codec().sender(node.status_kind()),
+            sender: codec().sender(node.status_kind()).for_run(run),
         }
     }
 
@@ -84,13 +85,14 @@ impl StatusTx {
     }
 }
 
-/// What a `RigControl` frame asks of run `run_id`, if it is one.
-fn rig_command(f: &Frame, run_id: u16) -> Option<RigCommand> {
-    if f.id != codec().id(MessageKind::RigControl) {
+/// What a `RigControl` frame asks of run `run_id`, if it is one: protected under that run
+/// identity and carrying its low 16 bits.
+fn rig_command(f: &Frame, run_id: u32) -> Option<RigCommand> {
+    if f.id != codec().id(MessageKind::RigControl) || !ifoc_protocol::crc_matches(f, run_id) {
         return None;
     }
     match codec().decode(f) {
-        Ok(Message::RigControl(rc)) if rc.run_id == run_id => Some(rc.command),
+        Ok(Message::RigControl(rc)) if u32::from(rc.run_id) == run_id & 0xFFFF => Some(rc.command),
         _ => None,
     }
 }
@@ -158,7 +160,7 @@ fn start(args: &NodeArgs, node: Node, receives: MessageKind) -> Result<(SocketCa
     for line in apply(&args.rt) {
         eprintln!("{name}: {line}");
     }
-    let mut status = StatusTx::new(node);
+    let mut status = StatusTx::new(node, args.run_id);
     if !wait_for_start(&mut bus, &mut status, args)? {
         anyhow::bail!(
             "{name}: no Start for run {} within {} s",
@@ -178,7 +180,7 @@ struct RoundTrips {
 
 /// Reads every frame already queued. Returns true when the rig's `Stop` for this run was among
 /// them (the frames after it are left unread); hands every other frame to `on_frame`.
-fn drain(bus: &mut SocketCanBus, run_id: u16, mut on_frame: impl FnMut(&Frame)) -> Result<bool> {
+fn drain(bus: &mut SocketCanBus, run_id: u32, mut on_frame: impl FnMut(&Frame)) -> Result<bool> {
     while let Some(ev) = bus.recv(Duration::ZERO)? {
         if let BusEvent::Frame(f) = ev {
             if rig_command(&f, run_id) == Some(RigCommand::Stop) {
@@ -216,6 +218,7 @@ fn finish(
         "rx": {
             "ok": rx.ok, "wrong_crc": rx.wrong_crc, "repeated_counter": rx.repeated_counter,
             "lost": rx.lost, "missed": rx.missed, "wrong_length": rx.wrong_length, "timeouts": rx.timeouts,
+            "wrong_run": rx.wrong_run,
         },
         "events": out.events.iter().map(|(t, w)| json!({"t": t, "what": w})).collect::<Vec<_>>(),
         "stopped_by_rig": out.stopped,
@@ -317,7 +320,8 @@ pub fn run_plant(
     mut publish: impl FnMut(&mut PlantSample),
 ) -> Result<serde_json::Value> {
     let s = Scenario::from_file(&args.scenario)?;
-    let cfg = PlantConfig::from_scenario(&s);
+    let mut cfg = PlantConfig::from_scenario(&s);
+    cfg.run = args.run_id;
     let h = cfg.step;
     let (mut bus, mut status) = start(args, Node::Plant, MessageKind::CurrentCommand)?;
     let mut node = PlantNode::new(cfg, 0.0);
@@ -366,10 +370,11 @@ pub fn run_plant(
                         out.stopped = true;
                         break 'lockstep;
                     }
-                    if f.id != codec().id(MessageKind::CurrentCommand) {
+                    // Only a command the E2E check accepts moves the plant on by a period: a
+                    // flood of other frames must not run its clock.
+                    if f.id != codec().id(MessageKind::CurrentCommand) || !node.on_frame(&f, t) {
                         continue;
                     }
-                    node.on_frame(&f, t);
                 }
                 Some(_) => continue,
                 None => {}
@@ -389,9 +394,8 @@ pub fn run_plant(
                 batch.push(plant_snapshot(&node, t, 0));
                 status_due |= k.is_multiple_of(status_every);
                 if k < n_steps {
-                    if let Some(NodeEvent::PlantSafeState) = node.step(t) {
-                        out.events
-                            .push((t, "plant: command timeout, safe state (currents zero)"));
+                    if let Some(ev) = node.step(t) {
+                        out.events.push((t, ev.what()));
                         status_due = true;
                     }
                 }
@@ -413,7 +417,9 @@ pub fn run_plant(
         let mut timer = PeriodicTimer::new(period, now_ns());
         k = periodic(&mut timer, &mut out, n_steps, |k, _, out| {
             let t = k as f64 * h;
-            if drain(&mut bus, args.run_id, |f| node.on_frame(f, t))? {
+            if drain(&mut bus, args.run_id, |f| {
+                node.on_frame(f, t);
+            })? {
                 return Ok(false);
             }
             if k.is_multiple_of(feedback_every) {
@@ -426,9 +432,8 @@ pub fn run_plant(
             publish(&mut plant_sample(&node, t, out.overruns, &mut cursor));
             // The last sample is the state at the end: no step after it.
             if k < n_steps {
-                if let Some(NodeEvent::PlantSafeState) = node.step(t) {
-                    out.events
-                        .push((t, "plant: command timeout, safe state (currents zero)"));
+                if let Some(ev) = node.step(t) {
+                    out.events.push((t, ev.what()));
                     let (st, fault) = node.status();
                     bus.send(&status.frame(st, fault, node.rx_stats(), out.overruns))?;
                 }
@@ -439,14 +444,9 @@ pub fn run_plant(
     out.steps = k;
     out.t_end = node.motor().time;
     let st = node.status();
-    Ok(finish(
-        &mut bus,
-        &mut status,
-        "plant",
-        st,
-        node.rx_stats(),
-        out,
-    ))
+    let mut summary = finish(&mut bus, &mut status, "plant", st, node.rx_stats(), out);
+    summary["command_guard"] = json!(node.guard_stats());
+    Ok(summary)
 }
 
 /// The controller's process body. It never reads the motor parameters: the scenario is turned
@@ -457,7 +457,8 @@ pub fn run_controller(
 ) -> Result<serde_json::Value> {
     let s = Scenario::from_file(&args.scenario)?;
     let duration = s.duration;
-    let cfg = ControllerConfig::from_scenario(&s);
+    let mut cfg = ControllerConfig::from_scenario(&s);
+    cfg.run = args.run_id;
     drop(s);
     let period_sim = cfg.period;
     let (mut bus, mut status) = start(args, Node::Controller, MessageKind::SpeedFeedback)?;
@@ -478,9 +479,8 @@ pub fn run_controller(
             return Ok(false);
         }
         let (frame, ev) = node.tick(t);
-        if let Some(NodeEvent::ControllerSafeStop) = ev {
-            out.events
-                .push((t, "controller: feedback timeout, safe stop"));
+        if let Some(ev) = ev {
+            out.events.push((t, ev.what()));
         }
         // Lockstep: the answer is awaited until the next deadline; the socket's timeout is set
         // before the write, so only the write and the read lie in the measured round trip.
@@ -543,9 +543,10 @@ pub struct NodeCli {
     /// CAN interface.
     #[arg(long, default_value = "vcan0")]
     pub bus: String,
-    /// Run id of the rig's control frames.
+    /// The run identity every frame is protected under (the rig draws one per run); its low
+    /// 16 bits are the `RunId` of the rig's control frames.
     #[arg(long, default_value_t = 1)]
-    pub run_id: u16,
+    pub run_id: u32,
     /// Simulated seconds per wall second.
     #[arg(long, default_value_t = 1.0, value_parser = crate::cli::positive)]
     pub time_scale: f64,

@@ -249,24 +249,93 @@ fn monitor(
     }))
 }
 
+/// Sends a `RigControl` frame of the run whose sender (and so whose run identity and alive
+/// counter) is `sender`: one sender per run, so Start and Stop carry successive counters.
 fn rig_control(
     port: &mut SocketCanBus,
+    sender: &mut ifoc_protocol::E2eSender,
     command: RigCommand,
-    run_id: u16,
     time_scale: f64,
 ) -> Result<()> {
     let c = codec();
     let mut f = c
         .encode(&Message::RigControl(RigControl {
             command,
-            run_id,
+            run_id: (sender.run() & 0xFFFF) as u16,
             time_scale,
         }))
         .frame;
-    let mut s = c.sender(MessageKind::RigControl);
-    let _ = s.stamp(&mut f);
+    let _ = sender.stamp(&mut f);
     port.send(&f)?;
     Ok(())
+}
+
+/// A random run identity, never 0 (the tools' unbound identity): from the standard library's
+/// randomly keyed hasher (seeded from the operating system's random source), mixed with the
+/// process id and the time, so two rigs started together on one bus do not share one.
+pub fn random_run_identity() -> u32 {
+    use std::hash::{BuildHasher, Hasher};
+    let mut h = std::collections::hash_map::RandomState::new().build_hasher();
+    h.write_u32(std::process::id());
+    h.write_i64(crate::rt::realtime_ns());
+    let v = h.finish();
+    ((v ^ (v >> 32)) as u32).max(1)
+}
+
+/// How long `rig run` listens before it starts anything. A node waiting for its Start announces
+/// `Ready` every 100 ms of wall time, whatever the time scale, so 300 ms hears at least two of
+/// those; a running loop sends a command every 1 ms of simulated time, so it is heard at any time
+/// scale above 1/300 (and its status every 100 ms of simulated time on top).
+pub const BUSY_LISTEN: Duration = Duration::from_millis(300);
+
+/// The bus is in use: frames of the message set were heard on it before the run started.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("bus {bus} is in use: {total} frames of the message set in {window_ms} ms before the start ({seen}); another run or node is on it, so this run starts nothing")]
+pub struct BusBusy {
+    /// The interface.
+    pub bus: String,
+    /// Frames heard.
+    pub total: u64,
+    /// The frames by message, as text (`CurrentCommand 300, PlantStatus 3`).
+    pub seen: String,
+    /// How long the rig listened (ms).
+    pub window_ms: u64,
+}
+
+/// Listens on `bus` for `window` for frames of the message set (command, feedback, both
+/// statuses, rig control); any heard is an error naming them.
+pub fn ensure_bus_idle(bus: &str, window: Duration) -> Result<()> {
+    let c = codec();
+    let ids: Vec<u32> = MessageKind::ALL.iter().map(|k| c.id(*k)).collect();
+    let mut port = SocketCanBus::open(bus)?;
+    port.set_filters(&ids)?;
+    let mut seen = std::collections::BTreeMap::<&'static str, u64>::new();
+    let deadline = Instant::now() + window;
+    loop {
+        let left = deadline.saturating_duration_since(Instant::now());
+        if left.is_zero() {
+            break;
+        }
+        if let Some(BusEvent::Frame(f)) = port.recv(left)? {
+            if let Some(k) = c.kind_of(f.id) {
+                *seen.entry(k.name()).or_default() += 1;
+            }
+        }
+    }
+    if seen.is_empty() {
+        return Ok(());
+    }
+    Err(BusBusy {
+        bus: bus.to_string(),
+        total: seen.values().sum(),
+        seen: seen
+            .iter()
+            .map(|(k, n)| format!("{k} {n}"))
+            .collect::<Vec<_>>()
+            .join(", "),
+        window_ms: window.as_millis() as u64,
+    }
+    .into())
 }
 
 /// The outcome of the processes of one run.
@@ -306,7 +375,10 @@ pub fn run_processes(scenario_path: &Path, s: &Scenario, opts: &RunOptions) -> R
         eprintln!("rig run: started under {p}; its own threads run SCHED_OTHER, the nodes take --rt-priority");
     }
     let rig_policy = (crate::rt::thread_policy(), left);
-    let run_id = (std::process::id() & 0xFFFF) as u16;
+    // Nothing starts on a bus another run (or a stray node) is using.
+    ensure_bus_idle(&opts.bus, BUSY_LISTEN)?;
+    let run_id = random_run_identity();
+    let mut control = codec().sender(MessageKind::RigControl).for_run(run_id);
     let mut port = SocketCanBus::open(&opts.bus)?;
     // The control port only sends: with no filter the kernel would queue it a copy of every
     // frame on the bus, which nothing reads.
@@ -332,7 +404,7 @@ pub fn run_processes(scenario_path: &Path, s: &Scenario, opts: &RunOptions) -> R
         let _ = ctrlc::set_handler(move || i.store(true, Ordering::SeqCst));
     }
     // The recorder subscribes before the nodes start publishing.
-    let run_name = format!("{}-{}", std::process::id(), run_id);
+    let run_name = format!("{}-{:08x}", std::process::id(), run_id);
     let iox_dir = opts.out.join("iceoryx2-run");
     let tcfg = crate::telemetry::TelemetryConfig::new(&iox_dir, &run_name);
     let ropts = crate::telemetry::RecorderOptions {
@@ -412,7 +484,7 @@ pub fn run_processes(scenario_path: &Path, s: &Scenario, opts: &RunOptions) -> R
         quiet.sleep(Duration::from_millis(20));
     }
     let start = Instant::now();
-    rig_control(&mut port, RigCommand::Start, run_id, opts.time_scale)?;
+    rig_control(&mut port, &mut control, RigCommand::Start, opts.time_scale)?;
     let wall_budget = Duration::from_secs_f64(s.duration / opts.time_scale * 1.5 + 30.0);
     let kill_at: Vec<(String, f64)> = s
         .faults
@@ -437,7 +509,7 @@ pub fn run_processes(scenario_path: &Path, s: &Scenario, opts: &RunOptions) -> R
             }
         }
         if interrupted.load(Ordering::SeqCst) {
-            rig_control(&mut port, RigCommand::Stop, run_id, opts.time_scale)?;
+            rig_control(&mut port, &mut control, RigCommand::Stop, opts.time_scale)?;
             std::thread::sleep(Duration::from_millis(500));
             break;
         }
@@ -449,7 +521,7 @@ pub fn run_processes(scenario_path: &Path, s: &Scenario, opts: &RunOptions) -> R
             break;
         }
         if elapsed > wall_budget {
-            rig_control(&mut port, RigCommand::Stop, run_id, opts.time_scale)?;
+            rig_control(&mut port, &mut control, RigCommand::Stop, opts.time_scale)?;
             std::thread::sleep(Duration::from_millis(500));
             exits.push("the run overran its wall-time budget and was stopped".into());
             break;
@@ -574,7 +646,14 @@ pub fn run_and_report(
         "time_scale": opts.time_scale,
         "interrupted": pr.interrupted,
     });
-    let report = crate::experiment::evaluate(s, "bus", &rows, extra);
+    let mut report = crate::experiment::evaluate(s, "bus", &rows, extra);
+    // A babbling source on the command id is no part of the scenario: the plant went to its
+    // safe state, and the run did not complete as the experiment it describes.
+    if let Some(t) = report.extra["plant"]["command_guard"]["babbling_at"].as_f64() {
+        report.mark_incomplete(format!(
+            "the plant detected a babbling source on the command id at t = {t:.4} s (simulated) and went to its safe state"
+        ));
+    }
     crate::output::write_run(&opts.out, &report, &rows)?;
     Ok(report)
 }

@@ -303,6 +303,10 @@ fn main() -> ExitCode {
         Ok(code) => code,
         Err(e) => {
             eprintln!("error: {e:#}");
+            // A bus another run is using is missing from the environment, not bad input.
+            if e.downcast_ref::<ifoc_rig::hilrun::BusBusy>().is_some() {
+                return ifoc_rig::exit::code(ifoc_rig::exit::ENVIRONMENT);
+            }
             ExitCode::from(2)
         }
     }

@@ -6,9 +6,16 @@
 //! states:
 //! - the plant applies the latest valid current command; if none arrived within
 //!   `command_timeout`, it enters its safe state (all currents zero, hence no electrical torque)
-//!   and stays there (latched);
+//!   and stays there (latched); a babbling source on the command id does the same (see
+//!   [`CommandGuard`]);
 //! - the controller computes a command from the latest valid speed feedback; if none arrived
 //!   within `feedback_timeout`, it enters safe stop and from then on commands zero current.
+//!
+//! Both nodes protect their frames under the run identity of their configuration
+//! ([`ControllerConfig::run`], [`PlantConfig::run`]): a frame of another run on the same bus
+//! fails the E2E check. The in-process simulation takes it from the scenario's seed
+//! ([`run_identity_of_seed`]), so a seed always gives the same run; `rig run` draws a random one
+//! per run and hands it to both processes.
 
 use crate::scenario::{Profile, ProfileCursor, Scenario};
 use crate::theory::{equilibrium_currents, ClosedLoop};
@@ -41,6 +48,8 @@ pub struct ControllerConfig {
     pub feedback_timeout: f64,
     /// Initial PI integral (rad), so that the run starts at the chosen operating point.
     pub initial_integral: f64,
+    /// Run identity its frames are protected under (shared with the plant).
+    pub run: u32,
 }
 
 /// What the plant emulator knows: the true motor, the load it plays, its rates.
@@ -58,6 +67,20 @@ pub struct PlantConfig {
     pub initial: MotorState,
     /// Command applied at t = 0 until the first one arrives.
     pub initial_command: MotorInputs,
+    /// The controller's command period (s), the rate the command id may carry.
+    pub command_period: f64,
+    /// Run identity its frames are protected under (shared with the controller).
+    pub run: u32,
+}
+
+/// The run identity of the in-process simulation of a scenario with seed `seed`: a fixed mix of
+/// the seed (SplitMix64's finaliser), never 0, the tools' unbound identity.
+pub fn run_identity_of_seed(seed: u64) -> u32 {
+    let mut z = seed.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^= z >> 31;
+    (z as u32).max(1)
 }
 
 /// The starting point of a scenario: its `[initial]` section, or else the operating point (the
@@ -113,6 +136,7 @@ impl ControllerConfig {
             period: 1.0 / s.rates.control_hz,
             feedback_timeout: s.safety.feedback_timeout,
             initial_integral: iq0 / s.drive.ki,
+            run: run_identity_of_seed(s.seed),
         }
     }
 }
@@ -132,6 +156,8 @@ impl PlantConfig {
                 u2: s.drive.u2_0,
                 u3: iq0,
             },
+            command_period: 1.0 / s.rates.control_hz,
+            run: run_identity_of_seed(s.seed),
         }
     }
 }
@@ -143,8 +169,185 @@ pub enum NodeEvent {
     PlantSafeState,
     /// The controller saw no valid feedback within its timeout and stopped the drive.
     ControllerSafeStop,
+    /// The plant saw a babbling source on the command id and zeroed its currents.
+    PlantBabbling,
 }
 
+impl NodeEvent {
+    /// How runs report it.
+    pub fn what(self) -> &'static str {
+        match self {
+            NodeEvent::PlantSafeState => "plant: command timeout, safe state (currents zero)",
+            NodeEvent::ControllerSafeStop => "controller: feedback timeout, safe stop",
+            NodeEvent::PlantBabbling => {
+                "plant: babbling source on the command id, safe state (currents zero)"
+            }
+        }
+    }
+}
+
+/// Frames on the command id beyond one per command period that the guard tolerates at once
+/// (bunched commands after a late wake-up of the plant): a level of more than this is babbling.
+pub const RATE_BURST: f64 = 8.0;
+/// Rejected command frames (any E2E failure) beyond one per command period tolerated at once.
+pub const FAILURE_BURST: f64 = 6.0;
+
+/// What the plant's guard on the command id has counted.
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize)]
+pub struct GuardStats {
+    /// Commands applied.
+    pub applied: u64,
+    /// Commands the E2E check accepted but the guard held back (not applied) because they were
+    /// not yet seen to be consistent (first after start or after a rejected frame, a counter
+    /// jump, too close to the previous frame).
+    pub held: u64,
+    /// Applied commands whose values (slip, d and q current) differ from those of the command
+    /// applied before them (the first applied counts as one).
+    pub value_changes: u64,
+    /// Simulated time the babbling source was detected (s), if it was.
+    pub babbling_at: Option<f64>,
+    /// Highest rate level reached (frames beyond one per command period).
+    pub peak_rate_level: f64,
+    /// Highest failure level reached (rejected frames beyond one per command period).
+    pub peak_failure_level: f64,
+}
+
+/// The plant's guard against a babbling source on the command id: whatever sends there, valid
+/// frames or not, faster than the controller's rate, or a burst of E2E failures, drives the
+/// plant to its safe state (latched); and no frame is applied before it is seen to be
+/// consistent.
+///
+/// **Detection.** Two leaky buckets, drained by one frame per command period T of the node's
+/// clock: every frame on the command id raises the rate level by 1, every frame the E2E check
+/// rejects (wrong CRC or run, repeated counter, wrong length) raises the failure level by 1. The
+/// controller alone keeps the rate level at or below 1 and the failure level at 0 (at or below
+/// 1 when a fault corrupts every command); a late wake-up of the plant that hands it k commands
+/// at once raises the rate level to k, so up to [`RATE_BURST`] of them are tolerated. A level
+/// above its burst ([`RATE_BURST`], [`FAILURE_BURST`]) is babbling. A source adding m frames per
+/// period on top of the controller's raises the rate level by m per period, so it is detected
+/// within ⌊[`RATE_BURST`] / m⌋ + 1 periods of its first frame: 9 periods at m = 1, 1 period for
+/// m > 8 (a `cangen -g 0` flood puts tens to hundreds of frames in each period). A flood of
+/// random frames is almost all E2E failures (255 in 256 fail the CRC alone) and trips the failure
+/// bucket as early: within ⌊[`FAILURE_BURST`] / m⌋ + 1 periods.
+///
+/// **Nothing forged is applied before detection.** The CRC is 8 bits: a random frame passes it
+/// with probability 2⁻⁸, whatever the run identity (the identity rejects the frames of another
+/// run, not random ones). So a frame the E2E check accepts is applied only if, besides,
+/// 1. its counter is exactly the previous accepted frame's + 1 (status `Ok`, not `Lost`, and not
+///    the first frame after start or a timeout, which takes any counter): a random counter
+///    passes with probability 2⁻⁴;
+/// 2. the frame before it on the command id was accepted too (nothing rejected in between), and
+/// 3. it came at least T/2 after that frame (the controller sends one per T).
+///
+/// A frame that passes the E2E check but not these is held: it becomes the reference for the
+/// next counter and is not applied. Take the controller's stream with a babbler starting at some
+/// instant. Before the babbler's first frame every frame is the controller's. The babbler's
+/// first frame F₁ is applied only if it passes the CRC, carries the next counter and comes at
+/// least T/2 after the controller's last frame: probability at most 2⁻⁸ · 2⁻⁴ = 1/4096, and only
+/// for that one frame. Any later babbler frame Fᵢ (i ≥ 2) needs its predecessor accepted; that
+/// predecessor is F₁…Fᵢ₋₁ or a controller frame, so the chain of accepted frames back to the
+/// onset must all pass the CRC by chance (each 2⁻⁸), or the predecessor is the controller's
+/// frame, and then Fᵢ must in addition arrive T/2 after it while the babbler, sending more than
+/// the controller's rate, has no such gap for long — and the buckets trip within the bound
+/// above, after which nothing is applied again. A babbler that replays genuine frames of this
+/// run has their counters: its copies are repeats (rejected) or jumps (held). The residual is
+/// the 1/4096 of the onset frame arriving alone at the right time; the measured figure (forged
+/// commands applied during a 60 s flood) is in `docs/benchmarks.md`.
+#[derive(Debug, Clone)]
+pub struct CommandGuard {
+    period: f64,
+    rate_level: f64,
+    failure_level: f64,
+    /// Time of the previous frame on the command id, and whether the E2E check accepted it.
+    previous: Option<(f64, bool)>,
+    stats: GuardStats,
+    last_values: Option<CurrentCommand>,
+}
+
+/// What the guard says about one frame on the command id.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum GuardVerdict {
+    /// Apply the command.
+    Apply,
+    /// Accepted by the E2E check but not yet consistent: keep as the reference, do not apply.
+    Hold,
+    /// Rejected by the E2E check.
+    Reject,
+    /// The command id is babbling: go to the safe state.
+    Babbling,
+}
+
+impl CommandGuard {
+    /// A guard for a controller that sends one command every `period` seconds.
+    pub fn new(period: f64) -> Self {
+        Self {
+            period,
+            rate_level: 0.0,
+            failure_level: 0.0,
+            previous: None,
+            stats: GuardStats::default(),
+            last_values: None,
+        }
+    }
+
+    /// Judges a frame on the command id at `now` (s), given the E2E status it got and whether
+    /// the receiver had been in timeout before it (the E2E check then takes any counter).
+    pub fn judge(
+        &mut self,
+        status: ifoc_protocol::E2eStatus,
+        after_timeout: bool,
+        now: f64,
+    ) -> GuardVerdict {
+        let (gap, previous_accepted) = match self.previous {
+            Some((t, ok)) => (now - t, ok),
+            None => (f64::INFINITY, false),
+        };
+        let drained = if gap.is_finite() {
+            gap.max(0.0) / self.period
+        } else {
+            0.0
+        };
+        let accepted = status.is_accepted();
+        self.rate_level = (self.rate_level - drained).max(0.0) + 1.0;
+        self.failure_level = (self.failure_level - drained).max(0.0) + f64::from(u8::from(!accepted));
+        self.stats.peak_rate_level = self.stats.peak_rate_level.max(self.rate_level - 1.0);
+        self.stats.peak_failure_level = self.stats.peak_failure_level.max(self.failure_level - 1.0);
+        self.previous = Some((now, accepted));
+        if self.rate_level > RATE_BURST + 1.0 || self.failure_level > FAILURE_BURST + 1.0 {
+            if self.stats.babbling_at.is_none() {
+                self.stats.babbling_at = Some(now);
+            }
+            return GuardVerdict::Babbling;
+        }
+        if !accepted {
+            return GuardVerdict::Reject;
+        }
+        let consistent = status == ifoc_protocol::E2eStatus::Ok
+            && !after_timeout
+            && previous_accepted
+            && gap >= 0.5 * self.period;
+        if consistent {
+            GuardVerdict::Apply
+        } else {
+            self.stats.held += 1;
+            GuardVerdict::Hold
+        }
+    }
+
+    /// Records that a command with `values` was applied.
+    pub fn applied(&mut self, values: CurrentCommand) {
+        self.stats.applied += 1;
+        if self.last_values != Some(values) {
+            self.stats.value_changes += 1;
+        }
+        self.last_values = Some(values);
+    }
+
+    /// The counts so far.
+    pub fn stats(&self) -> &GuardStats {
+        &self.stats
+    }
+}
 /// The plant emulator.
 #[derive(Debug, Clone)]
 pub struct PlantNode {
@@ -155,6 +358,9 @@ pub struct PlantNode {
     command_rx: E2eReceiver,
     feedback_tx: E2eSender,
     command_id: u32,
+    guard: CommandGuard,
+    /// An event of a frame (babbling), reported by the next step.
+    pending_event: Option<NodeEvent>,
     state: NodeState,
     fault: FaultCode,
     load_now: f64,
@@ -168,14 +374,18 @@ impl PlantNode {
     /// A plant at its initial state, running, with the command clock started at `t0`.
     pub fn new(cfg: PlantConfig, t0: f64) -> Self {
         let codec = codec().clone();
-        let mut command_rx = codec.receiver(MessageKind::CurrentCommand, cfg.command_timeout);
+        let mut command_rx = codec
+            .receiver(MessageKind::CurrentCommand, cfg.command_timeout)
+            .for_run(cfg.run);
         command_rx.reset(t0);
         Self {
             motor: Motor::new(cfg.motor, cfg.initial),
             applied: cfg.initial_command,
             command_rx,
-            feedback_tx: codec.sender(MessageKind::SpeedFeedback),
+            feedback_tx: codec.sender(MessageKind::SpeedFeedback).for_run(cfg.run),
             command_id: codec.id(MessageKind::CurrentCommand),
+            guard: CommandGuard::new(cfg.command_period),
+            pending_event: None,
             state: NodeState::Running,
             fault: FaultCode::None,
             load_now: cfg.load.value(t0),
@@ -187,23 +397,44 @@ impl PlantNode {
         }
     }
 
-    /// Takes a received frame. Only current commands concern the plant.
-    pub fn on_frame(&mut self, frame: &Frame, now: f64) {
+    /// Takes a received frame. Only current commands concern the plant; each goes through the
+    /// E2E check and the [`CommandGuard`], and is applied only if both pass it. Returns whether
+    /// the E2E check accepted the frame (applied or held).
+    pub fn on_frame(&mut self, frame: &Frame, now: f64) -> bool {
         if frame.id != self.command_id {
-            return;
+            return false;
         }
-        if !self.command_rx.check(frame, now).is_accepted() {
-            return;
-        }
-        if let Ok(Message::CurrentCommand(c)) = self.codec.decode(frame) {
-            if self.state == NodeState::Running {
-                self.applied = MotorInputs {
-                    u1: c.slip,
-                    u2: c.id,
-                    u3: c.iq,
-                };
+        let after_timeout = self.command_rx.check_timeout(now);
+        let status = self.command_rx.check(frame, now);
+        match self.guard.judge(status, after_timeout, now) {
+            GuardVerdict::Apply => {
+                if let Ok(Message::CurrentCommand(c)) = self.codec.decode(frame) {
+                    if self.state == NodeState::Running {
+                        self.applied = MotorInputs {
+                            u1: c.slip,
+                            u2: c.id,
+                            u3: c.iq,
+                        };
+                        self.guard.applied(c);
+                    }
+                }
             }
+            GuardVerdict::Babbling => {
+                if self.state == NodeState::Running {
+                    self.state = NodeState::SafeStop;
+                    self.fault = FaultCode::E2eError;
+                    self.applied = MotorInputs::ZERO;
+                    self.pending_event = Some(NodeEvent::PlantBabbling);
+                }
+            }
+            GuardVerdict::Hold | GuardVerdict::Reject => {}
         }
+        status.is_accepted()
+    }
+
+    /// What the guard on the command id counted.
+    pub fn guard_stats(&self) -> &GuardStats {
+        self.guard.stats()
     }
 
     /// The speed feedback frame for the present state. It echoes the alive counter of the last
@@ -221,9 +452,10 @@ impl PlantNode {
     }
 
     /// Checks the command timeout at `now`, then integrates one step. Returns an event when the
-    /// plant enters its safe state.
+    /// plant enters its safe state (by timeout here, or by babbling in a frame since the last
+    /// step).
     pub fn step(&mut self, now: f64) -> Option<NodeEvent> {
-        let mut event = None;
+        let mut event = self.pending_event.take();
         if self.state == NodeState::Running && self.command_rx.check_timeout(now) {
             self.state = NodeState::SafeStop;
             self.fault = FaultCode::CommandTimeout;
@@ -297,13 +529,15 @@ impl ControllerNode {
         let mut ifoc = Ifoc::new(cfg.drive, cfg.c1_hat.value(t0), cfg.period);
         ifoc.set_integral(cfg.initial_integral);
         let codec = codec().clone();
-        let mut feedback_rx = codec.receiver(MessageKind::SpeedFeedback, cfg.feedback_timeout);
+        let mut feedback_rx = codec
+            .receiver(MessageKind::SpeedFeedback, cfg.feedback_timeout)
+            .for_run(cfg.run);
         feedback_rx.reset(t0);
         let w_ref = cfg.speed_ref.value(t0);
         Self {
             ifoc,
             feedback_rx,
-            command_tx: codec.sender(MessageKind::CurrentCommand),
+            command_tx: codec.sender(MessageKind::CurrentCommand).for_run(cfg.run),
             feedback_id: codec.id(MessageKind::SpeedFeedback),
             codec,
             state: NodeState::Running,
@@ -463,5 +697,209 @@ mod tests {
                 "step {k}, corrupted command"
             );
         }
+    }
+
+    /// A small deterministic source of random frames for a babbler (xorshift64).
+    struct Noise(u64);
+
+    impl Noise {
+        fn frame(&mut self, id: u32) -> Frame {
+            self.0 ^= self.0 << 13;
+            self.0 ^= self.0 >> 7;
+            self.0 ^= self.0 << 17;
+            Frame::new(id, self.0.to_le_bytes())
+        }
+    }
+
+    /// Plant and controller over the in-process bus with a third endpoint, on which
+    /// `babble(k, j, port)` sends what it likes at plant step j of control period k; returns
+    /// the plant and whether every command the plant applied was one the controller sent.
+    fn run_with_babbler(
+        periods: u32,
+        mut babble: impl FnMut(u32, u32, &mut crate::bus::inproc::Endpoint),
+    ) -> (PlantNode, bool) {
+        use crate::bus::inproc::InProcessBus;
+        use crate::bus::Transport;
+        let s = scenario();
+        let (pcfg, ccfg) = (PlantConfig::from_scenario(&s), ControllerConfig::from_scenario(&s));
+        let steps = (s.rates.plant_hz / s.rates.control_hz).round() as u32;
+        let (h, period) = (pcfg.step, ccfg.period);
+        let mut plant = PlantNode::new(pcfg, 0.0);
+        let mut ctl = ControllerNode::new(ccfg, 0.0);
+        let bus = InProcessBus::new(&[]);
+        let (mut plant_port, mut ctl_port, mut babbler) =
+            (bus.endpoint(), bus.endpoint(), bus.endpoint());
+        let mut sent: Vec<CurrentCommand> = Vec::new();
+        let mut only_sent = true;
+        for k in 0..periods {
+            for j in 0..steps {
+                let t = f64::from(k) * period + f64::from(j) * h;
+                bus.set_time(t);
+                if j == 0 {
+                    plant_port.send(&plant.feedback()).unwrap();
+                    while let Some(f) = ctl_port.poll() {
+                        ctl.on_frame(&f, t);
+                    }
+                    let (cmd, _) = ctl.tick(t);
+                    if let Ok(Message::CurrentCommand(c)) = codec().decode(&cmd) {
+                        sent.push(c);
+                    }
+                    ctl_port.send(&cmd).unwrap();
+                }
+                babble(k, j, &mut babbler);
+                while let Some(f) = plant_port.poll() {
+                    let before = plant.guard_stats().applied;
+                    plant.on_frame(&f, t);
+                    if plant.guard_stats().applied > before {
+                        // What was applied is one of the commands the controller sent.
+                        let u = *plant.applied();
+                        only_sent &= sent
+                            .iter()
+                            .any(|c| c.slip == u.u1 && c.id == u.u2 && c.iq == u.u3);
+                    }
+                }
+                plant.step(t);
+            }
+        }
+        (plant, only_sent)
+    }
+
+    #[test]
+    fn without_a_babbler_every_command_but_the_first_is_applied() {
+        let (plant, only_sent) = run_with_babbler(500, |_, _, _| {});
+        let g = *plant.guard_stats();
+        assert!(only_sent);
+        assert_eq!(g.applied, 499, "{g:?}");
+        assert_eq!(g.held, 1, "the first command only confirms the sequence: {g:?}");
+        assert_eq!(g.babbling_at, None);
+        assert_eq!(plant.status(), (NodeState::Running, FaultCode::None));
+        assert!(g.peak_rate_level <= 0.0 + 1e-9, "{g:?}");
+    }
+
+    #[test]
+    fn a_flood_of_random_frames_on_the_command_id_is_detected_at_once_and_nothing_forged_is_applied()
+    {
+        let command_id = codec().id(MessageKind::CurrentCommand);
+        // 200 random frames per control period from period 100 on: 20 per plant step.
+        let mut noise = Noise(0x1234_5678_9ABC_DEF1);
+        let (plant, only_sent) = run_with_babbler(400, |k, j, port| {
+            if k >= 100 && j < 5 {
+                for _ in 0..40 {
+                    crate::bus::Transport::send(port, &noise.frame(command_id)).unwrap();
+                }
+            }
+        });
+        let g = *plant.guard_stats();
+        assert!(only_sent, "a forged command was applied: {g:?}");
+        let t = g.babbling_at.expect("babbling detected");
+        // Within the first control period of the flood (t = 0.1 s).
+        assert!((0.1..0.101).contains(&t), "detected at {t}");
+        assert_eq!(plant.status(), (NodeState::SafeStop, FaultCode::E2eError));
+        assert_eq!(*plant.applied(), MotorInputs::ZERO);
+        // Periods 1..=100 (the command of period 100 came just before the flood), nothing after.
+        assert_eq!(g.applied, 100, "{g:?}");
+    }
+
+    #[test]
+    fn a_replay_of_valid_frames_at_twice_the_rate_is_detected_within_the_documented_bound() {
+        // A second sender of this run's own identity, one extra valid frame per period: m = 1,
+        // detected within floor(RATE_BURST / 1) + 1 = 9 periods of its first frame.
+        let s = scenario();
+        let mut twin = ControllerNode::new(ControllerConfig::from_scenario(&s), 0.0);
+        let (plant, only_sent) = run_with_babbler(300, |k, j, port| {
+            // In the middle of each period, from period 100 on.
+            if k >= 100 && j == 5 {
+                let t = f64::from(k) * 1e-3 + 5e-4;
+                crate::bus::Transport::send(port, &twin.tick(t).0).unwrap();
+            }
+        });
+        let g = *plant.guard_stats();
+        let t = g.babbling_at.expect("babbling detected");
+        let periods = (t - 0.1) / 1e-3;
+        assert!(periods <= RATE_BURST + 1.0, "detected after {periods} periods");
+        assert!(periods >= RATE_BURST - 1.0, "detected after {periods} periods");
+        assert_eq!(plant.status(), (NodeState::SafeStop, FaultCode::E2eError));
+        // The twin's commands are valid frames of the run, so "only sent" does not apply; what
+        // the guard must do is stop applying the interleaved stream: no two frames of it are
+        // T/2 apart with consecutive counters from one sender.
+        let _ = only_sent;
+        assert!(g.held > 1, "{g:?}");
+    }
+
+    #[test]
+    fn commands_of_another_run_are_rejected_as_wrong_run_and_never_applied() {
+        let s = scenario();
+        let mut pcfg = PlantConfig::from_scenario(&s);
+        let mut ccfg = ControllerConfig::from_scenario(&s);
+        pcfg.run = 0xA;
+        ccfg.run = 0xB;
+        let period = ccfg.period;
+        let mut plant = PlantNode::new(pcfg, 0.0);
+        let mut ctl = ControllerNode::new(ccfg, 0.0);
+        let mut events = Vec::new();
+        for k in 0..100u32 {
+            let t = f64::from(k) * period;
+            plant.on_frame(&ctl.tick(t).0, t);
+            events.extend(plant.step(t));
+        }
+        let rx = *plant.rx_stats();
+        assert_eq!(rx.accepted(), 0, "{rx:?}");
+        assert_eq!(rx.wrong_crc, 1, "the first foreign frame: {rx:?}");
+        assert_eq!(rx.wrong_run, 99, "{rx:?}");
+        assert_eq!(plant.guard_stats().applied, 0);
+        // One rejected frame per period is no babbling: the plant goes safe by its timeout.
+        assert_eq!(events, vec![NodeEvent::PlantSafeState]);
+        assert_eq!(plant.status().1, FaultCode::CommandTimeout);
+    }
+
+    #[test]
+    fn the_run_identity_comes_from_the_seed_so_the_simulation_stays_deterministic() {
+        let mut s = scenario();
+        s.duration = 0.5;
+        let a = PlantConfig::from_scenario(&s).run;
+        assert_eq!(a, ControllerConfig::from_scenario(&s).run, "both nodes share it");
+        assert_eq!(a, run_identity_of_seed(s.seed));
+        assert_ne!(a, 0);
+        assert_ne!(run_identity_of_seed(1), run_identity_of_seed(2));
+        let trace = |s: &Scenario| {
+            let mut rows = Vec::new();
+            let out = crate::sim::simulate(s, &crate::sim::SimOptions { decimation: 1 }, |r| {
+                rows.push(*r)
+            });
+            (rows, out.plant_rx, out.controller_rx)
+        };
+        let (r1, p1, c1) = trace(&s);
+        let (r2, p2, c2) = trace(&s);
+        assert_eq!(r1, r2);
+        assert_eq!((p1, c1), (p2, c2));
+        assert!(p1[0] >= 500 && p1[1..].iter().all(|&n| n == 0), "{p1:?}");
+        s.seed = 2;
+        let (r3, ..) = trace(&s);
+        assert_eq!(r1, r3, "the identity changes the frames, not the physics");
+    }
+
+    #[test]
+    fn random_frames_that_pass_the_crc_are_not_applied_before_a_slow_flood_is_detected() {
+        // Three random frames per period (m = 3, detected within floor(8 / 3) + 1 = 3 periods),
+        // over 300 seeds: some of them pass the 8-bit CRC of the run, none is applied.
+        let command_id = codec().id(MessageKind::CurrentCommand);
+        let run = PlantConfig::from_scenario(&scenario()).run;
+        let mut crc_passed = 0;
+        for seed in 1..=300u64 {
+            let mut noise = Noise(seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1);
+            let (plant, only_sent) = run_with_babbler(40, |k, j, port| {
+                if k >= 20 && matches!(j, 2 | 6 | 8) {
+                    let f = noise.frame(command_id);
+                    crc_passed += u32::from(ifoc_protocol::crc_matches(&f, run));
+                    crate::bus::Transport::send(port, &f).unwrap();
+                }
+            });
+            let g = *plant.guard_stats();
+            assert!(only_sent, "seed {seed}: a forged command was applied: {g:?}");
+            let t = g.babbling_at.expect("babbling detected");
+            assert!((t - 0.02) / 1e-3 <= 3.0, "seed {seed}: detected at {t}");
+            assert_eq!(*plant.applied(), MotorInputs::ZERO);
+        }
+        assert!(crc_passed >= 3, "only {crc_passed} random frames passed the CRC");
     }
 }

@@ -10,7 +10,7 @@
 
 use crate::bus::inproc::{BusCounters, InProcessBus};
 use crate::bus::Transport;
-use crate::nodes::{ControllerConfig, ControllerNode, NodeEvent, PlantConfig, PlantNode};
+use crate::nodes::{ControllerConfig, ControllerNode, PlantConfig, PlantNode};
 use crate::scenario::{FaultKind, Scenario};
 use crate::trace::TraceRow;
 use ifoc_plant::electrical_torque;
@@ -50,15 +50,15 @@ pub struct SimOutcome {
     /// Bus counters.
     pub bus: BusCounters,
     /// Command frames received by the plant, by class: `[ok, wrong_crc, repeated, lost_frames,
-    /// wrong_length, timeouts]`.
-    pub plant_rx: [u64; 6],
+    /// wrong_length, timeouts, wrong_run]`.
+    pub plant_rx: [u64; 7],
     /// Feedback frames received by the controller, by class (same order).
-    pub controller_rx: [u64; 6],
+    pub controller_rx: [u64; 7],
     /// Command frames with a value clipped to its signal range.
     pub saturated_commands: u64,
 }
 
-fn rx_counts(s: &ifoc_protocol::RxStats) -> [u64; 6] {
+fn rx_counts(s: &ifoc_protocol::RxStats) -> [u64; 7] {
     [
         s.ok,
         s.wrong_crc,
@@ -66,6 +66,7 @@ fn rx_counts(s: &ifoc_protocol::RxStats) -> [u64; 6] {
         s.missed,
         s.wrong_length,
         s.timeouts,
+        s.wrong_run,
     ]
 }
 
@@ -148,11 +149,8 @@ pub fn simulate(s: &Scenario, opts: &SimOptions, mut sink: impl FnMut(&TraceRow)
         }
         if controller_alive && control_now {
             let (frame, ev) = ctrl.tick(t);
-            if let Some(NodeEvent::ControllerSafeStop) = ev {
-                events.push(Event {
-                    t,
-                    what: "controller: feedback timeout, safe stop",
-                });
+            if let Some(ev) = ev {
+                events.push(Event { t, what: ev.what() });
             }
             let _ = ctrl_port.send(&frame);
         }
@@ -183,11 +181,8 @@ pub fn simulate(s: &Scenario, opts: &SimOptions, mut sink: impl FnMut(&TraceRow)
         if k == n_steps {
             break;
         }
-        if let Some(NodeEvent::PlantSafeState) = plant.step(t) {
-            events.push(Event {
-                t,
-                what: "plant: command timeout, safe state (currents zero)",
-            });
+        if let Some(ev) = plant.step(t) {
+            events.push(Event { t, what: ev.what() });
         }
         steps += 1;
     }
