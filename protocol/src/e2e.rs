@@ -35,11 +35,15 @@
 //! identity r into it is the same as XORing an 8-bit fingerprint L(r), which depends on r only,
 //! onto the CRC of the frame under identity 0: CRC(id ‖ r ‖ d) = CRC(id ‖ 0 ‖ d) ⊕ L(r). A
 //! receiver that sees a mismatch therefore recovers the fingerprint of the identity the frame
-//! was stamped with, `byte 7 ⊕ CRC(id ‖ 0 ‖ d)`. It classifies the mismatch as `WrongRun` when
-//! that fingerprint is L(0) (a frame of a tool) or equals the fingerprint of the previous
-//! mismatch on this receiver (a second frame of the same foreign stream), and as `WrongCrc`
-//! otherwise: the first frame of a foreign run counts as a CRC error, every later one as a frame
-//! of another run, and a random corruption is taken for a foreign frame with probability 2/256.
+//! was stamped with, `byte 7 ⊕ CRC(id ‖ 0 ‖ d)`. A mismatched frame whose alive counter carries
+//! on this receiver's own sequence (the last accepted counter + 1 + the mismatches since) is
+//! taken for a corrupted frame of the run: `WrongCrc`. Otherwise it is `WrongRun` when its
+//! fingerprint is L(0) (a frame of a tool) or equals that of the previous such frame (a second
+//! frame of the same foreign stream), and `WrongCrc` when not. So the first frame of a foreign
+//! run counts as a CRC error and the later ones as frames of another run (all of them as CRC
+//! errors in the 1 case in 16 where its counters run in step with the receiver's own); a
+//! corruption that always flips the same CRC bits keeps the run's counters and stays a CRC
+//! error; a random corruption is taken for a foreign frame with probability about 2/256.
 //! Either way the frame is rejected; the class only tells the counts apart.
 //!
 //! The counter says nothing across a gap of 16 frames or more (a jump of 16 looks like +0, of 17
@@ -276,8 +280,10 @@ pub struct E2eReceiver {
     timed_out: bool,
     stats: RxStats,
     run: u32,
-    /// Fingerprint of the run identity of the last frame that failed the CRC.
+    /// Fingerprint of the run identity of the last foreign-looking frame that failed the CRC.
     last_foreign: Option<u8>,
+    /// Frames that failed the CRC since the last accepted one (wrapping).
+    mismatches: u8,
 }
 
 impl E2eReceiver {
@@ -297,6 +303,7 @@ impl E2eReceiver {
             stats: RxStats::default(),
             run: 0,
             last_foreign: None,
+            mismatches: 0,
         }
     }
 
@@ -349,14 +356,23 @@ impl E2eReceiver {
         self.check_timeout(now_s);
         let mut status = self.classify(frame);
         if status == E2eStatus::WrongCrc {
-            // The fingerprint of the identity the frame was stamped with, if it is intact.
-            let seen = frame.data[CRC_BYTE] ^ frame_crc(self.id, 0, frame);
-            if seen == run_fingerprint(0) || self.last_foreign == Some(seen) {
-                status = E2eStatus::WrongRun;
+            let m = modulus(&self.counter);
+            let counter = self.counter.extract(u64::from_le_bytes(frame.data)) as u8;
+            let own = self.last_counter.is_some_and(|last| {
+                counter == ((u16::from(last) + 1 + u16::from(self.mismatches)) % u16::from(m)) as u8
+            });
+            if !own {
+                // The fingerprint of the identity the frame was stamped with, if it is intact.
+                let seen = frame.data[CRC_BYTE] ^ frame_crc(self.id, 0, frame);
+                if seen == run_fingerprint(0) || self.last_foreign == Some(seen) {
+                    status = E2eStatus::WrongRun;
+                }
+                self.last_foreign = Some(seen);
             }
-            self.last_foreign = Some(seen);
+            self.mismatches = self.mismatches.wrapping_add(1);
         }
         if status.is_accepted() {
+            self.mismatches = 0;
             self.last_counter = Some(self.counter.extract(u64::from_le_bytes(frame.data)) as u8);
             self.reference_s = Some(now_s);
             self.timed_out = false;
@@ -743,14 +759,34 @@ mod tests {
                 wrong_run += 1;
             }
         }
-        assert!(wrong_run <= 2, "{wrong_run} corruptions taken for a foreign run");
+        assert!(
+            wrong_run <= 2,
+            "{wrong_run} corruptions taken for a foreign run"
+        );
         assert_eq!(rx.stats().wrong_crc + rx.stats().wrong_run, 57);
+        // A corruption that flips the same CRC bits of every frame of the run (a constant
+        // fingerprint) keeps the run's counters: CRC errors, never a foreign run.
+        let mut rx = codec
+            .receiver(MessageKind::CurrentCommand, TIMEOUT)
+            .for_run(RUN_A);
+        assert_eq!(
+            rx.check(&stamped(&codec, &mut own, 2.0), 0.0),
+            E2eStatus::Ok
+        );
+        for i in 0..20 {
+            let mut f = stamped(&codec, &mut own, 2.0);
+            f.data[7] ^= 0x5A;
+            assert_eq!(rx.check(&f, 0.0), E2eStatus::WrongCrc, "frame {i}");
+        }
     }
 
     #[test]
     fn the_identity_enters_the_crc_as_a_fingerprint_independent_of_the_frame() {
         let (codec, mut tx, _) = link();
-        for (i, run) in [1u32, 0xFFFF_FFFF, 0x1234_5678, RUN_A].into_iter().enumerate() {
+        for (i, run) in [1u32, 0xFFFF_FFFF, 0x1234_5678, RUN_A]
+            .into_iter()
+            .enumerate()
+        {
             for slip in [-300.0, 0.0, 12.5] {
                 let f = stamped(&codec, &mut tx, slip + i as f64);
                 assert_eq!(

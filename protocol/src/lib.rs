@@ -111,8 +111,7 @@ pub mod message;
 pub use codec::{Codec, DecodeError, Encoded, Saturated, BUNDLED_DBC};
 pub use crc::{crc8_j1850, e2e_crc};
 pub use e2e::{
-    crc_matches, frame_crc, run_fingerprint, E2eReceiver, E2eSender, E2eStatus, RxStats,
-    StampError,
+    crc_matches, frame_crc, run_fingerprint, E2eReceiver, E2eSender, E2eStatus, RxStats, StampError,
 };
 pub use frame::{Frame, MAX_LEN};
 pub use layout::{FromDbcError, MessageLayout, SignalLayout};

@@ -187,8 +187,10 @@ impl NodeEvent {
 }
 
 /// Frames on the command id beyond one per command period that the guard tolerates at once
-/// (bunched commands after a late wake-up of the plant): a level of more than this is babbling.
-pub const RATE_BURST: f64 = 8.0;
+/// (bunched commands after a late wake-up of the plant or the controller: 32 periods, 320 ms of
+/// wall time at the tenth of real time the emulated VM runs at): a level of more than this is
+/// babbling.
+pub const RATE_BURST: f64 = 32.0;
 /// Rejected command frames (any E2E failure) beyond one per command period tolerated at once.
 pub const FAILURE_BURST: f64 = 6.0;
 
@@ -206,6 +208,10 @@ pub struct GuardStats {
     pub value_changes: u64,
     /// Simulated time the babbling source was detected (s), if it was.
     pub babbling_at: Option<f64>,
+    /// Simulated time of the first frame on the command id the E2E check rejected (s). With a
+    /// babbler of random frames that is its first frame (255 in 256), so `babbling_at −
+    /// onset_at` is the detection time.
+    pub onset_at: Option<f64>,
     /// Highest rate level reached (frames beyond one per command period).
     pub peak_rate_level: f64,
     /// Highest failure level reached (rejected frames beyond one per command period).
@@ -225,10 +231,10 @@ pub struct GuardStats {
 /// at once raises the rate level to k, so up to [`RATE_BURST`] of them are tolerated. A level
 /// above its burst ([`RATE_BURST`], [`FAILURE_BURST`]) is babbling. A source adding m frames per
 /// period on top of the controller's raises the rate level by m per period, so it is detected
-/// within ⌊[`RATE_BURST`] / m⌋ + 1 periods of its first frame: 9 periods at m = 1, 1 period for
-/// m > 8 (a `cangen -g 0` flood puts tens to hundreds of frames in each period). A flood of
-/// random frames is almost all E2E failures (255 in 256 fail the CRC alone) and trips the failure
-/// bucket as early: within ⌊[`FAILURE_BURST`] / m⌋ + 1 periods.
+/// within ⌊[`RATE_BURST`] / m⌋ + 1 periods of its first frame: 33 periods at m = 1, 1 period
+/// for m > 32 (a `cangen -g 0` flood puts tens to hundreds of frames in each period). A flood of
+/// random frames is almost all E2E failures (255 in 256 fail the CRC alone) and trips the
+/// failure bucket as early: within ⌊[`FAILURE_BURST`] / m⌋ + 1 periods, 1 period for m > 6.
 ///
 /// **Nothing forged is applied before detection.** The CRC is 8 bits: a random frame passes it
 /// with probability 2⁻⁸, whatever the run identity (the identity rejects the frames of another
@@ -240,19 +246,21 @@ pub struct GuardStats {
 /// 3. it came at least T/2 after that frame (the controller sends one per T).
 ///
 /// A frame that passes the E2E check but not these is held: it becomes the reference for the
-/// next counter and is not applied. Take the controller's stream with a babbler starting at some
-/// instant. Before the babbler's first frame every frame is the controller's. The babbler's
-/// first frame F₁ is applied only if it passes the CRC, carries the next counter and comes at
-/// least T/2 after the controller's last frame: probability at most 2⁻⁸ · 2⁻⁴ = 1/4096, and only
-/// for that one frame. Any later babbler frame Fᵢ (i ≥ 2) needs its predecessor accepted; that
-/// predecessor is F₁…Fᵢ₋₁ or a controller frame, so the chain of accepted frames back to the
-/// onset must all pass the CRC by chance (each 2⁻⁸), or the predecessor is the controller's
-/// frame, and then Fᵢ must in addition arrive T/2 after it while the babbler, sending more than
-/// the controller's rate, has no such gap for long — and the buckets trip within the bound
-/// above, after which nothing is applied again. A babbler that replays genuine frames of this
-/// run has their counters: its copies are repeats (rejected) or jumps (held). The residual is
-/// the 1/4096 of the onset frame arriving alone at the right time; the measured figure (forged
-/// commands applied during a 60 s flood) is in `docs/benchmarks.md`.
+/// next counter and is not applied. Take a babbler sending random frames. One of its frames F
+/// is applied only if it passes the CRC (2⁻⁸), carries the next counter (2⁻⁴) and its
+/// predecessor on the command id was accepted and at least T/2 before it. If that predecessor
+/// is another babbler frame, it too passed the CRC by chance: at most 2⁻²⁰ for the pair. If it
+/// is the controller's frame, F is the first babbler frame after a silence of the babbler of at
+/// least T/2: at most 2⁻¹², once per such silence. Before detection a babbler has sent at most
+/// a bounded number of frames: every rejected frame raises the failure level by one and the
+/// level drains by one per period, so a source of random frames at m > 1 frames per period is
+/// detected after at most about ([`FAILURE_BURST`] + 1) · m / (m − 1) of them; after detection
+/// nothing is applied again (latched). The expected number of forged commands applied per
+/// babbler is therefore at most a few times 2⁻¹² (about 10⁻³), and zero for a flood without
+/// half-period silences. A babbler that replays genuine frames of this run has their counters:
+/// its copies are repeats (rejected) or jumps (held), and its rate trips the rate bucket. The
+/// measured figure, forged commands applied during a 60 s `cangen` flood, is in
+/// `docs/benchmarks.md`.
 #[derive(Debug, Clone)]
 pub struct CommandGuard {
     period: f64,
@@ -309,10 +317,14 @@ impl CommandGuard {
         };
         let accepted = status.is_accepted();
         self.rate_level = (self.rate_level - drained).max(0.0) + 1.0;
-        self.failure_level = (self.failure_level - drained).max(0.0) + f64::from(u8::from(!accepted));
+        self.failure_level =
+            (self.failure_level - drained).max(0.0) + f64::from(u8::from(!accepted));
         self.stats.peak_rate_level = self.stats.peak_rate_level.max(self.rate_level - 1.0);
         self.stats.peak_failure_level = self.stats.peak_failure_level.max(self.failure_level - 1.0);
         self.previous = Some((now, accepted));
+        if self.stats.onset_at.is_none() && !accepted {
+            self.stats.onset_at = Some(now);
+        }
         if self.rate_level > RATE_BURST + 1.0 || self.failure_level > FAILURE_BURST + 1.0 {
             if self.stats.babbling_at.is_none() {
                 self.stats.babbling_at = Some(now);
@@ -721,7 +733,10 @@ mod tests {
         use crate::bus::inproc::InProcessBus;
         use crate::bus::Transport;
         let s = scenario();
-        let (pcfg, ccfg) = (PlantConfig::from_scenario(&s), ControllerConfig::from_scenario(&s));
+        let (pcfg, ccfg) = (
+            PlantConfig::from_scenario(&s),
+            ControllerConfig::from_scenario(&s),
+        );
         let steps = (s.rates.plant_hz / s.rates.control_hz).round() as u32;
         let (h, period) = (pcfg.step, ccfg.period);
         let mut plant = PlantNode::new(pcfg, 0.0);
@@ -770,15 +785,18 @@ mod tests {
         let g = *plant.guard_stats();
         assert!(only_sent);
         assert_eq!(g.applied, 499, "{g:?}");
-        assert_eq!(g.held, 1, "the first command only confirms the sequence: {g:?}");
+        assert_eq!(
+            g.held, 1,
+            "the first command only confirms the sequence: {g:?}"
+        );
         assert_eq!(g.babbling_at, None);
         assert_eq!(plant.status(), (NodeState::Running, FaultCode::None));
         assert!(g.peak_rate_level <= 0.0 + 1e-9, "{g:?}");
     }
 
     #[test]
-    fn a_flood_of_random_frames_on_the_command_id_is_detected_at_once_and_nothing_forged_is_applied()
-    {
+    fn a_flood_of_random_frames_on_the_command_id_is_detected_at_once_and_nothing_forged_is_applied(
+    ) {
         let command_id = codec().id(MessageKind::CurrentCommand);
         // 200 random frames per control period from period 100 on: 20 per plant step.
         let mut noise = Noise(0x1234_5678_9ABC_DEF1);
@@ -803,7 +821,7 @@ mod tests {
     #[test]
     fn a_replay_of_valid_frames_at_twice_the_rate_is_detected_within_the_documented_bound() {
         // A second sender of this run's own identity, one extra valid frame per period: m = 1,
-        // detected within floor(RATE_BURST / 1) + 1 = 9 periods of its first frame.
+        // detected within floor(RATE_BURST / 1) + 1 = 33 periods of its first frame.
         let s = scenario();
         let mut twin = ControllerNode::new(ControllerConfig::from_scenario(&s), 0.0);
         let (plant, only_sent) = run_with_babbler(300, |k, j, port| {
@@ -816,8 +834,14 @@ mod tests {
         let g = *plant.guard_stats();
         let t = g.babbling_at.expect("babbling detected");
         let periods = (t - 0.1) / 1e-3;
-        assert!(periods <= RATE_BURST + 1.0, "detected after {periods} periods");
-        assert!(periods >= RATE_BURST - 1.0, "detected after {periods} periods");
+        assert!(
+            periods <= RATE_BURST + 1.0,
+            "detected after {periods} periods"
+        );
+        assert!(
+            periods >= RATE_BURST - 1.0,
+            "detected after {periods} periods"
+        );
         assert_eq!(plant.status(), (NodeState::SafeStop, FaultCode::E2eError));
         // The twin's commands are valid frames of the run, so "only sent" does not apply; what
         // the guard must do is stop applying the interleaved stream: no two frames of it are
@@ -857,7 +881,11 @@ mod tests {
         let mut s = scenario();
         s.duration = 0.5;
         let a = PlantConfig::from_scenario(&s).run;
-        assert_eq!(a, ControllerConfig::from_scenario(&s).run, "both nodes share it");
+        assert_eq!(
+            a,
+            ControllerConfig::from_scenario(&s).run,
+            "both nodes share it"
+        );
         assert_eq!(a, run_identity_of_seed(s.seed));
         assert_ne!(a, 0);
         assert_ne!(run_identity_of_seed(1), run_identity_of_seed(2));
@@ -880,7 +908,7 @@ mod tests {
 
     #[test]
     fn random_frames_that_pass_the_crc_are_not_applied_before_a_slow_flood_is_detected() {
-        // Three random frames per period (m = 3, detected within floor(8 / 3) + 1 = 3 periods),
+        // Three random frames per period (m = 3, detected within floor(6 / 3) + 1 = 3 periods),
         // over 300 seeds: some of them pass the 8-bit CRC of the run, none is applied.
         let command_id = codec().id(MessageKind::CurrentCommand);
         let run = PlantConfig::from_scenario(&scenario()).run;
@@ -895,11 +923,17 @@ mod tests {
                 }
             });
             let g = *plant.guard_stats();
-            assert!(only_sent, "seed {seed}: a forged command was applied: {g:?}");
+            assert!(
+                only_sent,
+                "seed {seed}: a forged command was applied: {g:?}"
+            );
             let t = g.babbling_at.expect("babbling detected");
             assert!((t - 0.02) / 1e-3 <= 3.0, "seed {seed}: detected at {t}");
             assert_eq!(*plant.applied(), MotorInputs::ZERO);
         }
-        assert!(crc_passed >= 3, "only {crc_passed} random frames passed the CRC");
+        assert!(
+            crc_passed >= 3,
+            "only {crc_passed} random frames passed the CRC"
+        );
     }
 }
