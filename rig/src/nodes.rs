@@ -187,10 +187,10 @@ impl NodeEvent {
 }
 
 /// Frames on the command id beyond one per command period that the guard tolerates at once
-/// (bunched commands after a late wake-up of the plant or the controller: 32 periods, 320 ms of
-/// wall time at the tenth of real time the emulated VM runs at): a level of more than this is
-/// babbling.
-pub const RATE_BURST: f64 = 32.0;
+/// (bunched commands after a late wake-up of the plant or the controller: 100 periods, 1 s of
+/// wall time at the tenth of real time the emulated VM runs at; a loaded VM was seen to hand
+/// the plant 41 at once): a level of more than this is babbling.
+pub const RATE_BURST: f64 = 100.0;
 /// Rejected command frames (any E2E failure) beyond one per command period tolerated at once.
 pub const FAILURE_BURST: f64 = 6.0;
 
@@ -231,8 +231,8 @@ pub struct GuardStats {
 /// at once raises the rate level to k, so up to [`RATE_BURST`] of them are tolerated. A level
 /// above its burst ([`RATE_BURST`], [`FAILURE_BURST`]) is babbling. A source adding m frames per
 /// period on top of the controller's raises the rate level by m per period, so it is detected
-/// within ⌊[`RATE_BURST`] / m⌋ + 1 periods of its first frame: 33 periods at m = 1, 1 period
-/// for m > 32 (a `cangen -g 0` flood puts tens to hundreds of frames in each period). A flood of
+/// within ⌊[`RATE_BURST`] / m⌋ + 1 periods of its first frame: 101 periods at m = 1, 1 period
+/// for m > 100 (a `cangen -g 0` flood puts tens to hundreds of frames in each period). A flood of
 /// random frames is almost all E2E failures (255 in 256 fail the CRC alone) and trips the
 /// failure bucket as early: within ⌊[`FAILURE_BURST`] / m⌋ + 1 periods, 1 period for m > 6.
 ///
@@ -821,7 +821,7 @@ mod tests {
     #[test]
     fn a_replay_of_valid_frames_at_twice_the_rate_is_detected_within_the_documented_bound() {
         // A second sender of this run's own identity, one extra valid frame per period: m = 1,
-        // detected within floor(RATE_BURST / 1) + 1 = 33 periods of its first frame.
+        // detected within floor(RATE_BURST / 1) + 1 = 101 periods of its first frame.
         let s = scenario();
         let mut twin = ControllerNode::new(ControllerConfig::from_scenario(&s), 0.0);
         let (plant, only_sent) = run_with_babbler(300, |k, j, port| {

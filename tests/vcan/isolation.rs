@@ -20,10 +20,15 @@ fn command_id_hex() -> String {
 
 /// A short scenario without expectations on the speed (a run that lasts `duration` s).
 fn scenario(dir: &std::path::Path, duration: f64) -> std::path::PathBuf {
+    scenario_with(dir, duration, "")
+}
+
+/// The same with more TOML appended.
+fn scenario_with(dir: &std::path::Path, duration: f64, more: &str) -> std::path::PathBuf {
     let p = dir.join("short.toml");
     std::fs::write(
         &p,
-        format!("name = \"short\"\nduration = {duration}\nkappa = 1.0\nspeed_ref = 100.0\nload = 1.0\n\n[drive]\nu2_0 = 4.0\nkp = 0.1\nki = 2.0\n"),
+        format!("name = \"short\"\nduration = {duration}\nkappa = 1.0\nspeed_ref = 100.0\nload = 1.0\n\n[drive]\nu2_0 = 4.0\nkp = 0.1\nki = 2.0\n{more}"),
     )
     .unwrap();
     p
@@ -83,7 +88,7 @@ fn wait_for_plant_state(
 }
 
 fn plant_status_port() -> ifoc_rig::bus::socketcan::SocketCanBus {
-    let mut rx = open();
+    let rx = open();
     rx.set_filters(&[codec().id(MessageKind::PlantStatus)])
         .unwrap();
     rx
@@ -163,7 +168,7 @@ fn node_count(name: &str) -> usize {
 #[test]
 fn a_second_rig_run_on_a_busy_bus_refuses_and_starts_no_node() {
     let dir = temp_dir("vcan-iso-busy");
-    let s = scenario(&dir, 2.0);
+    let s = scenario(&dir, 6.0);
     let first_out = dir.join("first");
     let first = Command::new(rig_bin())
         .args([
@@ -188,7 +193,7 @@ fn a_second_rig_run_on_a_busy_bus_refuses_and_starts_no_node() {
     let (plants, controllers) = (node_count("plant"), node_count("controller"));
     assert_eq!((plants, controllers), (1, 1));
     let second_out = dir.join("second");
-    let second = Command::new(rig_bin())
+    let mut second = Command::new(rig_bin())
         .args([
             "run",
             s.to_str().unwrap(),
@@ -198,8 +203,18 @@ fn a_second_rig_run_on_a_busy_bus_refuses_and_starts_no_node() {
             "0.2",
         ])
         .args(["--no-fallback", "--out", second_out.to_str().unwrap()])
-        .output()
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
         .expect("second rig run");
+    // While it runs, no node beyond the first run's pair ever appears.
+    let mut most = (0, 0);
+    while second.try_wait().unwrap().is_none() {
+        let n = (node_count("plant"), node_count("controller"));
+        most = (most.0.max(n.0), most.1.max(n.1));
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let second = second.wait_with_output().unwrap();
     let err = String::from_utf8_lossy(&second.stderr);
     assert_eq!(
         second.status.code(),
@@ -208,10 +223,9 @@ fn a_second_rig_run_on_a_busy_bus_refuses_and_starts_no_node() {
     );
     assert!(err.contains("bus vcan0 is in use"), "{err}");
     assert!(err.contains("CurrentCommand"), "names what it heard: {err}");
-    assert_eq!(
-        (node_count("plant"), node_count("controller")),
-        (1, 1),
-        "the second run started a node"
+    assert!(
+        most.0 <= 1 && most.1 <= 1,
+        "the second run started a node: {most:?}"
     );
     assert!(
         !second_out.exists(),
@@ -302,7 +316,7 @@ fn a_cangen_flood_during_a_run_drives_the_plant_safe_and_the_run_is_reported_inc
     let trace = std::fs::read_to_string(out.join("trace.csv")).unwrap();
     let mut lines = trace.lines();
     let header: Vec<&str> = lines.next().unwrap().split(',').collect();
-    let u2 = header.iter().position(|h| *h == "u2").expect("u2 column");
+    let u2 = header.iter().position(|h| *h == "u2_a").expect("u2 column");
     for l in lines {
         let v: f64 = l.split(',').nth(u2).unwrap().parse().unwrap();
         assert!(
@@ -327,8 +341,14 @@ fn a_cangen_flood_on_the_command_id_applies_no_forged_command() {
     let dir = temp_dir("vcan-iso-flood");
     let time_scale = 0.1;
     let run = 0x0F0F_1234u32;
+    // A command timeout of 0.5 s (5 s of wall time): a stall of this thread in a loaded VM
+    // must not put the plant in its safe state before the flood does.
     let plant = plant_alone(
-        &scenario(&dir, (flood_s + 4.0) * time_scale),
+        &scenario_with(
+            &dir,
+            (flood_s + 4.0) * time_scale,
+            "\n[safety]\ncommand_timeout = 0.5\nfeedback_timeout = 0.5\n",
+        ),
         run,
         time_scale,
     );
