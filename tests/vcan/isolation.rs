@@ -433,3 +433,43 @@ fn a_cangen_flood_on_the_command_id_applies_no_forged_command() {
         "genuine commands applied before: {g}"
     );
 }
+
+/// The cantools witness computes the CRC under a run identity independently, and agrees with
+/// the rig: the frame it encodes for run A is the rig's stamped frame, passes the check of run
+/// A and fails that of run B.
+#[test]
+fn the_cantools_witness_computes_the_same_crc_under_a_run_identity() {
+    let run_a = 0xDEAD_BEEFu32;
+    let mut s = codec()
+        .sender(MessageKind::CurrentCommand)
+        .for_run(run_a);
+    for (counter, slip) in [(0u8, 16.04), (1, -250.5), (2, 0.0)] {
+        let rig = command(
+            &mut s,
+            CurrentCommand {
+                slip,
+                id: 4.0,
+                iq: 1.173,
+            },
+        );
+        let o = Command::new(ifoc_tests::python())
+            .arg(ifoc_tests::repo_root().join("scripts/crosscheck/cantools_witness.py"))
+            .args(["encode", "CurrentCommand"])
+            .arg(format!(
+                "{{\"Slip\": {slip}, \"Id\": 4.0, \"Iq\": 1.173, \"CmdCounter\": {counter}}}"
+            ))
+            .arg(run_a.to_string())
+            .output()
+            .expect("the cantools witness");
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let text = String::from_utf8_lossy(&o.stdout);
+        let (id, hex) = text.trim().split_once('#').expect("ID#HEX");
+        assert_eq!(u32::from_str_radix(id, 16).unwrap(), rig.id);
+        let bytes: Vec<u8> = (0..8)
+            .map(|i| u8::from_str_radix(&hex[2 * i..2 * i + 2], 16).unwrap())
+            .collect();
+        assert_eq!(bytes, rig.data, "counter {counter}");
+        assert!(ifoc_protocol::crc_matches(&rig, run_a));
+        assert!(!ifoc_protocol::crc_matches(&rig, run_a ^ 1));
+    }
+}
