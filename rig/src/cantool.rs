@@ -127,6 +127,7 @@ impl Inspector {
                     "ok": s.ok, "wrong_crc": s.wrong_crc, "repeated_counter": s.repeated_counter,
                     "lost": s.lost, "missed": s.missed, "wrong_length": s.wrong_length,
                     "error_frames": s.error_frames, "timeouts": s.timeouts,
+                    "wrong_run": s.wrong_run,
                 }),
             );
         }

@@ -233,8 +233,9 @@ pub struct GuardStats {
 /// period on top of the controller's raises the rate level by m per period, so it is detected
 /// within ⌊[`RATE_BURST`] / m⌋ + 1 periods of its first frame: 101 periods at m = 1, 1 period
 /// for m > 100 (a `cangen -g 0` flood puts tens to hundreds of frames in each period). A flood of
-/// random frames is almost all E2E failures (255 in 256 fail the CRC alone) and trips the
-/// failure bucket as early: within ⌊[`FAILURE_BURST`] / m⌋ + 1 periods, 1 period for m > 6.
+/// random frames is almost all E2E failures (255 in 256 fail the CRC alone), and the failure
+/// level, to which the controller adds nothing, rises by m − 1 per period: detection within
+/// ⌈([`FAILURE_BURST`] + 1) / (m − 1)⌉ + 1 periods for m ≥ 2, within one period for m > 8.
 ///
 /// **Nothing forged is applied before detection.** The CRC is 8 bits: a random frame passes it
 /// with probability 2⁻⁸, whatever the run identity (the identity rejects the frames of another
@@ -908,7 +909,7 @@ mod tests {
 
     #[test]
     fn random_frames_that_pass_the_crc_are_not_applied_before_a_slow_flood_is_detected() {
-        // Three random frames per period (m = 3, detected within floor(6 / 3) + 1 = 3 periods),
+        // Three random frames per period (m = 3, detected within ceil(7 / 2) + 1 = 5 periods),
         // over 300 seeds: some of them pass the 8-bit CRC of the run, none is applied.
         let command_id = codec().id(MessageKind::CurrentCommand);
         let run = PlantConfig::from_scenario(&scenario()).run;
@@ -928,7 +929,8 @@ mod tests {
                 "seed {seed}: a forged command was applied: {g:?}"
             );
             let t = g.babbling_at.expect("babbling detected");
-            assert!((t - 0.02) / 1e-3 <= 3.0, "seed {seed}: detected at {t}");
+            let bound = ((FAILURE_BURST + 1.0) / 2.0).ceil() + 1.0;
+            assert!((t - 0.02) / 1e-3 <= bound, "seed {seed}: detected at {t}");
             assert_eq!(*plant.applied(), MotorInputs::ZERO);
         }
         assert!(

@@ -440,9 +440,7 @@ fn a_cangen_flood_on_the_command_id_applies_no_forged_command() {
 #[test]
 fn the_cantools_witness_computes_the_same_crc_under_a_run_identity() {
     let run_a = 0xDEAD_BEEFu32;
-    let mut s = codec()
-        .sender(MessageKind::CurrentCommand)
-        .for_run(run_a);
+    let mut s = codec().sender(MessageKind::CurrentCommand).for_run(run_a);
     for (counter, slip) in [(0u8, 16.04), (1, -250.5), (2, 0.0)] {
         let rig = command(
             &mut s,
