@@ -187,6 +187,7 @@ pub fn listen(
     log: Option<&Path>,
 ) -> Result<()> {
     use std::io::Write;
+    let timeout = crate::domain::duration_s("--timeout", timeout).map_err(anyhow::Error::msg)?;
     let mut port = SocketCanBus::open(bus)?;
     let mut log = match log {
         Some(p) => Some((
@@ -202,7 +203,7 @@ pub fn listen(
     let start = Instant::now();
     let mut n = 0;
     while count.is_none_or(|c| n < c) {
-        match port.recv(Duration::from_secs_f64(timeout))? {
+        match port.recv(timeout)? {
             Some(ev) => {
                 if let (Some((w, p)), BusEvent::Frame(f)) = (log.as_mut(), &ev) {
                     let t_us = std::time::SystemTime::now()
@@ -294,6 +295,7 @@ pub fn build_message(name: &str, values: &[String]) -> Result<Message> {
 
 /// Sends `count` frames of one message on `bus`, `period` seconds apart.
 pub fn send(bus: &str, name: &str, values: &[String], count: u64, period: f64) -> Result<()> {
+    let period = crate::domain::duration_s("--period", period).map_err(anyhow::Error::msg)?;
     let m = build_message(name, values)?;
     let c = codec();
     let encoded = c.encode(&m);
@@ -312,7 +314,7 @@ pub fn send(bus: &str, name: &str, values: &[String], count: u64, period: f64) -
             .map_err(|e| anyhow!("cannot protect the frame: {e:?}"))?;
         port.send(&f)?;
         if i + 1 < count {
-            std::thread::sleep(Duration::from_secs_f64(period));
+            std::thread::sleep(period);
         }
     }
     Ok(())

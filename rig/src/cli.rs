@@ -12,7 +12,8 @@ use ifoc_controller::DriveSettings;
 use ifoc_plant::MotorParams;
 use std::path::{Path, PathBuf};
 
-/// Parses a finite number > 0 (for clap).
+/// Parses a finite number > 0 (for clap); flags with a physical range use
+/// [`crate::domain::parser`] instead.
 pub fn positive(s: &str) -> Result<f64, String> {
     let v: f64 = s.parse().map_err(|_| format!("`{s}` is not a number"))?;
     if v.is_finite() && v > 0.0 {
@@ -39,40 +40,40 @@ pub struct SystemArgs {
     #[arg(long, value_name = "FILE")]
     pub scenario: Option<PathBuf>,
     /// Inverse rotor time constant c1 (1/s) [default: 13.67].
-    #[arg(long, value_parser = positive, allow_hyphen_values = true)]
+    #[arg(long, value_parser = crate::domain::parser("c1"), allow_hyphen_values = true)]
     pub c1: Option<f64>,
     /// c2 (H/s) [default: 1.56].
-    #[arg(long, value_parser = positive, allow_hyphen_values = true)]
+    #[arg(long, value_parser = crate::domain::parser("c2"), allow_hyphen_values = true)]
     pub c2: Option<f64>,
     /// c3 (1/s) [default: 0.59].
-    #[arg(long, value_parser = positive, allow_hyphen_values = true)]
+    #[arg(long, value_parser = crate::domain::parser("c3"), allow_hyphen_values = true)]
     pub c3: Option<f64>,
     /// c4 (1/(kg m²)) [default: 1176].
-    #[arg(long, value_parser = positive, allow_hyphen_values = true)]
+    #[arg(long, value_parser = crate::domain::parser("c4"), allow_hyphen_values = true)]
     pub c4: Option<f64>,
     /// c5 [default: 2.86].
-    #[arg(long, value_parser = positive, allow_hyphen_values = true)]
+    #[arg(long, value_parser = crate::domain::parser("c5"), allow_hyphen_values = true)]
     pub c5: Option<f64>,
     /// Flux current u2⁰ (A) [default: 4].
-    #[arg(long = "u2-0", value_parser = positive, allow_hyphen_values = true)]
+    #[arg(long = "u2-0", value_parser = crate::domain::parser("u2_0"), allow_hyphen_values = true)]
     pub u2_0: Option<f64>,
     /// Proportional speed gain kp (A s/rad) [default: 0.1].
-    #[arg(long, value_parser = positive, allow_hyphen_values = true)]
+    #[arg(long, value_parser = crate::domain::parser("kp"), allow_hyphen_values = true)]
     pub kp: Option<f64>,
     /// Integral speed gain ki (A/rad) [default: 2].
-    #[arg(long, value_parser = positive, allow_hyphen_values = true)]
+    #[arg(long, value_parser = crate::domain::parser("ki"), allow_hyphen_values = true)]
     pub ki: Option<f64>,
     /// Speed reference w_ref (rad/s) [default: 100].
-    #[arg(long = "w-ref", value_parser = finite, allow_hyphen_values = true)]
+    #[arg(long = "w-ref", value_parser = crate::domain::parser("speed_ref"), allow_hyphen_values = true)]
     pub w_ref: Option<f64>,
     /// Degree of tuning κ = ĉ1/c1 [default: 1].
-    #[arg(long, value_parser = positive, allow_hyphen_values = true)]
+    #[arg(long, value_parser = crate::domain::parser("kappa"), allow_hyphen_values = true)]
     pub kappa: Option<f64>,
     /// Load torque T_m (N·m) [default: 0].
-    #[arg(long, value_parser = finite, allow_hyphen_values = true)]
+    #[arg(long, value_parser = crate::domain::parser("load"), allow_hyphen_values = true)]
     pub load: Option<f64>,
     /// Upper end of the load range scanned for Hopf points and drawn in plots (N·m) [default: 10].
-    #[arg(long, value_parser = positive, allow_hyphen_values = true)]
+    #[arg(long, value_parser = crate::domain::parser("load_max"), allow_hyphen_values = true)]
     pub load_max: Option<f64>,
 }
 
@@ -132,13 +133,17 @@ impl SystemArgs {
         motor.validate()?;
         drive.validate()?;
         let load_max_nm = self.load_max.unwrap_or(10.0).max(load);
+        let system = ClosedLoop {
+            motor,
+            drive,
+            w_ref,
+            kappa,
+        };
+        crate::domain::check_r_star(&system, load).map_err(anyhow::Error::msg)?;
+        crate::domain::check_r_star(&system, load_max_nm)
+            .map_err(|e| anyhow::anyhow!("--load-max: {e}"))?;
         Ok(Setup {
-            system: ClosedLoop {
-                motor,
-                drive,
-                w_ref,
-                kappa,
-            },
+            system,
             load_nm: load,
             load_max_nm,
             scenario,

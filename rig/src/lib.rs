@@ -9,6 +9,7 @@ pub mod bus;
 pub mod campaign;
 pub mod cantool;
 pub mod cli;
+pub mod domain;
 pub mod exit;
 pub mod experiment;
 pub mod hil;

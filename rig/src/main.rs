@@ -8,6 +8,7 @@
 use anyhow::{Context, Result};
 use clap::{Args, Parser, Subcommand};
 use ifoc_rig::cli::{self, SystemArgs};
+use ifoc_rig::domain;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -71,8 +72,8 @@ struct RunArgs {
     /// CAN interface the nodes talk on.
     #[arg(long, default_value = "vcan0")]
     bus: String,
-    /// Simulated seconds per wall second (slow down on a slow or emulated machine).
-    #[arg(long, default_value_t = 1.0, value_parser = cli::positive)]
+    /// Simulated seconds per wall second (slow down on a slow or emulated machine), in [1e-3, 1e3].
+    #[arg(long, default_value_t = 1.0, value_parser = domain::parser("time_scale"))]
     time_scale: f64,
     /// Folder for the run's files [default: out/<scenario name>-run].
     #[arg(long)]
@@ -110,10 +111,10 @@ enum BenchAction {
         #[arg(long, default_value_t = 80, value_parser = clap::value_parser!(u8).range(1..=99))]
         rt_priority: u8,
         /// Simulated seconds per wall second of the rig's run (sets the loop period).
-        #[arg(long, default_value_t = 1.0, value_parser = cli::positive)]
+        #[arg(long, default_value_t = 1.0, value_parser = domain::parser("time_scale"))]
         time_scale: f64,
         /// Largest accepted p99 ratio against each baseline.
-        #[arg(long, default_value_t = 1.5, value_parser = cli::positive)]
+        #[arg(long, default_value_t = 1.5, value_parser = domain::parser("floor"))]
         floor: f64,
         /// Output folder.
         #[arg(long, default_value = "out/bench-rt")]
@@ -123,13 +124,13 @@ enum BenchAction {
     /// samples lost and the recorder's share of a core, with MCAP and the trace written.
     Telemetry {
         /// Plant samples per second.
-        #[arg(long, default_value_t = 10_000.0, value_parser = cli::positive)]
+        #[arg(long, default_value_t = 10_000.0, value_parser = domain::parser("sample_hz"))]
         plant_hz: f64,
         /// Controller samples per second.
-        #[arg(long, default_value_t = 1_000.0, value_parser = cli::positive)]
+        #[arg(long, default_value_t = 1_000.0, value_parser = domain::parser("sample_hz"))]
         controller_hz: f64,
         /// Seconds of publishing.
-        #[arg(long, default_value_t = 10.0, value_parser = cli::positive)]
+        #[arg(long, default_value_t = 10.0, value_parser = domain::parser("seconds"))]
         seconds: f64,
         /// Output folder (telemetry.mcap, trace.csv, report.json).
         #[arg(long, default_value = "out/bench-telemetry")]
@@ -186,7 +187,7 @@ enum CanAction {
         #[arg(long)]
         count: Option<u64>,
         /// Stop when no frame arrived for this long (s).
-        #[arg(long, default_value_t = 5.0, value_parser = cli::positive)]
+        #[arg(long, default_value_t = 5.0, value_parser = domain::parser("listen_timeout"))]
         timeout: f64,
         /// One JSON object per line instead of text.
         #[arg(long)]
@@ -208,7 +209,7 @@ enum CanAction {
         #[arg(long, default_value_t = 1)]
         count: u64,
         /// Time between frames (s).
-        #[arg(long, default_value_t = 0.001, value_parser = cli::positive)]
+        #[arg(long, default_value_t = 0.001, value_parser = domain::parser("period"))]
         period: f64,
     },
     /// Decode a candump log (`candump -l`) with the rig's codec and E2E checks.
@@ -229,14 +230,18 @@ struct CampaignArgs {
     #[arg(long)]
     out: Option<PathBuf>,
     /// Worker threads [default: all cores].
-    #[arg(long)]
-    threads: Option<usize>,
+    #[arg(long, value_parser = clap::value_parser!(u16).range(1..=1024))]
+    threads: Option<u16>,
     /// Trace one row every N plant steps (the jump detector needs ≤ 10 at 10 kHz).
     #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u32).range(1..))]
     decimation: u32,
     /// No progress bar.
     #[arg(long)]
     quiet: bool,
+    /// Largest number of cases the campaign may have (a guard against a grid far larger than
+    /// meant).
+    #[arg(long, default_value_t = domain::DEFAULT_MAX_CASES, value_parser = clap::value_parser!(u64).range(1..))]
+    max_cases: u64,
 }
 
 #[derive(Args)]
@@ -244,14 +249,14 @@ struct SweepArgs {
     /// Scenario file (TOML) with a load ramp through a fold.
     scenario: PathBuf,
     /// Ramp rates (N·m/s), comma-separated.
-    #[arg(long, value_delimiter = ',', default_values_t = [0.4, 0.2, 0.1, 0.05, 0.025, 0.0125], value_parser = cli::positive)]
+    #[arg(long, value_delimiter = ',', default_values_t = [0.4, 0.2, 0.1, 0.05, 0.025, 0.0125], value_parser = domain::parser("ramp_rate"))]
     rates: Vec<f64>,
     /// Which jump to follow: the first jump up (rising load) or down (falling load).
     #[arg(long, value_enum, default_value_t = JumpDirection::Up)]
     direction: JumpDirection,
     /// Worker threads [default: all cores].
-    #[arg(long)]
-    threads: Option<usize>,
+    #[arg(long, value_parser = clap::value_parser!(u16).range(1..=1024))]
+    threads: Option<u16>,
     /// Print JSON instead of a table.
     #[arg(long)]
     json: bool,
@@ -283,7 +288,7 @@ struct PlotArgs {
     #[arg(long, default_value = "out/plots")]
     out: PathBuf,
     /// Upper end of κ in the fold-locus and region plots.
-    #[arg(long, default_value_t = 10.0, value_parser = cli::positive)]
+    #[arg(long, default_value_t = 10.0, value_parser = domain::parser("kappa_max"))]
     kappa_max: f64,
     /// Grid points per axis of the certified-region and Hopf-locus plots.
     #[arg(long, default_value_t = 120, value_parser = clap::value_parser!(u32).range(4..=2000))]
@@ -339,32 +344,61 @@ fn run(cli: Cli) -> Result<ExitCode> {
             Ok(report_outcome(&report, &dir))
         }
         Command::Campaign(args) => {
-            let c = ifoc_rig::campaign::Campaign::from_file(&args.campaign)?;
+            let c =
+                ifoc_rig::campaign::Campaign::from_file_limited(&args.campaign, args.max_cases)?;
             let dir = args
                 .out
                 .unwrap_or_else(|| PathBuf::from("out/campaign").join(&c.name));
             let threads = args
                 .threads
-                .unwrap_or_else(ifoc_rig::parallel::default_threads);
+                .map_or_else(ifoc_rig::parallel::default_threads, usize::from);
+            let staging = ifoc_rig::output::Staging::new(&dir)?;
+            // Ctrl-C or SIGTERM: start no new case, keep the finished ones; a second one ends
+            // the process at once (the partial folder stays behind under its hidden name).
+            let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+            let flag = std::sync::Arc::clone(&stop);
+            if let Err(e) = ctrlc::set_handler(move || {
+                if flag.swap(true, std::sync::atomic::Ordering::SeqCst) {
+                    std::process::exit(i32::from(ifoc_rig::exit::INCOMPLETE));
+                }
+                eprintln!("rig campaign: stopping: no new case starts; the running ones finish (again to quit at once)");
+            }) {
+                eprintln!("rig campaign: cannot handle Ctrl-C ({e}); an interruption loses the campaign");
+            }
             let bar = if args.quiet {
                 indicatif::ProgressBar::hidden()
             } else {
-                indicatif::ProgressBar::new(c.cases.len() as u64).with_style(
+                indicatif::ProgressBar::new(c.len() as u64).with_style(
                     indicatif::ProgressStyle::with_template(
                         "{bar:40} {pos}/{len} cases  {elapsed} elapsed, {eta} left",
                     )
                     .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
                 )
             };
-            let r = ifoc_rig::campaign::run(&c, threads, args.decimation, || bar.inc(1));
+            let r = ifoc_rig::campaign::run(
+                &c,
+                threads,
+                args.decimation,
+                staging.path(),
+                &stop,
+                || bar.inc(1),
+            )?;
             bar.finish_and_clear();
-            ifoc_rig::campaign::write(&dir, &r)?;
+            ifoc_rig::campaign::write(staging.path(), &r)?;
+            staging.commit()?;
             print!("{}", ifoc_rig::campaign::summary_markdown(&r));
             println!("\nwritten to {}", dir.display());
-            Ok(if r.passed == r.cases {
+            Ok(if r.interrupted {
+                eprintln!(
+                    "rig campaign: interrupted: {} of {} cases did not run",
+                    r.not_run.len(),
+                    r.cases
+                );
+                ifoc_rig::exit::code(ifoc_rig::exit::INCOMPLETE)
+            } else if r.all_passed() {
                 ExitCode::SUCCESS
             } else {
-                ExitCode::from(1)
+                ExitCode::from(ifoc_rig::exit::FAILED)
             })
         }
         Command::Run(args) => {
@@ -535,7 +569,13 @@ fn run(cli: Cli) -> Result<ExitCode> {
             };
             let threads = args
                 .threads
-                .unwrap_or_else(ifoc_rig::parallel::default_threads);
+                .map_or_else(ifoc_rig::parallel::default_threads, usize::from);
+            for &rate in &args.rates {
+                let s = ifoc_rig::sweep::at_rate(&scenario, rate);
+                domain::plant_steps(s.duration, s.rates.plant_hz).map_err(|e| {
+                    anyhow::anyhow!("--rates {rate}: the stretched run is {:.1} s long: {e}", s.duration)
+                })?;
+            }
             let r = ifoc_rig::sweep::sweep(&scenario, &args.rates, direction, threads);
             if args.json {
                 println!("{}", serde_json::to_string_pretty(&r)?);

@@ -94,6 +94,59 @@ impl ScenarioError {
     }
 }
 
+/// A number in the range `range` of [`crate::domain::TABLE`], named `label` in the message.
+fn in_range<'de, D: Deserializer<'de>>(d: D, label: &str, range: &str) -> Result<f64, D::Error> {
+    let v = f64::deserialize(d)?;
+    crate::domain::range(range)
+        .check(v)
+        .map_err(|m| de::Error::custom(format!("{label} {m}")))
+}
+
+/// Deserializers of the fields with a range (`#[serde(deserialize_with = …)]` takes a path).
+macro_rules! ranged {
+    ($($f:ident, $fo:ident => $label:literal, $range:literal;)*) => {$(
+        #[allow(dead_code)]
+        fn $f<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+            in_range(d, $label, $range)
+        }
+        #[allow(dead_code)]
+        fn $fo<'de, D: Deserializer<'de>>(d: D) -> Result<Option<f64>, D::Error> {
+            in_range(d, $label, $range).map(Some)
+        }
+    )*};
+}
+
+ranged! {
+    r_c1, r_c1_opt => "c1", "c1";
+    r_c2, r_c2_opt => "c2", "c2";
+    r_c3, r_c3_opt => "c3", "c3";
+    r_c4, r_c4_opt => "c4", "c4";
+    r_c5, r_c5_opt => "c5", "c5";
+    r_u2_0, r_u2_0_opt => "u2_0", "u2_0";
+    r_kp, r_kp_opt => "kp", "kp";
+    r_ki, r_ki_opt => "ki", "ki";
+    r_iq_limit, r_iq_limit_opt => "iq_limit", "iq_limit";
+    r_plant_hz, r_plant_hz_opt => "plant_hz", "plant_hz";
+    r_control_hz, r_control_hz_opt => "control_hz", "control_hz";
+    r_feedback_hz, r_feedback_hz_opt => "feedback_hz", "feedback_hz";
+    r_command_timeout, r_command_timeout_opt => "command_timeout", "timeout";
+    r_feedback_timeout, r_feedback_timeout_opt => "feedback_timeout", "timeout";
+    r_x1, r_x1_opt => "x1", "x1";
+    r_x2, r_x2_opt => "x2", "x2";
+    r_w, r_w_opt => "w", "w";
+    r_iq, r_iq_opt => "iq", "iq";
+    r_from, r_from_opt => "from", "time";
+    r_until, r_until_opt => "until", "time";
+    r_at, r_at_opt => "at", "time";
+    r_after, r_after_opt => "after", "time";
+    r_fault_duration, r_fault_duration_opt => "duration", "fault_duration";
+    r_delay, r_delay_opt => "delay", "delay";
+    r_max, r_max_opt => "max", "max";
+    r_expect_load, r_expect_load_opt => "load", "load";
+    r_duration, r_duration_opt => "duration", "duration";
+}
+
+#[allow(dead_code)]
 fn positive<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
     let v = f64::deserialize(d)?;
     if v.is_finite() && v > 0.0 {
@@ -105,10 +158,12 @@ fn positive<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
     }
 }
 
+#[allow(dead_code)]
 fn positive_opt<'de, D: Deserializer<'de>>(d: D) -> Result<Option<f64>, D::Error> {
     positive(d).map(Some)
 }
 
+#[allow(dead_code)]
 fn non_negative<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
     let v = f64::deserialize(d)?;
     if v.is_finite() && v >= 0.0 {
@@ -120,6 +175,7 @@ fn non_negative<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
     }
 }
 
+#[allow(dead_code)]
 fn finite<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
     let v = f64::deserialize(d)?;
     if v.is_finite() {
@@ -147,19 +203,19 @@ fn fraction<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
 #[serde(deny_unknown_fields)]
 pub struct MotorSection {
     /// c1 (1/s).
-    #[serde(deserialize_with = "positive")]
+    #[serde(deserialize_with = "r_c1")]
     pub c1: f64,
     /// c2 (H/s).
-    #[serde(deserialize_with = "positive")]
+    #[serde(deserialize_with = "r_c2")]
     pub c2: f64,
     /// c3 (1/s).
-    #[serde(deserialize_with = "positive")]
+    #[serde(deserialize_with = "r_c3")]
     pub c3: f64,
     /// c4 (1/(kg m²)).
-    #[serde(deserialize_with = "positive")]
+    #[serde(deserialize_with = "r_c4")]
     pub c4: f64,
     /// c5.
-    #[serde(deserialize_with = "positive")]
+    #[serde(deserialize_with = "r_c5")]
     pub c5: f64,
 }
 
@@ -192,16 +248,16 @@ impl From<MotorParams> for MotorSection {
 #[serde(deny_unknown_fields)]
 pub struct DriveSection {
     /// u2⁰ (A).
-    #[serde(deserialize_with = "positive")]
+    #[serde(deserialize_with = "r_u2_0")]
     pub u2_0: f64,
     /// kp (A s/rad).
-    #[serde(deserialize_with = "positive")]
+    #[serde(deserialize_with = "r_kp")]
     pub kp: f64,
     /// ki (A/rad).
-    #[serde(deserialize_with = "positive")]
+    #[serde(deserialize_with = "r_ki")]
     pub ki: f64,
     /// |u3| limit (A).
-    #[serde(default, deserialize_with = "positive_opt")]
+    #[serde(default, deserialize_with = "r_iq_limit_opt")]
     pub iq_limit: Option<f64>,
 }
 
@@ -232,13 +288,13 @@ impl From<DriveSettings> for DriveSection {
 #[serde(deny_unknown_fields)]
 pub struct Rates {
     /// Plant integration rate (Hz).
-    #[serde(deserialize_with = "positive")]
+    #[serde(deserialize_with = "r_plant_hz")]
     pub plant_hz: f64,
     /// Control rate (Hz).
-    #[serde(deserialize_with = "positive")]
+    #[serde(deserialize_with = "r_control_hz")]
     pub control_hz: f64,
     /// Speed feedback rate (Hz).
-    #[serde(deserialize_with = "positive")]
+    #[serde(deserialize_with = "r_feedback_hz")]
     pub feedback_hz: f64,
 }
 
@@ -257,10 +313,10 @@ impl Default for Rates {
 #[serde(deny_unknown_fields)]
 pub struct Safety {
     /// The plant zeroes its currents if no valid command arrived for this long (s).
-    #[serde(deserialize_with = "positive")]
+    #[serde(deserialize_with = "r_command_timeout")]
     pub command_timeout: f64,
     /// The controller stops the drive if no valid feedback arrived for this long (s).
-    #[serde(deserialize_with = "positive")]
+    #[serde(deserialize_with = "r_feedback_timeout")]
     pub feedback_timeout: f64,
 }
 
@@ -278,16 +334,16 @@ impl Default for Safety {
 #[serde(deny_unknown_fields)]
 pub struct InitialState {
     /// q-axis rotor flux (Wb).
-    #[serde(deserialize_with = "finite")]
+    #[serde(deserialize_with = "r_x1")]
     pub x1: f64,
     /// d-axis rotor flux (Wb).
-    #[serde(deserialize_with = "finite")]
+    #[serde(deserialize_with = "r_x2")]
     pub x2: f64,
     /// Rotor speed (rad/s).
-    #[serde(deserialize_with = "finite")]
+    #[serde(deserialize_with = "r_w")]
     pub w: f64,
     /// q-axis current the PI integral starts at (A).
-    #[serde(deserialize_with = "finite")]
+    #[serde(deserialize_with = "r_iq")]
     pub iq: f64,
 }
 
@@ -308,10 +364,10 @@ pub enum SegmentKind {
 #[serde(deny_unknown_fields)]
 pub struct Segment {
     /// Start time (s).
-    #[serde(deserialize_with = "non_negative")]
+    #[serde(deserialize_with = "r_from")]
     pub from: f64,
     /// End time (s).
-    #[serde(deserialize_with = "non_negative")]
+    #[serde(deserialize_with = "r_until")]
     pub until: f64,
     /// What it does.
     pub kind: SegmentKind,
@@ -528,13 +584,21 @@ pub struct Fault {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub target: Option<String>,
     /// When it starts (s).
-    #[serde(deserialize_with = "non_negative")]
+    #[serde(deserialize_with = "r_at")]
     pub at: f64,
     /// How long it lasts (s).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[serde(
+        default,
+        deserialize_with = "r_fault_duration_opt",
+        skip_serializing_if = "Option::is_none"
+    )]
     pub duration: Option<f64>,
     /// Extra latency for `delay_frames` (s).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[serde(
+        default,
+        deserialize_with = "r_delay_opt",
+        skip_serializing_if = "Option::is_none"
+    )]
     pub delay: Option<f64>,
 }
 
@@ -568,22 +632,40 @@ pub struct Expect {
     )]
     pub tolerance: Option<f64>,
     /// Expected jump load (N·m); the predicted fold by default.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[serde(
+        default,
+        deserialize_with = "r_expect_load_opt",
+        skip_serializing_if = "Option::is_none"
+    )]
     pub load: Option<f64>,
     /// Bound for `speed_error` (rad/s) or `iq_bound` (A).
     #[serde(
         default,
-        deserialize_with = "positive_opt",
+        deserialize_with = "r_max_opt",
         skip_serializing_if = "Option::is_none"
     )]
     pub max: Option<f64>,
-    /// Start of the window a bound applies to (s).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    /// Start of the window a bound applies to (s); before the end of the run.
+    #[serde(
+        default,
+        deserialize_with = "r_after_opt",
+        skip_serializing_if = "Option::is_none"
+    )]
     pub after: Option<f64>,
 }
 
 fn fraction_opt<'de, D: Deserializer<'de>>(d: D) -> Result<Option<f64>, D::Error> {
     fraction(d).map(Some)
+}
+
+/// The run's `duration` (s), in its range.
+#[derive(Debug, Clone, Copy)]
+struct RunLength(f64);
+
+impl<'de> Deserialize<'de> for RunLength {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        r_duration(d).map(RunLength)
+    }
 }
 
 #[derive(Deserialize)]
@@ -593,8 +675,7 @@ struct RawScenario {
     name: Option<String>,
     #[serde(default)]
     description: Option<String>,
-    #[serde(deserialize_with = "positive")]
-    duration: f64,
+    duration: Spanned<RunLength>,
     #[serde(default)]
     seed: u64,
     kappa: Spanned<RawProfile>,
@@ -666,9 +747,14 @@ impl Scenario {
         let raw: RawScenario = toml::from_str(src)
             .map_err(|e| ScenarioError::at(path, src, e.span(), e.message().trim().to_string()))?;
         let err = |span: Range<usize>, msg: String| ScenarioError::at(path, src, Some(span), msg);
-        let duration = raw.duration;
-        let profile = |name: &str, p: &Spanned<RawProfile>, positive: bool| {
+        let duration = raw.duration.get_ref().0;
+        let duration_span = raw.duration.span();
+        let profile = |name: &str, p: &Spanned<RawProfile>| {
             let raw = p.get_ref();
+            let range = crate::domain::range(name);
+            range
+                .check(raw.initial)
+                .map_err(|m| err(p.span(), format!("{name}: value at t = 0 {m}")))?;
             let mut t = 0.0;
             let mut segments = Vec::with_capacity(raw.segments.len());
             for s in &raw.segments {
@@ -721,8 +807,11 @@ impl Scenario {
                             ),
                         ))
                     }
-                    (_, Some(v)) if !v.is_finite() => {
-                        return Err(err(span, format!("{name}: `to` must be finite")))
+                    (_, Some(v)) if !range.contains(v) => {
+                        return Err(err(
+                            span,
+                            format!("{name}: `to` {}", range.check(v).unwrap_err()),
+                        ))
                     }
                     _ => {}
                 }
@@ -732,24 +821,14 @@ impl Scenario {
             if !segments.is_empty() && t < duration - 1e-12 {
                 return Err(err(p.span(), format!("{name}: segments end at {t} s, before the run's duration {duration} s; add a `hold` segment")));
             }
-            let prof = Profile {
+            Ok(Profile {
                 initial: raw.initial,
                 segments,
-            };
-            if positive {
-                let (lo, _) = prof.range();
-                if lo <= 0.0 {
-                    return Err(err(
-                        p.span(),
-                        format!("{name}: must stay > 0, but reaches {lo}"),
-                    ));
-                }
-            }
-            Ok(prof)
+            })
         };
-        let kappa = profile("kappa", &raw.kappa, true)?;
-        let speed_ref = profile("speed_ref", &raw.speed_ref, false)?;
-        let load = profile("load", &raw.load, false)?;
+        let kappa = profile("kappa", &raw.kappa)?;
+        let speed_ref = profile("speed_ref", &raw.speed_ref)?;
+        let load = profile("load", &raw.load)?;
         let rates = raw.rates.map(|r| {
             let span = r.span();
             (r.into_inner(), span)
@@ -775,6 +854,32 @@ impl Scenario {
                     ),
                 ));
             }
+        }
+        let plant_hz = rates.as_ref().map_or(Rates::default().plant_hz, |(r, _)| r.plant_hz);
+        if let Err(m) = crate::domain::plant_steps(duration, plant_hz) {
+            let span = rates
+                .as_ref()
+                .map_or_else(|| duration_span.clone(), |(_, s)| s.clone());
+            return Err(err(span, m));
+        }
+        let motor: MotorParams = raw.motor.map_or(MotorParams::PAPER_1CV, Into::into);
+        let drive: DriveSettings = raw.drive.map_or(DriveSettings::DEFAULT, Into::into);
+        let (load_lo, load_hi) = load.range();
+        let (w_lo, w_hi) = speed_ref.range();
+        for (t_m, w_ref) in [
+            (load_lo, w_lo),
+            (load_lo, w_hi),
+            (load_hi, w_lo),
+            (load_hi, w_hi),
+        ] {
+            let cl = crate::theory::ClosedLoop {
+                motor,
+                drive,
+                w_ref,
+                kappa: 1.0,
+            };
+            crate::domain::check_r_star(&cl, t_m)
+                .map_err(|m| err(raw.load.span(), format!("load: {m}")))?;
         }
         let mut faults = Vec::new();
         for f in raw.fault {
@@ -854,6 +959,15 @@ impl Scenario {
                     "`max` and `after` belong to speed_error and iq_bound".into(),
                 ));
             }
+            if let Some(a) = e.after.filter(|&a| a >= duration) {
+                return Err(err(
+                    span,
+                    format!(
+                        "after = {} s is not before the end of the run ({duration} s): the window would be empty",
+                        crate::domain::fmt_value(a)
+                    ),
+                ));
+            }
             if !is_jump && (e.tolerance.is_some() || e.load.is_some()) {
                 return Err(err(
                     span,
@@ -874,8 +988,8 @@ impl Scenario {
             kappa,
             speed_ref,
             load,
-            motor: raw.motor.map_or(MotorParams::PAPER_1CV, Into::into),
-            drive: raw.drive.map_or(DriveSettings::DEFAULT, Into::into),
+            motor,
+            drive,
             rates: rates.map_or_else(Rates::default, |(r, _)| r),
             safety: raw.safety.unwrap_or_default(),
             initial: raw.initial,
