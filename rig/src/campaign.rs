@@ -730,7 +730,7 @@ mod tests {
         ))
         .unwrap_err();
         assert!(
-            e.message.contains("unknown parameter `kapa`") && e.line == 2,
+            e.message.contains("unknown parameter `kapa`") && e.line == 3,
             "{e}"
         );
         let e = Campaign::from_file(&write_tmp(

@@ -13,7 +13,7 @@ use ifoc_protocol::{
 use serde_json::{json, Map, Value};
 use std::collections::HashMap;
 use std::path::Path;
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
 /// Signal values of a decoded message, by DBC signal name, in SI units.
 pub fn message_values(m: &Message) -> Map<String, Value> {

@@ -546,11 +546,12 @@ impl Profile {
         out
     }
 
-    /// Smallest and largest value over the run.
+    /// Smallest and largest value over the run: the initial value and every `to` (a ramp
+    /// reaches its `to` even where a step at the same instant replaces it at once).
     pub fn range(&self) -> (f64, f64) {
-        self.breakpoints()
-            .iter()
-            .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &(_, v)| {
+        std::iter::once(self.initial)
+            .chain(self.segments.iter().filter_map(|s| s.to))
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| {
                 (lo.min(v), hi.max(v))
             })
     }
@@ -1065,11 +1066,11 @@ tolerance = 0.01
     #[test]
     fn impossible_values_name_the_field() {
         let e = err_of(&GOOD.replace("u2_0 = 3.0", "u2_0 = 0.0"));
-        assert!(e.message.contains("> 0"), "{e}");
+        assert!(e.message.contains("u2_0 must be in [0.01, 1000] A, got 0"), "{e}");
         assert_eq!(e.line, 13);
         let e = err_of(&GOOD.replace("kappa = 4", "kappa = -1"));
         assert!(
-            e.message.contains("kappa") && e.message.contains("> 0"),
+            e.message.contains("kappa") && e.message.contains("[0.01, 100]"),
             "{e}"
         );
         let e = err_of(&GOOD.replace("kappa = 4", "kappa = \"four\""));
@@ -1122,6 +1123,60 @@ tolerance = 0.01
         assert!((p.value(14.0 - 1e-9) - 3.0).abs() < 1e-6);
         assert_eq!(p.value(14.0), 1.0);
         assert_eq!(p.segments.last().unwrap().until, 16.0);
+    }
+
+    /// Values outside their range of `domain::TABLE`, each refused at its line and column with
+    /// the range and unit in the message.
+    #[test]
+    fn values_outside_their_domain_are_located() {
+        let cases: &[(&str, &str, &str, usize)] = &[
+            ("kp = 0.2", "kp = 1e305", "kp must be in [1e-5, 100] A s/rad, got 1e305", 14),
+            ("u2_0 = 3.0", "u2_0 = 1e50", "u2_0 must be in [0.01, 1000] A", 13),
+            ("kappa = 4", "kappa = 1e308", "kappa: value at t = 0 must be in [0.01, 100]", 4),
+            ("speed_ref = 100.0", "speed_ref = 1e308", "[-1e4, 1e4] rad/s", 5),
+            ("kind = \"ramp\", to = 3.0", "kind = \"ramp\", to = 1e308", "load: `to` must be in [-1e5, 1e5] N·m", 8),
+            ("duration = 10.0", "duration = 1e308", "duration must be in (0, 1e6] s", 3),
+            ("at = 5.0", "at = 1e300", "at must be in [0, 1e6] s", 20),
+            ("duration = 0.1", "duration = 1e300", "duration must be in (0, 1e6] s, got 1e300", 21),
+            ("tolerance = 0.01", "tolerance = 1.5", "must be a fraction", 25),
+        ];
+        for (from, to, want, line) in cases {
+            let text = GOOD.replace(from, to);
+            assert_ne!(text, GOOD, "{from}");
+            let e = err_of(&text);
+            assert!(e.message.contains(want), "{to}: {e}");
+            assert_eq!(e.line, *line, "{to}: {e}");
+            assert!(e.column > 0, "{e}");
+        }
+        let rates = |p: &str| format!("{GOOD}\n[rates]\nplant_hz = {p}\ncontrol_hz = 1000\nfeedback_hz = 1000\n");
+        let e = err_of(&rates("1e308"));
+        assert!(e.message.contains("plant_hz must be in [1, 1e6] Hz"), "{e}");
+        assert_eq!(e.line, 28, "{e}");
+        // Between fields: duration × plant_hz must fit the step budget.
+        let e = err_of(&GOOD.replace("duration = 10.0", "duration = 1e5").replace("until = 10.0", "until = 1e5"));
+        assert!(e.message.contains("plant steps") && e.line == 3, "{e}");
+        let e = err_of(&rates("1e6").replace("duration = 10.0", "duration = 200").replace("until = 10.0", "until = 200"));
+        assert!(e.message.contains("plant steps") && e.line == 27, "{e}");
+        // Between fields: the normalised load stays within the theory's domain.
+        let e = err_of(&GOOD.replace("u2_0 = 3.0", "u2_0 = 0.01").replace("to = 3.0", "to = 1e5"));
+        assert!(e.message.contains("r*") && e.line == 6, "{e}");
+    }
+
+    #[test]
+    fn an_expectation_window_must_lie_in_the_run() {
+        let bound = |after: &str| {
+            format!("{GOOD}\n[[expect]]\nkind = \"speed_error\"\nmax = 5.0\nafter = {after}\n")
+        };
+        assert!(parse(&bound("2.0")).is_ok());
+        let e = err_of(&bound("1e9"));
+        assert!(e.message.contains("after must be in [0, 1e6] s"), "{e}");
+        assert_eq!((e.line, e.column), (30, 9), "{e}");
+        let e = err_of(&bound("nan"));
+        assert!(e.message.contains("after must be in") && e.message.contains("NaN"), "{e}");
+        let e = err_of(&bound("10.0"));
+        assert!(e.message.contains("not before the end of the run") && e.line == 27, "{e}");
+        let e = err_of(&bound("-1.0"));
+        assert!(e.message.contains("after must be in"), "{e}");
     }
 
     #[test]
