@@ -60,14 +60,14 @@ pub const MAX_ABS_R_STAR: f64 = 1e6;
 /// Every range, in the order of `docs/input-ranges.md`.
 pub const TABLE: &[Range] = &[
     r("c1", "1/s", 1e-2, false, 1e4, "inverse rotor time constant; the paper's motor has 13.67"),
-    r("c2", "H/s", 1e-3, false, 1e3, "magnetising term c1·M; the paper's motor has 1.56"),
+    r("c2", "H/s", 1e-3, false, 1e3, "flux gain L_m R_r / L_r; the paper's motor has 1.56"),
     r("c3", "1/s", 1e-4, false, 1e3, "viscous friction over inertia; the paper's motor has 0.59"),
     r("c4", "1/(kg m²)", 1e-1, false, 1e6, "inverse inertia; the paper's motor has 1176"),
     r("c5", "–", 1e-2, false, 1e2, "torque constant (pole pairs × M/L_r); the paper's motor has 2.86"),
     r("u2_0", "A", 1e-2, false, 1e3, "flux current; the paper uses 4 A"),
     r("kp", "A s/rad", 1e-5, false, 1e2, "proportional speed gain; the paper uses 0.1"),
     r("ki", "A/rad", 1e-5, false, 1e3, "integral speed gain; the paper uses 2"),
-    r("iq_limit", "A", 1e-3, false, 1e5, "|u3| limit of the PI output"),
+    r("iq_limit", "A", 1e-3, false, 1e5, "limit on the magnitude of u3, the PI output"),
     r("kappa", "–", 1e-2, false, 1e2, "degree of tuning ĉ1/c1, the κ-margin search range"),
     r("speed_ref", "rad/s", -1e4, false, 1e4, "speed reference (±95 000 rpm); also `--w-ref`"),
     r("load", "N·m", -1e5, false, 1e5, "load torque; also the profile values, `--load` and an expectation's `load`"),
@@ -85,7 +85,7 @@ pub const TABLE: &[Range] = &[
     r("iq", "A", -1e5, false, 1e5, "initial q-axis current (the PI integral)"),
     r("fault_duration", "s", 0.0, true, 1e6, "how long a fault lasts"),
     r("delay", "s", 0.0, true, 1e2, "extra latency of `delay_frames`"),
-    r("tolerance", "–", 0.0, true, 1.0, "relative tolerance of a jump load (excluding 1)"),
+    r("tolerance", "–", 0.0, true, 0.5, "relative tolerance of a jump load (0.01 for 1 %)"),
     r("max", "rad/s or A", 0.0, true, 1e6, "bound of `speed_error` (rad/s) or `iq_bound` (A)"),
     r("ramp_rate", "N·m/s", 1e-6, false, 1e5, "load ramp rate of `rig sweep --rates` and `load_rate`; the stretched run must stay within 10⁸ steps"),
     r("time_scale", "–", 1e-3, false, 1e3, "simulated seconds per wall second of `rig run` and `rig bench rt`"),
@@ -255,7 +255,7 @@ mod tests {
         assert!(e.contains("u2_0") && e.contains("[0.01, 1000] A") && e.contains("got 1e305"), "{e}");
         assert!(check("u2_0", f64::NAN).is_err());
         assert!(check("duration", 0.0).unwrap_err().contains("(0, 1e6] s"));
-        assert!(check("tolerance", 1.0).is_ok() && check("tolerance", 0.0).is_err());
+        assert!(check("tolerance", 0.5).is_ok() && check("tolerance", 0.0).is_err());
         assert!(parser("kappa")("1e308").is_err());
         assert!(parser("kappa")("abc").unwrap_err().contains("not a number"));
     }

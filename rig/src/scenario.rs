@@ -144,38 +144,12 @@ ranged! {
     r_max, r_max_opt => "max", "max";
     r_expect_load, r_expect_load_opt => "load", "load";
     r_duration, r_duration_opt => "duration", "duration";
+    r_tolerance, r_tolerance_opt => "tolerance", "tolerance";
 }
 
-#[allow(dead_code)]
-fn positive<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
-    let v = f64::deserialize(d)?;
-    if v.is_finite() && v > 0.0 {
-        Ok(v)
-    } else {
-        Err(de::Error::custom(format!(
-            "must be a finite number > 0, got {v}"
-        )))
-    }
-}
 
-#[allow(dead_code)]
-fn positive_opt<'de, D: Deserializer<'de>>(d: D) -> Result<Option<f64>, D::Error> {
-    positive(d).map(Some)
-}
 
-#[allow(dead_code)]
-fn non_negative<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
-    let v = f64::deserialize(d)?;
-    if v.is_finite() && v >= 0.0 {
-        Ok(v)
-    } else {
-        Err(de::Error::custom(format!(
-            "must be a finite number ≥ 0, got {v}"
-        )))
-    }
-}
 
-#[allow(dead_code)]
 fn finite<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
     let v = f64::deserialize(d)?;
     if v.is_finite() {
@@ -187,16 +161,6 @@ fn finite<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
     }
 }
 
-fn fraction<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
-    let v = f64::deserialize(d)?;
-    if v.is_finite() && v > 0.0 && v < 1.0 {
-        Ok(v)
-    } else {
-        Err(de::Error::custom(format!(
-            "must be a fraction in (0, 1), e.g. 0.01 for 1 %, got {v}"
-        )))
-    }
-}
 
 /// `[motor]`: the motor's true parameters (known to the plant only).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -628,7 +592,7 @@ pub struct Expect {
     /// Relative tolerance on a jump load (fraction of the predicted fold load).
     #[serde(
         default,
-        deserialize_with = "fraction_opt",
+        deserialize_with = "r_tolerance_opt",
         skip_serializing_if = "Option::is_none"
     )]
     pub tolerance: Option<f64>,
@@ -655,9 +619,6 @@ pub struct Expect {
     pub after: Option<f64>,
 }
 
-fn fraction_opt<'de, D: Deserializer<'de>>(d: D) -> Result<Option<f64>, D::Error> {
-    fraction(d).map(Some)
-}
 
 /// The run's `duration` (s), in its range.
 #[derive(Debug, Clone, Copy)]
@@ -1138,7 +1099,7 @@ tolerance = 0.01
             ("duration = 10.0", "duration = 1e308", "duration must be in (0, 1e6] s", 3),
             ("at = 5.0", "at = 1e300", "at must be in [0, 1e6] s", 20),
             ("duration = 0.1", "duration = 1e300", "duration must be in (0, 1e6] s, got 1e300", 21),
-            ("tolerance = 0.01", "tolerance = 1.5", "must be a fraction", 25),
+            ("tolerance = 0.01", "tolerance = 1.5", "tolerance must be in (0, 0.5], got 1.5", 25),
         ];
         for (from, to, want, line) in cases {
             let text = GOOD.replace(from, to);

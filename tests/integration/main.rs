@@ -1,6 +1,7 @@
 //! End-to-end tests of the rig: one test binary made of modules.
 
 mod crosscheck;
+mod domains;
 mod faults;
 mod predict_cli;
 mod scenarios;
