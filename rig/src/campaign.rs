@@ -579,6 +579,10 @@ fn junit_time(s: f64) -> std::time::Duration {
 /// its duration with finite values) and one per expectation; a case that did not run is one
 /// test case in error.
 pub fn junit_xml(r: &CampaignReport) -> String {
+    junit_report(r).to_string().unwrap_or_default()
+}
+
+fn junit_report(r: &CampaignReport) -> quick_junit::Report {
     use quick_junit::{NonSuccessKind, Report, TestCase, TestCaseStatus, TestSuite};
     let mut suite = TestSuite::new(r.name.clone());
     for cr in &r.results {
@@ -620,7 +624,7 @@ pub fn junit_xml(r: &CampaignReport) -> String {
     let mut report = Report::new(format!("rig campaign {}", r.name));
     report.set_time(junit_time(r.wall_s));
     report.add_test_suite(suite);
-    report.to_string().unwrap_or_default()
+    report
 }
 
 /// The Markdown summary table.
@@ -683,13 +687,21 @@ pub fn summary_markdown(r: &CampaignReport) -> String {
 pub fn write(dir: &Path, r: &CampaignReport) -> anyhow::Result<()> {
     use anyhow::Context;
     std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
-    let f = std::fs::File::create(dir.join("campaign.json"))
-        .with_context(|| format!("cannot write {}", dir.display()))?;
-    let mut w = std::io::BufWriter::new(f);
+    let create = |name: &str| {
+        let p = dir.join(name);
+        std::fs::File::create(&p)
+            .map(std::io::BufWriter::new)
+            .with_context(|| format!("cannot write {}", p.display()))
+    };
+    let mut w = create("campaign.json")?;
     serde_json::to_writer_pretty(&mut w, r)?;
     std::io::Write::flush(&mut w)?;
     std::fs::write(dir.join("summary.md"), summary_markdown(r))?;
-    std::fs::write(dir.join("junit.xml"), junit_xml(r))?;
+    let mut w = create("junit.xml")?;
+    junit_report(r)
+        .serialize(&mut w)
+        .map_err(|e| anyhow::anyhow!("cannot write junit.xml: {e}"))?;
+    std::io::Write::flush(&mut w)?;
     Ok(())
 }
 

@@ -114,7 +114,7 @@ fn fails_with(args: &[&str], needle: &str) {
 #[test]
 fn bad_flags_are_rejected_naming_the_flag() {
     fails_with(&["predict", "--kappa", "0"], "--kappa");
-    fails_with(&["predict", "--kappa=-2"], "must be a finite number > 0");
+    fails_with(&["predict", "--kappa=-2"], "must be in [0.01, 100], got -2");
     fails_with(&["predict", "--u2-0", "0"], "--u2-0");
     fails_with(&["predict", "--c3", "-0.5"], "--c3");
     fails_with(&["predict", "--ki", "abc"], "is not a number");
@@ -142,7 +142,7 @@ fn bad_scenario_files_are_rejected_with_file_line_and_column() {
     std::fs::write(&path, good.replace("u2_0 = 4.0", "u2_0 = 0")).unwrap();
     fails_with(&["predict", "--scenario", p], "s.toml:7:8:");
     std::fs::write(&path, good.replace("kappa = 4.0", "kappa = -4.0")).unwrap();
-    fails_with(&["predict", "--scenario", p], "kappa: must stay > 0");
+    fails_with(&["predict", "--scenario", p], "s.toml:2:9: kappa: value at t = 0 must be in [0.01, 100]");
     std::fs::write(&path, good.replace("kp = 0.1", "kp = \"fast\"")).unwrap();
     fails_with(&["predict", "--scenario", p], "s.toml:8:6:");
     fails_with(
@@ -218,7 +218,7 @@ fn campaign_cli_writes_junit_and_fails_when_a_case_fails() {
     );
     let junit = std::fs::read_to_string(dir.join("out/junit.xml")).unwrap();
     assert!(
-        junit.contains("tests=\"2\"") && junit.contains("failures=\"1\""),
+        junit.contains("tests=\"4\"") && junit.contains("failures=\"1\""),
         "{junit}"
     );
     let summary: Value =
