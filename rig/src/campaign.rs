@@ -58,13 +58,16 @@ pub const KEYS: [&str; 11] = [
 /// Longest case folder name taken as it is (longer names are shortened and hashed).
 pub const MAX_FOLDER_CHARS: usize = 96;
 
+/// Grid axes as read: every value with its place in the file.
+type RawGrid = BTreeMap<String, Spanned<Vec<Spanned<f64>>>>;
+
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
 struct RawCampaign {
     name: Option<String>,
     base: Spanned<String>,
     #[serde(default)]
-    grid: Option<Spanned<BTreeMap<String, Spanned<Vec<Spanned<f64>>>>>>,
+    grid: Option<Spanned<RawGrid>>,
     #[serde(default)]
     case: Vec<Spanned<RawCase>>,
 }
@@ -186,7 +189,9 @@ impl Campaign {
                     if values.contains(&x) {
                         return Err(at(
                             v.span(),
-                            format!("grid: axis `{k}` lists {x} twice (two cases would be the same)"),
+                            format!(
+                                "grid: axis `{k}` lists {x} twice (two cases would be the same)"
+                            ),
                         ));
                     }
                     values.push(x);
@@ -228,8 +233,7 @@ impl Campaign {
         // Names and folders must be unique; each case must fit the domain's limits between
         // fields (run length, normalised load) once applied to the base.
         let mut names: HashMap<String, usize> = HashMap::with_capacity(grid_len + raw.case.len());
-        let mut folders: HashMap<String, usize> =
-            HashMap::with_capacity(grid_len + raw.case.len());
+        let mut folders: HashMap<String, usize> = HashMap::with_capacity(grid_len + raw.case.len());
         let grid_span = raw.grid.as_ref().map_or(0..0, |g| g.span());
         for i in 0..grid_len {
             let case = c.grid_case(i);
@@ -266,7 +270,11 @@ impl Campaign {
                     format!(
                         "two cases are named {:?} (this one and case {other}{})",
                         case.name,
-                        if other < grid_len { ", a grid point" } else { "" }
+                        if other < grid_len {
+                            ", a grid point"
+                        } else {
+                            ""
+                        }
                     ),
                 ));
             }
@@ -788,14 +796,20 @@ mod tests {
 
     #[test]
     fn a_stopped_campaign_lists_what_did_not_run() {
-        let p = write_tmp("stop", "base = \"base.toml\"\n[grid]\nkappa = [3.5, 4.0, 4.5]\n");
+        let p = write_tmp(
+            "stop",
+            "base = \"base.toml\"\n[grid]\nkappa = [3.5, 4.0, 4.5]\n",
+        );
         let c = Campaign::from_file(&p).unwrap();
         let out = p.parent().unwrap().join("out");
         let r = run(&c, 1, 10, &out, &AtomicBool::new(true), || {}).unwrap();
         assert!(r.interrupted && r.run == 0 && r.passed == 0 && !r.all_passed());
         assert_eq!(r.not_run.len(), 3);
         let xml = junit_xml(&r);
-        assert!(xml.contains("errors=\"3\"") && xml.contains("not run"), "{xml}");
+        assert!(
+            xml.contains("errors=\"3\"") && xml.contains("not run"),
+            "{xml}"
+        );
         assert!(summary_markdown(&r).contains("INTERRUPTED"));
     }
 
@@ -830,7 +844,9 @@ mod tests {
         };
         let xml = junit_xml(&r);
         assert!(
-            xml.contains("tests=\"1\"") && xml.contains("failures=\"1\"") && xml.contains("not valid"),
+            xml.contains("tests=\"1\"")
+                && xml.contains("failures=\"1\"")
+                && xml.contains("not valid"),
             "{xml}"
         );
         assert!(!r.all_passed());
@@ -839,16 +855,27 @@ mod tests {
     #[test]
     fn the_case_count_is_checked_before_the_cases_exist() {
         // 10^12 grid points: refused at once, naming the limit and the axes.
-        let axis = (1..=1000).map(|i| format!("{}", 3.0 + f64::from(i) * 1e-3)).collect::<Vec<_>>().join(", ");
+        let axis = (1..=1000)
+            .map(|i| format!("{}", 3.0 + f64::from(i) * 1e-3))
+            .collect::<Vec<_>>()
+            .join(", ");
         let text = format!("base = \"base.toml\"\n[grid]\nkappa = [{axis}]\nu2_0 = [{axis}]\nki = [{axis}]\nkp = [{axis}]\n");
         let p = write_tmp("huge", &text);
         let e = Campaign::from_file(&p).unwrap_err();
         assert!(
-            e.message.contains("1000000000000 cases") && e.message.contains("--max-cases") && e.line == 2,
+            e.message.contains("1000000000000 cases")
+                && e.message.contains("--max-cases")
+                && e.line == 2,
             "{e}"
         );
-        let small = write_tmp("limit", "base = \"base.toml\"\n[grid]\nkappa = [3.5, 4.0, 4.5]\n");
-        assert!(Campaign::from_file_limited(&small, 2).unwrap_err().message.contains("limit of 2"));
+        let small = write_tmp(
+            "limit",
+            "base = \"base.toml\"\n[grid]\nkappa = [3.5, 4.0, 4.5]\n",
+        );
+        assert!(Campaign::from_file_limited(&small, 2)
+            .unwrap_err()
+            .message
+            .contains("limit of 2"));
         assert_eq!(Campaign::from_file_limited(&small, 3).unwrap().len(), 3);
     }
 
@@ -859,30 +886,53 @@ mod tests {
             "base = \"base.toml\"\n[grid]\nkappa = [3.5, 4.0, 3.5]\n",
         ))
         .unwrap_err();
-        assert!(e.message.contains("twice") && e.line == 3 && e.column == 20, "{e}");
+        assert!(
+            e.message.contains("twice") && e.line == 3 && e.column == 20,
+            "{e}"
+        );
         let e = Campaign::from_file(&write_tmp(
             "dup2",
             "base = \"base.toml\"\n[grid]\nkappa = [3.5]\n[[case]]\nname = \"kappa=3.5\"\nkappa = 4.0\n",
         ))
         .unwrap_err();
-        assert!(e.message.contains("two cases are named") && e.line == 4, "{e}");
+        assert!(
+            e.message.contains("two cases are named") && e.line == 4,
+            "{e}"
+        );
         for name in ["", "bad\nname"] {
             let text = format!("base = \"base.toml\"\n[[case]]\nname = {name:?}\nkappa = 4.0\n");
-            assert!(Campaign::from_file(&write_tmp("badname", &text)).is_err(), "{name:?}");
+            assert!(
+                Campaign::from_file(&write_tmp("badname", &text)).is_err(),
+                "{name:?}"
+            );
         }
     }
 
     #[test]
     fn folder_names_are_plain_and_distinct() {
         let names = [
-            "a/b", "a_b", ".", "..", "...", "_", "x".repeat(300).as_str(), &"x".repeat(301),
-            "kappa=4,u2_0=3.5", "ä", "a b", "-", ".hidden",
+            "a/b",
+            "a_b",
+            ".",
+            "..",
+            "...",
+            "_",
+            "x".repeat(300).as_str(),
+            &"x".repeat(301),
+            "kappa=4,u2_0=3.5",
+            "ä",
+            "a b",
+            "-",
+            ".hidden",
         ]
         .map(String::from);
         let mut seen = std::collections::HashSet::new();
         for n in &names {
             let f = folder_name(n);
-            assert!(!f.is_empty() && !f.starts_with('.') && !f.contains('/'), "{n:?} → {f:?}");
+            assert!(
+                !f.is_empty() && !f.starts_with('.') && !f.contains('/'),
+                "{n:?} → {f:?}"
+            );
             assert!(f.len() <= MAX_FOLDER_CHARS + 9, "{n:?} → {f:?}");
             assert!(seen.insert(f.clone()), "{n:?} → {f:?} twice");
         }

@@ -135,7 +135,11 @@ impl Range {
         if self.contains(v) {
             Ok(v)
         } else {
-            Err(format!("must be in {}, got {}", self.describe(), fmt_value(v)))
+            Err(format!(
+                "must be in {}, got {}",
+                self.describe(),
+                fmt_value(v)
+            ))
         }
     }
 }
@@ -193,8 +197,7 @@ pub fn plant_steps(duration_s: f64, plant_hz: f64) -> Result<u64, String> {
 /// A user's number of seconds `v` (for `name`) as a [`Duration`], without the panics of
 /// `Duration::from_secs_f64` on negative, non-finite or overflowing values.
 pub fn duration_s(name: &str, v: f64) -> Result<Duration, String> {
-    Duration::try_from_secs_f64(v)
-        .map_err(|_| {
+    Duration::try_from_secs_f64(v).map_err(|_| {
         format!(
             "{name} = {} s is not a usable duration (must be finite, ≥ 0 and below 1.8e19 s)",
             fmt_value(v)
@@ -209,7 +212,10 @@ pub fn count(name: &str, v: f64, max: u64) -> Result<u64, String> {
     if n.is_finite() && n >= 0.0 && n <= max as f64 && n < u64::MAX as f64 {
         Ok(n as u64)
     } else {
-        Err(format!("{name} = {} is not a count in [0, {max}]", fmt_value(v)))
+        Err(format!(
+            "{name} = {} is not a count in [0, {max}]",
+            fmt_value(v)
+        ))
     }
 }
 
@@ -228,6 +234,22 @@ pub fn markdown_table() -> String {
         );
     }
     s
+}
+
+/// The limit between the load, the speed reference, the motor and u2⁰: the normalised load
+/// |r*| at `load_nm` must not exceed [`MAX_ABS_R_STAR`].
+pub fn check_r_star(cl: &crate::theory::ClosedLoop, load_nm: f64) -> Result<(), String> {
+    let r = cl.r_star_for_load(load_nm);
+    if r.is_finite() && r.abs() <= MAX_ABS_R_STAR {
+        Ok(())
+    } else {
+        Err(format!(
+            "the normalised load r* = (T_m + (c3/c4) w_ref) c1 / (c5 c2 u2_0²) = {r:e} at load {load_nm} N·m \
+             (u2_0 = {} A) must be within ±{}: raise u2_0 or lower the load",
+            cl.drive.u2_0,
+            fmt_bound(MAX_ABS_R_STAR)
+        ))
+    }
 }
 
 #[cfg(test)]
@@ -252,7 +274,10 @@ mod tests {
     fn checks_name_the_range_and_unit() {
         assert_eq!(check("u2_0", 4.0), Ok(4.0));
         let e = check("u2_0", 1e305).unwrap_err();
-        assert!(e.contains("u2_0") && e.contains("[0.01, 1000] A") && e.contains("got 1e305"), "{e}");
+        assert!(
+            e.contains("u2_0") && e.contains("[0.01, 1000] A") && e.contains("got 1e305"),
+            "{e}"
+        );
         assert!(check("u2_0", f64::NAN).is_err());
         assert!(check("duration", 0.0).unwrap_err().contains("(0, 1e6] s"));
         assert!(check("tolerance", 0.5).is_ok() && check("tolerance", 0.0).is_err());
@@ -353,11 +378,17 @@ mod tests {
             }
             let p = predict(&cl, load, load_max);
             let ctx = format!("{cl:?} load {load}");
-            assert!(p.r_star.is_finite() && p.torque_scale_nm.is_finite(), "{ctx}");
+            assert!(
+                p.r_star.is_finite() && p.torque_scale_nm.is_finite(),
+                "{ctx}"
+            );
             assert!(p.electrical_torque_nm.is_finite(), "{ctx}");
             assert!(!p.equilibria.is_empty(), "no equilibrium: {ctx}");
             for e in &p.equilibria {
-                assert!(e.r.is_finite() && e.iq.is_finite() && e.slip.is_finite(), "{ctx}");
+                assert!(
+                    e.r.is_finite() && e.iq.is_finite() && e.slip.is_finite(),
+                    "{ctx}"
+                );
                 assert!(e.x.iter().all(|x| x.is_finite()), "{ctx}");
                 assert!(
                     e.eigenvalues.iter().flatten().all(|x| x.is_finite()),
@@ -365,13 +396,22 @@ mod tests {
                     e.eigenvalues
                 );
                 let res = crate::theory::f(cl.kappa, e.r) - p.r_star;
-                assert!(res.abs() <= 1e-9 * p.r_star.abs().max(1.0), "{ctx}: f(r) − r* = {res}");
+                assert!(
+                    res.abs() <= 1e-9 * p.r_star.abs().max(1.0),
+                    "{ctx}: f(r) − r* = {res}"
+                );
             }
             match &p.folds {
                 Some(f) => {
                     assert!(cl.kappa > 3.0, "{ctx}");
-                    assert!(f.r.iter().all(|x| x.is_finite()) && f.r[0] < f.r[1], "{ctx}");
-                    assert!(f.load_up_nm.is_finite() && f.load_down_nm.is_finite(), "{ctx}");
+                    assert!(
+                        f.r.iter().all(|x| x.is_finite()) && f.r[0] < f.r[1],
+                        "{ctx}"
+                    );
+                    assert!(
+                        f.load_up_nm.is_finite() && f.load_down_nm.is_finite(),
+                        "{ctx}"
+                    );
                     assert!(f.hysteresis_nm >= 0.0, "{ctx}");
                 }
                 None => assert!(cl.kappa <= 3.0, "{ctx}"),
@@ -401,22 +441,13 @@ mod tests {
         };
         let e = check_r_star(&cl, 1e5).unwrap_err();
         assert!(e.contains("r*") && e.contains("u2_0"), "{e}");
-        assert!(check_r_star(&ClosedLoop { drive: DriveSettings::DEFAULT, ..cl }, 1.0).is_ok());
-    }
-}
-
-/// The limit between the load, the speed reference, the motor and u2⁰: the normalised load
-/// |r*| at `load_nm` must not exceed [`MAX_ABS_R_STAR`].
-pub fn check_r_star(cl: &crate::theory::ClosedLoop, load_nm: f64) -> Result<(), String> {
-    let r = cl.r_star_for_load(load_nm);
-    if r.is_finite() && r.abs() <= MAX_ABS_R_STAR {
-        Ok(())
-    } else {
-        Err(format!(
-            "the normalised load r* = (T_m + (c3/c4) w_ref) c1 / (c5 c2 u2_0²) = {r:e} at load {load_nm} N·m \
-             (u2_0 = {} A) must be within ±{}: raise u2_0 or lower the load",
-            cl.drive.u2_0,
-            fmt_bound(MAX_ABS_R_STAR)
-        ))
+        assert!(check_r_star(
+            &ClosedLoop {
+                drive: DriveSettings::DEFAULT,
+                ..cl
+            },
+            1.0
+        )
+        .is_ok());
     }
 }

@@ -363,7 +363,9 @@ fn run(cli: Cli) -> Result<ExitCode> {
                 }
                 eprintln!("rig campaign: stopping: no new case starts; the running ones finish (again to quit at once)");
             }) {
-                eprintln!("rig campaign: cannot handle Ctrl-C ({e}); an interruption loses the campaign");
+                eprintln!(
+                    "rig campaign: cannot handle Ctrl-C ({e}); an interruption loses the campaign"
+                );
             }
             let bar = if args.quiet {
                 indicatif::ProgressBar::hidden()
@@ -573,7 +575,10 @@ fn run(cli: Cli) -> Result<ExitCode> {
             for &rate in &args.rates {
                 let s = ifoc_rig::sweep::at_rate(&scenario, rate);
                 domain::plant_steps(s.duration, s.rates.plant_hz).map_err(|e| {
-                    anyhow::anyhow!("--rates {rate}: the stretched run is {:.1} s long: {e}", s.duration)
+                    anyhow::anyhow!(
+                        "--rates {rate}: the stretched run is {:.1} s long: {e}",
+                        s.duration
+                    )
                 })?;
             }
             let r = ifoc_rig::sweep::sweep(&scenario, &args.rates, direction, threads);

@@ -81,12 +81,18 @@ mod tests {
     #[test]
     fn a_stop_leaves_the_rest_unstarted() {
         let stop = AtomicBool::new(false);
-        let out = map_indexed_until(100, 1, &stop, || {}, |i| {
-            if i == 9 {
-                stop.store(true, Ordering::SeqCst);
-            }
-            i * 2
-        });
+        let out = map_indexed_until(
+            100,
+            1,
+            &stop,
+            || {},
+            |i| {
+                if i == 9 {
+                    stop.store(true, Ordering::SeqCst);
+                }
+                i * 2
+            },
+        );
         assert_eq!(out.iter().filter(|r| r.is_some()).count(), 10);
         assert_eq!(out[9], Some(18));
         assert!(out[10..].iter().all(Option::is_none));

@@ -147,9 +147,6 @@ ranged! {
     r_tolerance, r_tolerance_opt => "tolerance", "tolerance";
 }
 
-
-
-
 fn finite<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
     let v = f64::deserialize(d)?;
     if v.is_finite() {
@@ -160,7 +157,6 @@ fn finite<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
         )))
     }
 }
-
 
 /// `[motor]`: the motor's true parameters (known to the plant only).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -619,7 +615,6 @@ pub struct Expect {
     pub after: Option<f64>,
 }
 
-
 /// The run's `duration` (s), in its range.
 #[derive(Debug, Clone, Copy)]
 struct RunLength(f64);
@@ -817,7 +812,9 @@ impl Scenario {
                 ));
             }
         }
-        let plant_hz = rates.as_ref().map_or(Rates::default().plant_hz, |(r, _)| r.plant_hz);
+        let plant_hz = rates
+            .as_ref()
+            .map_or(Rates::default().plant_hz, |(r, _)| r.plant_hz);
         if let Err(m) = crate::domain::plant_steps(duration, plant_hz) {
             let span = rates
                 .as_ref()
@@ -1027,7 +1024,10 @@ tolerance = 0.01
     #[test]
     fn impossible_values_name_the_field() {
         let e = err_of(&GOOD.replace("u2_0 = 3.0", "u2_0 = 0.0"));
-        assert!(e.message.contains("u2_0 must be in [0.01, 1000] A, got 0"), "{e}");
+        assert!(
+            e.message.contains("u2_0 must be in [0.01, 1000] A, got 0"),
+            "{e}"
+        );
         assert_eq!(e.line, 13);
         let e = err_of(&GOOD.replace("kappa = 4", "kappa = -1"));
         assert!(
@@ -1091,15 +1091,55 @@ tolerance = 0.01
     #[test]
     fn values_outside_their_domain_are_located() {
         let cases: &[(&str, &str, &str, usize)] = &[
-            ("kp = 0.2", "kp = 1e305", "kp must be in [1e-5, 100] A s/rad, got 1e305", 14),
-            ("u2_0 = 3.0", "u2_0 = 1e50", "u2_0 must be in [0.01, 1000] A", 13),
-            ("kappa = 4", "kappa = 1e308", "kappa: value at t = 0 must be in [0.01, 100]", 4),
-            ("speed_ref = 100.0", "speed_ref = 1e308", "[-1e4, 1e4] rad/s", 5),
-            ("kind = \"ramp\", to = 3.0", "kind = \"ramp\", to = 1e308", "load: `to` must be in [-1e5, 1e5] N·m", 8),
-            ("duration = 10.0", "duration = 1e308", "duration must be in (0, 1e6] s", 3),
+            (
+                "kp = 0.2",
+                "kp = 1e305",
+                "kp must be in [1e-5, 100] A s/rad, got 1e305",
+                14,
+            ),
+            (
+                "u2_0 = 3.0",
+                "u2_0 = 1e50",
+                "u2_0 must be in [0.01, 1000] A",
+                13,
+            ),
+            (
+                "kappa = 4",
+                "kappa = 1e308",
+                "kappa: value at t = 0 must be in [0.01, 100]",
+                4,
+            ),
+            (
+                "speed_ref = 100.0",
+                "speed_ref = 1e308",
+                "[-1e4, 1e4] rad/s",
+                5,
+            ),
+            (
+                "kind = \"ramp\", to = 3.0",
+                "kind = \"ramp\", to = 1e308",
+                "load: `to` must be in [-1e5, 1e5] N·m",
+                8,
+            ),
+            (
+                "duration = 10.0",
+                "duration = 1e308",
+                "duration must be in (0, 1e6] s",
+                3,
+            ),
             ("at = 5.0", "at = 1e300", "at must be in [0, 1e6] s", 20),
-            ("duration = 0.1", "duration = 1e300", "duration must be in (0, 1e6] s, got 1e300", 21),
-            ("tolerance = 0.01", "tolerance = 1.5", "tolerance must be in (0, 0.5], got 1.5", 25),
+            (
+                "duration = 0.1",
+                "duration = 1e300",
+                "duration must be in (0, 1e6] s, got 1e300",
+                21,
+            ),
+            (
+                "tolerance = 0.01",
+                "tolerance = 1.5",
+                "tolerance must be in (0, 0.5], got 1.5",
+                25,
+            ),
         ];
         for (from, to, want, line) in cases {
             let text = GOOD.replace(from, to);
@@ -1109,17 +1149,31 @@ tolerance = 0.01
             assert_eq!(e.line, *line, "{to}: {e}");
             assert!(e.column > 0, "{e}");
         }
-        let rates = |p: &str| format!("{GOOD}\n[rates]\nplant_hz = {p}\ncontrol_hz = 1000\nfeedback_hz = 1000\n");
+        let rates = |p: &str| {
+            format!("{GOOD}\n[rates]\nplant_hz = {p}\ncontrol_hz = 1000\nfeedback_hz = 1000\n")
+        };
         let e = err_of(&rates("1e308"));
         assert!(e.message.contains("plant_hz must be in [1, 1e6] Hz"), "{e}");
         assert_eq!(e.line, 28, "{e}");
         // Between fields: duration × plant_hz must fit the step budget.
-        let e = err_of(&GOOD.replace("duration = 10.0", "duration = 1e5").replace("until = 10.0", "until = 1e5"));
+        let e = err_of(
+            &GOOD
+                .replace("duration = 10.0", "duration = 1e5")
+                .replace("until = 10.0", "until = 1e5"),
+        );
         assert!(e.message.contains("plant steps") && e.line == 3, "{e}");
-        let e = err_of(&rates("1e6").replace("duration = 10.0", "duration = 200").replace("until = 10.0", "until = 200"));
+        let e = err_of(
+            &rates("1e6")
+                .replace("duration = 10.0", "duration = 200")
+                .replace("until = 10.0", "until = 200"),
+        );
         assert!(e.message.contains("plant steps") && e.line == 27, "{e}");
         // Between fields: the normalised load stays within the theory's domain.
-        let e = err_of(&GOOD.replace("u2_0 = 3.0", "u2_0 = 0.01").replace("to = 3.0", "to = 1e5"));
+        let e = err_of(
+            &GOOD
+                .replace("u2_0 = 3.0", "u2_0 = 0.01")
+                .replace("to = 3.0", "to = 1e5"),
+        );
         assert!(e.message.contains("r*") && e.line == 6, "{e}");
     }
 
@@ -1133,9 +1187,15 @@ tolerance = 0.01
         assert!(e.message.contains("after must be in [0, 1e6] s"), "{e}");
         assert_eq!((e.line, e.column), (30, 9), "{e}");
         let e = err_of(&bound("nan"));
-        assert!(e.message.contains("after must be in") && e.message.contains("NaN"), "{e}");
+        assert!(
+            e.message.contains("after must be in") && e.message.contains("NaN"),
+            "{e}"
+        );
         let e = err_of(&bound("10.0"));
-        assert!(e.message.contains("not before the end of the run") && e.line == 27, "{e}");
+        assert!(
+            e.message.contains("not before the end of the run") && e.line == 27,
+            "{e}"
+        );
         let e = err_of(&bound("-1.0"));
         assert!(e.message.contains("after must be in"), "{e}");
     }

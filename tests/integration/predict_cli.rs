@@ -142,7 +142,10 @@ fn bad_scenario_files_are_rejected_with_file_line_and_column() {
     std::fs::write(&path, good.replace("u2_0 = 4.0", "u2_0 = 0")).unwrap();
     fails_with(&["predict", "--scenario", p], "s.toml:7:8:");
     std::fs::write(&path, good.replace("kappa = 4.0", "kappa = -4.0")).unwrap();
-    fails_with(&["predict", "--scenario", p], "s.toml:2:9: kappa: value at t = 0 must be in [0.01, 100]");
+    fails_with(
+        &["predict", "--scenario", p],
+        "s.toml:2:9: kappa: value at t = 0 must be in [0.01, 100]",
+    );
     std::fs::write(&path, good.replace("kp = 0.1", "kp = \"fast\"")).unwrap();
     fails_with(&["predict", "--scenario", p], "s.toml:8:6:");
     fails_with(
