@@ -89,6 +89,7 @@ pub const TABLE: &[Range] = &[
     r("max", "rad/s or A", 0.0, true, 1e6, "bound of `speed_error` (rad/s) or `iq_bound` (A)"),
     r("ramp_rate", "N·m/s", 1e-6, false, 1e5, "load ramp rate of `rig sweep --rates` and `load_rate`; the stretched run must stay within 10⁸ steps"),
     r("time_scale", "–", 1e-3, false, 1e3, "simulated seconds per wall second of `rig run` and `rig bench rt`"),
+    r("start_timeout", "s", 0.1, false, 3.6e3, "how long the `plant` and `controller` processes wait for the rig's Start"),
     r("floor", "–", 1.0, false, 1e3, "largest accepted p99 ratio of `rig bench rt`"),
     r("sample_hz", "Hz", 1.0, false, 1e6, "publishing rates of `rig bench telemetry`"),
     r("seconds", "s", 1e-2, false, 1e5, "publishing time of `rig bench telemetry`"),
@@ -426,6 +427,74 @@ mod tests {
         }
         assert!(checked > 1000, "only {checked} corners inside the r* bound");
         assert!(skipped_r_star < total, "{skipped_r_star}");
+    }
+
+    /// A short in-process run at every corner of the motor, drive, speed-reference, κ and load
+    /// axes inside the r* bound: the run is complete and its trace finite.
+    #[test]
+    fn every_corner_of_the_domain_simulates_to_a_valid_run() {
+        let names = [
+            "c1",
+            "c2",
+            "c3",
+            "c4",
+            "c5",
+            "u2_0",
+            "kp",
+            "ki",
+            "speed_ref",
+            "kappa",
+            "load",
+        ];
+        let text = "duration = 0.02\nkappa = 1.0\nspeed_ref = 100.0\nload = 0.0\n";
+        let base =
+            crate::scenario::Scenario::from_str_at(text, std::path::Path::new("corner.toml"))
+                .unwrap();
+        let mut ran = 0;
+        for mask in 0u32..(1 << names.len()) {
+            let v = |j: usize| bounds(names[j])[((mask >> j) & 1) as usize];
+            let mut s = base.clone();
+            s.motor = MotorParams {
+                c1: v(0),
+                c2: v(1),
+                c3: v(2),
+                c4: v(3),
+                c5: v(4),
+            };
+            s.drive = DriveSettings {
+                u2_0: v(5),
+                kp: v(6),
+                ki: v(7),
+                iq_limit: None,
+            };
+            s.speed_ref = crate::scenario::Profile::constant(v(8));
+            s.kappa = crate::scenario::Profile::constant(v(9));
+            s.load = crate::scenario::Profile::constant(v(10));
+            let cl = ClosedLoop {
+                motor: s.motor,
+                drive: s.drive,
+                w_ref: v(8),
+                kappa: v(9),
+            };
+            if check_r_star(&cl, v(10)).is_err() {
+                continue;
+            }
+            let mut rows = Vec::new();
+            let out = crate::sim::simulate(&s, &crate::sim::SimOptions { decimation: 10 }, |r| {
+                rows.push(*r)
+            });
+            let r =
+                crate::experiment::evaluate(&s, "sim", &rows, serde_json::json!({ "sim": out }));
+            assert!(
+                r.validity.complete && r.validity.diverged.is_none(),
+                "{:?} {:?}: {:?}",
+                s.motor,
+                s.drive,
+                r.invalid_reason()
+            );
+            ran += 1;
+        }
+        assert!(ran > 500, "only {ran} corners inside the r* bound");
     }
 
     #[test]

@@ -547,7 +547,7 @@ pub struct NodeCli {
     #[arg(long, default_value_t = 1)]
     pub run_id: u16,
     /// Simulated seconds per wall second.
-    #[arg(long, default_value_t = 1.0, value_parser = crate::cli::positive)]
+    #[arg(long, default_value_t = 1.0, value_parser = crate::domain::parser("time_scale"))]
     pub time_scale: f64,
     /// SCHED_FIFO priority (1–99); refused without the right, and reported.
     #[arg(long)]
@@ -559,7 +559,7 @@ pub struct NodeCli {
     #[arg(long)]
     pub cpu: Option<usize>,
     /// Give up waiting for the rig's Start after this many seconds.
-    #[arg(long, default_value_t = 30.0, value_parser = crate::cli::positive)]
+    #[arg(long, default_value_t = 30.0, value_parser = crate::domain::parser("start_timeout"))]
     pub start_timeout: f64,
     /// Publish one telemetry sample per step on the iceoryx2 services of this run folder.
     #[arg(long, requires = "run_name")]
