@@ -94,30 +94,57 @@ impl ScenarioError {
     }
 }
 
-fn positive<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+/// A number in the range `range` of [`crate::domain::TABLE`], named `label` in the message.
+fn in_range<'de, D: Deserializer<'de>>(d: D, label: &str, range: &str) -> Result<f64, D::Error> {
     let v = f64::deserialize(d)?;
-    if v.is_finite() && v > 0.0 {
-        Ok(v)
-    } else {
-        Err(de::Error::custom(format!(
-            "must be a finite number > 0, got {v}"
-        )))
-    }
+    crate::domain::range(range)
+        .check(v)
+        .map_err(|m| de::Error::custom(format!("{label} {m}")))
 }
 
-fn positive_opt<'de, D: Deserializer<'de>>(d: D) -> Result<Option<f64>, D::Error> {
-    positive(d).map(Some)
+/// Deserializers of the fields with a range (`#[serde(deserialize_with = …)]` takes a path).
+macro_rules! ranged {
+    ($($f:ident, $fo:ident => $label:literal, $range:literal;)*) => {$(
+        #[allow(dead_code)]
+        fn $f<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+            in_range(d, $label, $range)
+        }
+        #[allow(dead_code)]
+        fn $fo<'de, D: Deserializer<'de>>(d: D) -> Result<Option<f64>, D::Error> {
+            in_range(d, $label, $range).map(Some)
+        }
+    )*};
 }
 
-fn non_negative<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
-    let v = f64::deserialize(d)?;
-    if v.is_finite() && v >= 0.0 {
-        Ok(v)
-    } else {
-        Err(de::Error::custom(format!(
-            "must be a finite number ≥ 0, got {v}"
-        )))
-    }
+ranged! {
+    r_c1, r_c1_opt => "c1", "c1";
+    r_c2, r_c2_opt => "c2", "c2";
+    r_c3, r_c3_opt => "c3", "c3";
+    r_c4, r_c4_opt => "c4", "c4";
+    r_c5, r_c5_opt => "c5", "c5";
+    r_u2_0, r_u2_0_opt => "u2_0", "u2_0";
+    r_kp, r_kp_opt => "kp", "kp";
+    r_ki, r_ki_opt => "ki", "ki";
+    r_iq_limit, r_iq_limit_opt => "iq_limit", "iq_limit";
+    r_plant_hz, r_plant_hz_opt => "plant_hz", "plant_hz";
+    r_control_hz, r_control_hz_opt => "control_hz", "control_hz";
+    r_feedback_hz, r_feedback_hz_opt => "feedback_hz", "feedback_hz";
+    r_command_timeout, r_command_timeout_opt => "command_timeout", "timeout";
+    r_feedback_timeout, r_feedback_timeout_opt => "feedback_timeout", "timeout";
+    r_x1, r_x1_opt => "x1", "x1";
+    r_x2, r_x2_opt => "x2", "x2";
+    r_w, r_w_opt => "w", "w";
+    r_iq, r_iq_opt => "iq", "iq";
+    r_from, r_from_opt => "from", "time";
+    r_until, r_until_opt => "until", "time";
+    r_at, r_at_opt => "at", "time";
+    r_after, r_after_opt => "after", "time";
+    r_fault_duration, r_fault_duration_opt => "duration", "fault_duration";
+    r_delay, r_delay_opt => "delay", "delay";
+    r_max, r_max_opt => "max", "max";
+    r_expect_load, r_expect_load_opt => "load", "load";
+    r_duration, r_duration_opt => "duration", "duration";
+    r_tolerance, r_tolerance_opt => "tolerance", "tolerance";
 }
 
 fn finite<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
@@ -131,35 +158,24 @@ fn finite<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
     }
 }
 
-fn fraction<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
-    let v = f64::deserialize(d)?;
-    if v.is_finite() && v > 0.0 && v < 1.0 {
-        Ok(v)
-    } else {
-        Err(de::Error::custom(format!(
-            "must be a fraction in (0, 1), e.g. 0.01 for 1 %, got {v}"
-        )))
-    }
-}
-
 /// `[motor]`: the motor's true parameters (known to the plant only).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct MotorSection {
     /// c1 (1/s).
-    #[serde(deserialize_with = "positive")]
+    #[serde(deserialize_with = "r_c1")]
     pub c1: f64,
     /// c2 (H/s).
-    #[serde(deserialize_with = "positive")]
+    #[serde(deserialize_with = "r_c2")]
     pub c2: f64,
     /// c3 (1/s).
-    #[serde(deserialize_with = "positive")]
+    #[serde(deserialize_with = "r_c3")]
     pub c3: f64,
     /// c4 (1/(kg m²)).
-    #[serde(deserialize_with = "positive")]
+    #[serde(deserialize_with = "r_c4")]
     pub c4: f64,
     /// c5.
-    #[serde(deserialize_with = "positive")]
+    #[serde(deserialize_with = "r_c5")]
     pub c5: f64,
 }
 
@@ -192,16 +208,16 @@ impl From<MotorParams> for MotorSection {
 #[serde(deny_unknown_fields)]
 pub struct DriveSection {
     /// u2⁰ (A).
-    #[serde(deserialize_with = "positive")]
+    #[serde(deserialize_with = "r_u2_0")]
     pub u2_0: f64,
     /// kp (A s/rad).
-    #[serde(deserialize_with = "positive")]
+    #[serde(deserialize_with = "r_kp")]
     pub kp: f64,
     /// ki (A/rad).
-    #[serde(deserialize_with = "positive")]
+    #[serde(deserialize_with = "r_ki")]
     pub ki: f64,
     /// |u3| limit (A).
-    #[serde(default, deserialize_with = "positive_opt")]
+    #[serde(default, deserialize_with = "r_iq_limit_opt")]
     pub iq_limit: Option<f64>,
 }
 
@@ -232,13 +248,13 @@ impl From<DriveSettings> for DriveSection {
 #[serde(deny_unknown_fields)]
 pub struct Rates {
     /// Plant integration rate (Hz).
-    #[serde(deserialize_with = "positive")]
+    #[serde(deserialize_with = "r_plant_hz")]
     pub plant_hz: f64,
     /// Control rate (Hz).
-    #[serde(deserialize_with = "positive")]
+    #[serde(deserialize_with = "r_control_hz")]
     pub control_hz: f64,
     /// Speed feedback rate (Hz).
-    #[serde(deserialize_with = "positive")]
+    #[serde(deserialize_with = "r_feedback_hz")]
     pub feedback_hz: f64,
 }
 
@@ -257,10 +273,10 @@ impl Default for Rates {
 #[serde(deny_unknown_fields)]
 pub struct Safety {
     /// The plant zeroes its currents if no valid command arrived for this long (s).
-    #[serde(deserialize_with = "positive")]
+    #[serde(deserialize_with = "r_command_timeout")]
     pub command_timeout: f64,
     /// The controller stops the drive if no valid feedback arrived for this long (s).
-    #[serde(deserialize_with = "positive")]
+    #[serde(deserialize_with = "r_feedback_timeout")]
     pub feedback_timeout: f64,
 }
 
@@ -278,16 +294,16 @@ impl Default for Safety {
 #[serde(deny_unknown_fields)]
 pub struct InitialState {
     /// q-axis rotor flux (Wb).
-    #[serde(deserialize_with = "finite")]
+    #[serde(deserialize_with = "r_x1")]
     pub x1: f64,
     /// d-axis rotor flux (Wb).
-    #[serde(deserialize_with = "finite")]
+    #[serde(deserialize_with = "r_x2")]
     pub x2: f64,
     /// Rotor speed (rad/s).
-    #[serde(deserialize_with = "finite")]
+    #[serde(deserialize_with = "r_w")]
     pub w: f64,
     /// q-axis current the PI integral starts at (A).
-    #[serde(deserialize_with = "finite")]
+    #[serde(deserialize_with = "r_iq")]
     pub iq: f64,
 }
 
@@ -308,10 +324,10 @@ pub enum SegmentKind {
 #[serde(deny_unknown_fields)]
 pub struct Segment {
     /// Start time (s).
-    #[serde(deserialize_with = "non_negative")]
+    #[serde(deserialize_with = "r_from")]
     pub from: f64,
     /// End time (s).
-    #[serde(deserialize_with = "non_negative")]
+    #[serde(deserialize_with = "r_until")]
     pub until: f64,
     /// What it does.
     pub kind: SegmentKind,
@@ -490,11 +506,12 @@ impl Profile {
         out
     }
 
-    /// Smallest and largest value over the run.
+    /// Smallest and largest value over the run: the initial value and every `to` (a ramp
+    /// reaches its `to` even where a step at the same instant replaces it at once).
     pub fn range(&self) -> (f64, f64) {
-        self.breakpoints()
-            .iter()
-            .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &(_, v)| {
+        std::iter::once(self.initial)
+            .chain(self.segments.iter().filter_map(|s| s.to))
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| {
                 (lo.min(v), hi.max(v))
             })
     }
@@ -528,13 +545,21 @@ pub struct Fault {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub target: Option<String>,
     /// When it starts (s).
-    #[serde(deserialize_with = "non_negative")]
+    #[serde(deserialize_with = "r_at")]
     pub at: f64,
     /// How long it lasts (s).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[serde(
+        default,
+        deserialize_with = "r_fault_duration_opt",
+        skip_serializing_if = "Option::is_none"
+    )]
     pub duration: Option<f64>,
     /// Extra latency for `delay_frames` (s).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[serde(
+        default,
+        deserialize_with = "r_delay_opt",
+        skip_serializing_if = "Option::is_none"
+    )]
     pub delay: Option<f64>,
 }
 
@@ -563,27 +588,41 @@ pub struct Expect {
     /// Relative tolerance on a jump load (fraction of the predicted fold load).
     #[serde(
         default,
-        deserialize_with = "fraction_opt",
+        deserialize_with = "r_tolerance_opt",
         skip_serializing_if = "Option::is_none"
     )]
     pub tolerance: Option<f64>,
     /// Expected jump load (N·m); the predicted fold by default.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[serde(
+        default,
+        deserialize_with = "r_expect_load_opt",
+        skip_serializing_if = "Option::is_none"
+    )]
     pub load: Option<f64>,
     /// Bound for `speed_error` (rad/s) or `iq_bound` (A).
     #[serde(
         default,
-        deserialize_with = "positive_opt",
+        deserialize_with = "r_max_opt",
         skip_serializing_if = "Option::is_none"
     )]
     pub max: Option<f64>,
-    /// Start of the window a bound applies to (s).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    /// Start of the window a bound applies to (s); before the end of the run.
+    #[serde(
+        default,
+        deserialize_with = "r_after_opt",
+        skip_serializing_if = "Option::is_none"
+    )]
     pub after: Option<f64>,
 }
 
-fn fraction_opt<'de, D: Deserializer<'de>>(d: D) -> Result<Option<f64>, D::Error> {
-    fraction(d).map(Some)
+/// The run's `duration` (s), in its range.
+#[derive(Debug, Clone, Copy)]
+struct RunLength(f64);
+
+impl<'de> Deserialize<'de> for RunLength {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        r_duration(d).map(RunLength)
+    }
 }
 
 #[derive(Deserialize)]
@@ -593,8 +632,7 @@ struct RawScenario {
     name: Option<String>,
     #[serde(default)]
     description: Option<String>,
-    #[serde(deserialize_with = "positive")]
-    duration: f64,
+    duration: Spanned<RunLength>,
     #[serde(default)]
     seed: u64,
     kappa: Spanned<RawProfile>,
@@ -666,9 +704,14 @@ impl Scenario {
         let raw: RawScenario = toml::from_str(src)
             .map_err(|e| ScenarioError::at(path, src, e.span(), e.message().trim().to_string()))?;
         let err = |span: Range<usize>, msg: String| ScenarioError::at(path, src, Some(span), msg);
-        let duration = raw.duration;
-        let profile = |name: &str, p: &Spanned<RawProfile>, positive: bool| {
+        let duration = raw.duration.get_ref().0;
+        let duration_span = raw.duration.span();
+        let profile = |name: &str, p: &Spanned<RawProfile>| {
             let raw = p.get_ref();
+            let range = crate::domain::range(name);
+            range
+                .check(raw.initial)
+                .map_err(|m| err(p.span(), format!("{name}: value at t = 0 {m}")))?;
             let mut t = 0.0;
             let mut segments = Vec::with_capacity(raw.segments.len());
             for s in &raw.segments {
@@ -721,8 +764,11 @@ impl Scenario {
                             ),
                         ))
                     }
-                    (_, Some(v)) if !v.is_finite() => {
-                        return Err(err(span, format!("{name}: `to` must be finite")))
+                    (_, Some(v)) if !range.contains(v) => {
+                        return Err(err(
+                            span,
+                            format!("{name}: `to` {}", range.check(v).unwrap_err()),
+                        ))
                     }
                     _ => {}
                 }
@@ -732,24 +778,14 @@ impl Scenario {
             if !segments.is_empty() && t < duration - 1e-12 {
                 return Err(err(p.span(), format!("{name}: segments end at {t} s, before the run's duration {duration} s; add a `hold` segment")));
             }
-            let prof = Profile {
+            Ok(Profile {
                 initial: raw.initial,
                 segments,
-            };
-            if positive {
-                let (lo, _) = prof.range();
-                if lo <= 0.0 {
-                    return Err(err(
-                        p.span(),
-                        format!("{name}: must stay > 0, but reaches {lo}"),
-                    ));
-                }
-            }
-            Ok(prof)
+            })
         };
-        let kappa = profile("kappa", &raw.kappa, true)?;
-        let speed_ref = profile("speed_ref", &raw.speed_ref, false)?;
-        let load = profile("load", &raw.load, false)?;
+        let kappa = profile("kappa", &raw.kappa)?;
+        let speed_ref = profile("speed_ref", &raw.speed_ref)?;
+        let load = profile("load", &raw.load)?;
         let rates = raw.rates.map(|r| {
             let span = r.span();
             (r.into_inner(), span)
@@ -775,6 +811,34 @@ impl Scenario {
                     ),
                 ));
             }
+        }
+        let plant_hz = rates
+            .as_ref()
+            .map_or(Rates::default().plant_hz, |(r, _)| r.plant_hz);
+        if let Err(m) = crate::domain::plant_steps(duration, plant_hz) {
+            let span = rates
+                .as_ref()
+                .map_or_else(|| duration_span.clone(), |(_, s)| s.clone());
+            return Err(err(span, m));
+        }
+        let motor: MotorParams = raw.motor.map_or(MotorParams::PAPER_1CV, Into::into);
+        let drive: DriveSettings = raw.drive.map_or(DriveSettings::DEFAULT, Into::into);
+        let (load_lo, load_hi) = load.range();
+        let (w_lo, w_hi) = speed_ref.range();
+        for (t_m, w_ref) in [
+            (load_lo, w_lo),
+            (load_lo, w_hi),
+            (load_hi, w_lo),
+            (load_hi, w_hi),
+        ] {
+            let cl = crate::theory::ClosedLoop {
+                motor,
+                drive,
+                w_ref,
+                kappa: 1.0,
+            };
+            crate::domain::check_r_star(&cl, t_m)
+                .map_err(|m| err(raw.load.span(), format!("load: {m}")))?;
         }
         let mut faults = Vec::new();
         for f in raw.fault {
@@ -854,6 +918,15 @@ impl Scenario {
                     "`max` and `after` belong to speed_error and iq_bound".into(),
                 ));
             }
+            if let Some(a) = e.after.filter(|&a| a >= duration) {
+                return Err(err(
+                    span,
+                    format!(
+                        "after = {} s is not before the end of the run ({duration} s): the window would be empty",
+                        crate::domain::fmt_value(a)
+                    ),
+                ));
+            }
             if !is_jump && (e.tolerance.is_some() || e.load.is_some()) {
                 return Err(err(
                     span,
@@ -874,8 +947,8 @@ impl Scenario {
             kappa,
             speed_ref,
             load,
-            motor: raw.motor.map_or(MotorParams::PAPER_1CV, Into::into),
-            drive: raw.drive.map_or(DriveSettings::DEFAULT, Into::into),
+            motor,
+            drive,
             rates: rates.map_or_else(Rates::default, |(r, _)| r),
             safety: raw.safety.unwrap_or_default(),
             initial: raw.initial,
@@ -951,11 +1024,14 @@ tolerance = 0.01
     #[test]
     fn impossible_values_name_the_field() {
         let e = err_of(&GOOD.replace("u2_0 = 3.0", "u2_0 = 0.0"));
-        assert!(e.message.contains("> 0"), "{e}");
+        assert!(
+            e.message.contains("u2_0 must be in [0.01, 1000] A, got 0"),
+            "{e}"
+        );
         assert_eq!(e.line, 13);
         let e = err_of(&GOOD.replace("kappa = 4", "kappa = -1"));
         assert!(
-            e.message.contains("kappa") && e.message.contains("> 0"),
+            e.message.contains("kappa") && e.message.contains("[0.01, 100]"),
             "{e}"
         );
         let e = err_of(&GOOD.replace("kappa = 4", "kappa = \"four\""));
@@ -1008,6 +1084,120 @@ tolerance = 0.01
         assert!((p.value(14.0 - 1e-9) - 3.0).abs() < 1e-6);
         assert_eq!(p.value(14.0), 1.0);
         assert_eq!(p.segments.last().unwrap().until, 16.0);
+    }
+
+    /// Values outside their range of `domain::TABLE`, each refused at its line and column with
+    /// the range and unit in the message.
+    #[test]
+    fn values_outside_their_domain_are_located() {
+        let cases: &[(&str, &str, &str, usize)] = &[
+            (
+                "kp = 0.2",
+                "kp = 1e305",
+                "kp must be in [1e-5, 100] A s/rad, got 1e305",
+                14,
+            ),
+            (
+                "u2_0 = 3.0",
+                "u2_0 = 1e50",
+                "u2_0 must be in [0.01, 1000] A",
+                13,
+            ),
+            (
+                "kappa = 4",
+                "kappa = 1e308",
+                "kappa: value at t = 0 must be in [0.01, 100]",
+                4,
+            ),
+            (
+                "speed_ref = 100.0",
+                "speed_ref = 1e308",
+                "[-1e4, 1e4] rad/s",
+                5,
+            ),
+            (
+                "kind = \"ramp\", to = 3.0",
+                "kind = \"ramp\", to = 1e308",
+                "load: `to` must be in [-1e5, 1e5] N·m",
+                8,
+            ),
+            (
+                "duration = 10.0",
+                "duration = 1e308",
+                "duration must be in (0, 1e6] s",
+                3,
+            ),
+            ("at = 5.0", "at = 1e300", "at must be in [0, 1e6] s", 20),
+            (
+                "duration = 0.1",
+                "duration = 1e300",
+                "duration must be in (0, 1e6] s, got 1e300",
+                21,
+            ),
+            (
+                "tolerance = 0.01",
+                "tolerance = 1.5",
+                "tolerance must be in (0, 0.5], got 1.5",
+                25,
+            ),
+        ];
+        for (from, to, want, line) in cases {
+            let text = GOOD.replace(from, to);
+            assert_ne!(text, GOOD, "{from}");
+            let e = err_of(&text);
+            assert!(e.message.contains(want), "{to}: {e}");
+            assert_eq!(e.line, *line, "{to}: {e}");
+            assert!(e.column > 0, "{e}");
+        }
+        let rates = |p: &str| {
+            format!("{GOOD}\n[rates]\nplant_hz = {p}\ncontrol_hz = 1000\nfeedback_hz = 1000\n")
+        };
+        let e = err_of(&rates("1e308"));
+        assert!(e.message.contains("plant_hz must be in [1, 1e6] Hz"), "{e}");
+        assert_eq!(e.line, 28, "{e}");
+        // Between fields: duration × plant_hz must fit the step budget.
+        let e = err_of(
+            &GOOD
+                .replace("duration = 10.0", "duration = 1e5")
+                .replace("until = 10.0", "until = 1e5"),
+        );
+        assert!(e.message.contains("plant steps") && e.line == 3, "{e}");
+        let e = err_of(
+            &rates("1e6")
+                .replace("duration = 10.0", "duration = 200")
+                .replace("until = 10.0", "until = 200"),
+        );
+        assert!(e.message.contains("plant steps") && e.line == 27, "{e}");
+        // Between fields: the normalised load stays within the theory's domain.
+        let e = err_of(
+            &GOOD
+                .replace("u2_0 = 3.0", "u2_0 = 0.01")
+                .replace("to = 3.0", "to = 1e5"),
+        );
+        assert!(e.message.contains("r*") && e.line == 6, "{e}");
+    }
+
+    #[test]
+    fn an_expectation_window_must_lie_in_the_run() {
+        let bound = |after: &str| {
+            format!("{GOOD}\n[[expect]]\nkind = \"speed_error\"\nmax = 5.0\nafter = {after}\n")
+        };
+        assert!(parse(&bound("2.0")).is_ok());
+        let e = err_of(&bound("1e9"));
+        assert!(e.message.contains("after must be in [0, 1e6] s"), "{e}");
+        assert_eq!((e.line, e.column), (30, 9), "{e}");
+        let e = err_of(&bound("nan"));
+        assert!(
+            e.message.contains("after must be in") && e.message.contains("NaN"),
+            "{e}"
+        );
+        let e = err_of(&bound("10.0"));
+        assert!(
+            e.message.contains("not before the end of the run") && e.line == 27,
+            "{e}"
+        );
+        let e = err_of(&bound("-1.0"));
+        assert!(e.message.contains("after must be in"), "{e}");
     }
 
     #[test]

@@ -2,6 +2,7 @@
 
 mod auto07p;
 mod crosscheck;
+mod domains;
 mod faults;
 mod predict_cli;
 mod scenarios;
