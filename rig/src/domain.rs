@@ -377,8 +377,8 @@ mod tests {
                 skipped_r_star += 1;
                 continue;
             }
-            let p = predict(&cl, load, load_max);
             let ctx = format!("{cl:?} load {load}");
+            let p = predict(&cl, load, load_max).unwrap_or_else(|e| panic!("{ctx}: {e}"));
             assert!(
                 p.r_star.is_finite() && p.torque_scale_nm.is_finite(),
                 "{ctx}"
@@ -446,39 +446,25 @@ mod tests {
             "kappa",
             "load",
         ];
-        let text = "duration = 0.02\nkappa = 1.0\nspeed_ref = 100.0\nload = 0.0\n";
-        let base =
-            crate::scenario::Scenario::from_str_at(text, std::path::Path::new("corner.toml"))
-                .unwrap();
-        let mut ran = 0;
+        let (mut ran, mut refused) = (0, 0);
         for mask in 0u32..(1 << names.len()) {
             let v = |j: usize| bounds(names[j])[((mask >> j) & 1) as usize];
-            let mut s = base.clone();
-            s.motor = MotorParams {
-                c1: v(0),
-                c2: v(1),
-                c3: v(2),
-                c4: v(3),
-                c5: v(4),
+            // The corner as a scenario file: what the parser accepts must run validly; what it
+            // refuses (an operating point beyond the message set's signal ranges) never runs.
+            let text = format!(
+                "duration = 0.02\nkappa = {}\nspeed_ref = {}\nload = {}\n[motor]\nc1 = {}\nc2 = {}\nc3 = {}\nc4 = {}\nc5 = {}\n[drive]\nu2_0 = {}\nkp = {}\nki = {}\n",
+                v(9), v(8), v(10), v(0), v(1), v(2), v(3), v(4), v(5), v(6), v(7)
+            );
+            let s = match crate::scenario::Scenario::from_str_at(
+                &text,
+                std::path::Path::new("corner.toml"),
+            ) {
+                Ok(s) => s,
+                Err(_) => {
+                    refused += 1;
+                    continue;
+                }
             };
-            s.drive = DriveSettings {
-                u2_0: v(5),
-                kp: v(6),
-                ki: v(7),
-                iq_limit: None,
-            };
-            s.speed_ref = crate::scenario::Profile::constant(v(8));
-            s.kappa = crate::scenario::Profile::constant(v(9));
-            s.load = crate::scenario::Profile::constant(v(10));
-            let cl = ClosedLoop {
-                motor: s.motor,
-                drive: s.drive,
-                w_ref: v(8),
-                kappa: v(9),
-            };
-            if check_r_star(&cl, v(10)).is_err() {
-                continue;
-            }
             let mut rows = Vec::new();
             let out = crate::sim::simulate(&s, &crate::sim::SimOptions { decimation: 10 }, |r| {
                 rows.push(*r)
@@ -487,14 +473,20 @@ mod tests {
                 crate::experiment::evaluate(&s, "sim", &rows, serde_json::json!({ "sim": out }));
             assert!(
                 r.validity.complete && r.validity.diverged.is_none(),
-                "{:?} {:?}: {:?}",
+                "{:?} {:?} w_ref {} κ {} load {}: {:?}",
                 s.motor,
                 s.drive,
+                v(8),
+                v(9),
+                v(10),
                 r.invalid_reason()
             );
             ran += 1;
         }
-        assert!(ran > 500, "only {ran} corners inside the r* bound");
+        assert!(
+            ran >= 32 && refused > 0,
+            "{ran} corners ran, {refused} refused by the scenario parser"
+        );
     }
 
     #[test]

@@ -641,11 +641,11 @@ struct RawScenario {
     #[serde(default)]
     motor: Option<MotorSection>,
     #[serde(default)]
-    drive: Option<DriveSection>,
+    drive: Option<Spanned<DriveSection>>,
     #[serde(default)]
     rates: Option<Spanned<Rates>>,
     #[serde(default)]
-    safety: Option<Safety>,
+    safety: Option<Spanned<Safety>>,
     #[serde(default)]
     initial: Option<InitialState>,
     #[serde(default)]
@@ -812,9 +812,40 @@ impl Scenario {
                 ));
             }
         }
-        let plant_hz = rates
-            .as_ref()
-            .map_or(Rates::default().plant_hz, |(r, _)| r.plant_hz);
+        // A receive timeout no longer than its loop's period would expire between every two
+        // frames: the node would sit in its safe state, or accept any counter, all run long.
+        let r = rates.as_ref().map_or_else(Rates::default, |(r, _)| *r);
+        let safety_span = raw.safety.as_ref().map(|s| s.span());
+        let safety = raw.safety.map_or_else(Safety::default, |s| s.into_inner());
+        for (name, timeout, what, hz) in [
+            (
+                "command_timeout",
+                safety.command_timeout,
+                "control",
+                r.control_hz,
+            ),
+            (
+                "feedback_timeout",
+                safety.feedback_timeout,
+                "feedback",
+                r.feedback_hz,
+            ),
+        ] {
+            if timeout <= 1.0 / hz {
+                let span = safety_span
+                    .clone()
+                    .or_else(|| rates.as_ref().map(|(_, s)| s.clone()))
+                    .unwrap_or_else(|| duration_span.clone());
+                return Err(err(
+                    span,
+                    format!(
+                        "safety.{name} = {timeout} s is not longer than the {what} period 1/{hz} Hz = {} s: it would expire between every two frames; make it longer than the period (a few periods)",
+                        1.0 / hz
+                    ),
+                ));
+            }
+        }
+        let plant_hz = r.plant_hz;
         if let Err(m) = crate::domain::plant_steps(duration, plant_hz) {
             let span = rates
                 .as_ref()
@@ -822,7 +853,10 @@ impl Scenario {
             return Err(err(span, m));
         }
         let motor: MotorParams = raw.motor.map_or(MotorParams::PAPER_1CV, Into::into);
-        let drive: DriveSettings = raw.drive.map_or(DriveSettings::DEFAULT, Into::into);
+        let drive_span = raw.drive.as_ref().map(|d| d.span());
+        let drive: DriveSettings = raw
+            .drive
+            .map_or(DriveSettings::DEFAULT, |d| d.into_inner().into());
         let (load_lo, load_hi) = load.range();
         let (w_lo, w_hi) = speed_ref.range();
         for (t_m, w_ref) in [
@@ -839,6 +873,60 @@ impl Scenario {
             };
             crate::domain::check_r_star(&cl, t_m)
                 .map_err(|m| err(raw.load.span(), format!("load: {m}")))?;
+        }
+        // Every mode carries the commands in the message set: an operating point whose flux
+        // current, torque current or slip frequency lies beyond its signals' ranges would run
+        // on clipped commands, not on the drive the scenario describes.
+        let (kappa_lo, kappa_hi) = kappa.range();
+        let layout = crate::nodes::codec().layout(ifoc_protocol::MessageKind::CurrentCommand);
+        let limit = |name: &str| {
+            layout
+                .signal(name)
+                .map_or(f64::INFINITY, |g| g.max().min(-g.min()))
+        };
+        let (id_max, iq_max, slip_max) = (limit("Id"), limit("Iq"), limit("Slip"));
+        if drive.u2_0 > id_max {
+            return Err(err(
+                drive_span.clone().unwrap_or_else(|| duration_span.clone()),
+                format!(
+                    "drive.u2_0 = {} A is beyond the range of the flux-current signal Id (±{id_max} A in protocol/ifoc.dbc): every mode sends it in CurrentCommand",
+                    drive.u2_0
+                ),
+            ));
+        }
+        for (t_m, w_ref, k) in [
+            (load_lo, w_lo, kappa_lo),
+            (load_lo, w_hi, kappa_hi),
+            (load_hi, w_lo, kappa_lo),
+            (load_hi, w_hi, kappa_hi),
+            (load_lo, w_lo, kappa_hi),
+            (load_hi, w_hi, kappa_lo),
+        ] {
+            let cl = crate::theory::ClosedLoop {
+                motor,
+                drive,
+                w_ref,
+                kappa: k,
+            };
+            let roots = crate::theory::equilibrium_currents(k, cl.r_star_for_load(t_m));
+            // The branch a run starts on: the equilibrium of smallest |r|.
+            let Some(r) = roots
+                .as_slice()
+                .iter()
+                .copied()
+                .min_by(|a, b| a.abs().total_cmp(&b.abs()))
+            else {
+                continue;
+            };
+            let (iq, slip) = (drive.u2_0 * r, k * motor.c1 * r);
+            if iq.abs() > iq_max || slip.abs() > slip_max {
+                return Err(err(
+                    raw.load.span(),
+                    format!(
+                        "at load {t_m} N·m, speed reference {w_ref} rad/s and κ = {k}, the operating point needs iq = {iq:.4} A and slip = {slip:.4} rad/s, beyond the message set's ranges (Iq ±{iq_max} A, Slip ±{slip_max} rad/s in protocol/ifoc.dbc)"
+                    ),
+                ));
+            }
         }
         let mut faults = Vec::new();
         for f in raw.fault {
@@ -950,7 +1038,7 @@ impl Scenario {
             motor,
             drive,
             rates: rates.map_or_else(Rates::default, |(r, _)| r),
-            safety: raw.safety.unwrap_or_default(),
+            safety,
             initial: raw.initial,
             faults,
             expect,
@@ -1198,6 +1286,24 @@ tolerance = 0.01
         );
         let e = err_of(&bound("-1.0"));
         assert!(e.message.contains("after must be in"), "{e}");
+    }
+
+    #[test]
+    fn a_timeout_no_longer_than_its_period_is_refused() {
+        let slow = "\n[rates]\nplant_hz = 100\ncontrol_hz = 10\nfeedback_hz = 50\n";
+        let e = err_of(&format!("{GOOD}{slow}"));
+        assert!(
+            e.message.contains("command_timeout") && e.message.contains("control period"),
+            "{e}"
+        );
+        let e = err_of(&format!(
+            "{GOOD}{slow}[safety]\ncommand_timeout = 0.3\nfeedback_timeout = 0.02\n"
+        ));
+        assert!(e.message.contains("feedback_timeout"), "{e}");
+        assert!(parse(&format!(
+            "{GOOD}{slow}[safety]\ncommand_timeout = 0.3\nfeedback_timeout = 0.05\n"
+        ))
+        .is_ok());
     }
 
     #[test]

@@ -35,6 +35,7 @@ fn a_diverged_trace_fails_and_names_the_instant() {
     std::fs::write(
         &f,
         "name = \"nan10\"\nduration = 10.0\nkappa = 1\nspeed_ref = 100.0\nload = 0.0\n\
+         [safety]\ncommand_timeout = 0.3\nfeedback_timeout = 0.3\n\
          [rates]\nplant_hz = 10.0\ncontrol_hz = 10.0\nfeedback_hz = 10.0\n\
          [[expect]]\nkind = \"speed_error\"\nmax = 5.0\nafter = 2.0\n",
     )
