@@ -127,21 +127,37 @@ impl Campaign {
             column: 0,
             message: format!("cannot read: {e}"),
         })?;
+        Self::from_str_at(&src, path, |base_path| {
+            base_path
+                .exists()
+                .then(|| Scenario::from_file(base_path))
+        })
+    }
+
+    /// Parses and validates campaign text; `path` is used in messages, for the default name and
+    /// to resolve the base. `load_base` reads the base scenario at the resolved path, `None` if
+    /// it does not exist.
+    pub fn from_str_at(
+        src: &str,
+        path: &Path,
+        load_base: impl FnOnce(&Path) -> Option<Result<Scenario, ScenarioError>>,
+    ) -> Result<Campaign, ScenarioError> {
+        let src = src.to_owned();
         let raw: RawCampaign = toml::from_str(&src)
             .map_err(|e| err(path, &src, e.span().unwrap_or(0..0), e.message().trim()))?;
         let base_path = path
             .parent()
             .unwrap_or(Path::new("."))
             .join(raw.base.get_ref());
-        if !base_path.exists() {
+        let Some(base) = load_base(&base_path) else {
             return Err(err(
                 path,
                 &src,
                 raw.base.span(),
                 format!("base scenario {} does not exist", base_path.display()),
             ));
-        }
-        let base = Scenario::from_file(&base_path)?;
+        };
+        let base = base?;
         let mut cases = Vec::new();
         if let Some(grid) = &raw.grid {
             let axes: Vec<(&String, &Vec<f64>)> = grid.get_ref().iter().collect();

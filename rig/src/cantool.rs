@@ -1,7 +1,7 @@
 //! `rig can …`: the message set on a live bus or in a candump log, for people and for
 //! third-party witnesses (candump, cansend, cantools).
 
-use crate::bus::candump::read_log;
+use crate::bus::candump::{read_log, LoggedFrame};
 use crate::bus::socketcan::SocketCanBus;
 use crate::bus::{BusEvent, Transport};
 use crate::nodes::codec;
@@ -147,14 +147,17 @@ fn hex(b: &[u8]) -> String {
 }
 
 fn print_line(o: &Value, json: bool) {
+    println!("{}", format_line(o, json));
+}
+
+/// One frame's line: its JSON object, or a fixed-width text line.
+fn format_line(o: &Value, json: bool) -> String {
     if json {
-        println!("{o}");
-        return;
+        return o.to_string();
     }
     let t = o["t"].as_f64().unwrap_or(0.0);
     if let Some(bits) = o.get("error_frame") {
-        println!("{t:>14.6}  ERROR FRAME  class bits {bits}");
-        return;
+        return format!("{t:>14.6}  ERROR FRAME  class bits {bits}");
     }
     let values = o
         .get("values")
@@ -166,14 +169,14 @@ fn print_line(o: &Value, json: bool) {
                 .join(" ")
         })
         .unwrap_or_default();
-    println!(
+    format!(
         "{t:>14.6}  {:03X}  {:<17} {:<16} ctr={:<2} {}",
         o["id"].as_u64().unwrap_or(0),
         o["message"].as_str().unwrap_or("?"),
         o["e2e"].as_str().unwrap_or("?"),
         o["counter"].as_u64().map_or("-".into(), |c| c.to_string()),
         values
-    );
+    )
 }
 
 /// Listens on `bus`, printing every frame until `count` frames or `timeout` s of silence; with
@@ -323,20 +326,31 @@ pub fn decode_log(path: &Path, json: bool) -> Result<u64> {
     let f = std::fs::File::open(path).with_context(|| format!("cannot open {}", path.display()))?;
     let frames =
         read_log(std::io::BufReader::new(f)).with_context(|| path.display().to_string())?;
+    let (bad, stats) = decode_frames(&frames, json, |line| println!("{line}"));
+    if !json {
+        eprintln!("{} frames, {bad} not ok; {stats}", frames.len());
+    }
+    Ok(bad)
+}
+
+/// Classifies and decodes the frames of a log as `rig can decode` prints them, handing each
+/// frame's line to `line`; returns how many frames were not `Ok` and the final counts.
+pub fn decode_frames(
+    frames: &[LoggedFrame],
+    json: bool,
+    mut line: impl FnMut(String),
+) -> (u64, Value) {
     let mut insp = Inspector::new();
     let t0 = frames.first().map_or(0, |f| f.t_us);
     let mut bad = 0;
-    for lf in &frames {
+    for lf in frames {
         let o = insp.inspect(&lf.event, (lf.t_us - t0.min(lf.t_us)) as f64 * 1e-6);
         if o["e2e"] != "Ok" {
             bad += 1;
         }
-        print_line(&o, json);
+        line(format_line(&o, json));
     }
-    if !json {
-        eprintln!("{} frames, {bad} not ok; {}", frames.len(), insp.stats());
-    }
-    Ok(bad)
+    (bad, insp.stats())
 }
 
 #[cfg(test)]

@@ -2,5 +2,6 @@
 
 mod crosscheck;
 mod faults;
+mod fuzz_corpus;
 mod predict_cli;
 mod scenarios;
