@@ -111,7 +111,7 @@ fn nth(v: &mut Value, n: usize) -> Option<&mut Value> {
     }
     let mut n = n - 1;
     let children: Vec<&mut Value> = match v {
-        Value::Table(t) => t.values_mut().collect(),
+        Value::Table(t) => t.iter_mut().map(|(_, v)| v).collect(),
         Value::Array(a) => a.iter_mut().collect(),
         _ => return None,
     };
@@ -166,8 +166,16 @@ fn mutate(doc: &mut Table, rng: &mut Rng) {
             _ => {
                 if let (Value::Table(t), Some(d)) = (v, donor) {
                     const KEYS: [&str; 10] = [
-                        "to", "kind", "from", "until", "tolerance", "load", "max", "after",
-                        "iq_limit", "duration",
+                        "to",
+                        "kind",
+                        "from",
+                        "until",
+                        "tolerance",
+                        "load",
+                        "max",
+                        "after",
+                        "iq_limit",
+                        "duration",
                     ];
                     t.insert(KEYS[rng.below(KEYS.len())].into(), d);
                 }

@@ -10,7 +10,7 @@
 //! `cargo test`. It depends only on the rig's own crates.
 
 use ifoc_protocol::{E2eReceiver, E2eStatus, Frame, MessageKind, RxStats, MAX_LEN};
-use ifoc_rig::bus::candump::{read_log, write_frame, LoggedFrame};
+use ifoc_rig::bus::candump::{read_log, write_frame};
 use ifoc_rig::bus::BusEvent;
 use ifoc_rig::campaign::{self, Campaign};
 use ifoc_rig::cantool::decode_frames;
@@ -49,8 +49,8 @@ pub fn run(name: &str, data: &[u8]) -> bool {
 const FRAME_RECORD: usize = 16;
 
 /// Frames of arbitrary identifier, length and payload, at arbitrary time steps, through the
-/// codec's decoder, the E2E receivers (one per message, as a node keeps them) and the decode
-/// path of `rig can decode`.
+/// codec's decoder and the E2E receivers (one per message, as a node keeps them). The decode
+/// path of `rig can decode` is fuzzed through [`candump`].
 pub fn frame(data: &[u8]) {
     let c = codec();
     let mut receivers: Vec<E2eReceiver> = MessageKind::ALL
@@ -62,7 +62,6 @@ pub fn frame(data: &[u8]) {
         .collect();
     let mut checked = [0u64; 5];
     let mut now = 0.0;
-    let mut logged = Vec::new();
     for rec in data.chunks_exact(FRAME_RECORD) {
         let mut payload = [0u8; MAX_LEN];
         payload.copy_from_slice(&rec[5..13]);
@@ -72,17 +71,7 @@ pub fn frame(data: &[u8]) {
             data: payload,
         };
         now += f64::from(u16::from_le_bytes([rec[13], rec[14]])) * 1e-5;
-        let error_frame = rec[15] & 1 != 0;
-        logged.push(LoggedFrame {
-            t_us: (now * 1e6) as u64,
-            iface: "vcan0".into(),
-            event: if error_frame {
-                BusEvent::ErrorFrame(f.id)
-            } else {
-                BusEvent::Frame(f)
-            },
-        });
-        if error_frame {
+        if rec[15] & 1 != 0 {
             for r in &mut receivers {
                 assert_eq!(r.report_error_frame(), E2eStatus::ErrorFrame);
             }
@@ -114,13 +103,13 @@ pub fn frame(data: &[u8]) {
         }
     }
     for (r, n) in receivers.iter().zip(checked) {
-        assert_eq!(frames_counted(r.stats()), n, "{:?}: {:?}", r.kind(), r.stats());
-    }
-    for json in [true, false] {
-        let mut lines = 0;
-        let (bad, _stats) = decode_frames(&logged, json, |_| lines += 1);
-        assert_eq!(lines, logged.len());
-        assert!(bad as usize <= logged.len());
+        assert_eq!(
+            frames_counted(r.stats()),
+            n,
+            "{:?}: {:?}",
+            r.kind(),
+            r.stats()
+        );
     }
 }
 
@@ -163,7 +152,10 @@ fn check_error(e: &ScenarioError, src: &str) {
         "line {} of {lines}: {e}",
         e.line
     );
-    let line_chars = src.split('\n').nth(e.line - 1).map_or(0, |l| l.chars().count());
+    let line_chars = src
+        .split('\n')
+        .nth(e.line - 1)
+        .map_or(0, |l| l.chars().count());
     assert!(
         (1..=line_chars + 1).contains(&e.column),
         "column {} on a line of {line_chars} characters: {e}",
@@ -245,7 +237,10 @@ pub fn trace_csv(data: &[u8]) {
     for (a, b) in rows.iter().zip(&back) {
         let (a, b) = (row_values(a), row_values(b));
         for (x, y) in a.iter().zip(&b) {
-            assert!(x == y || (x.is_nan() && y.is_nan()), "{a:?} read back as {b:?}");
+            assert!(
+                x == y || (x.is_nan() && y.is_nan()),
+                "{a:?} read back as {b:?}"
+            );
         }
     }
 }

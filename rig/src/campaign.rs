@@ -42,6 +42,10 @@ pub const KEYS: [&str; 11] = [
     "c5",
 ];
 
+/// Most cases a grid may expand to: at about 100 scenarios per second, an afternoon's work.
+/// Beyond it the grid is a mistake, and expanding it would exhaust memory before anything ran.
+pub const MAX_GRID_CASES: usize = 100_000;
+
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
 struct RawCampaign {
@@ -128,9 +132,7 @@ impl Campaign {
             message: format!("cannot read: {e}"),
         })?;
         Self::from_str_at(&src, path, |base_path| {
-            base_path
-                .exists()
-                .then(|| Scenario::from_file(base_path))
+            base_path.exists().then(|| Scenario::from_file(base_path))
         })
     }
 
@@ -175,7 +177,16 @@ impl Campaign {
                         .map_err(|m| err(path, &src, grid.span(), format!("grid: {m}")))?;
                 }
             }
-            let total: usize = axes.iter().map(|(_, v)| v.len()).product();
+            let total = axes
+                .iter()
+                .try_fold(1usize, |n, (_, v)| n.checked_mul(v.len()))
+                .filter(|&n| n <= MAX_GRID_CASES)
+                .ok_or_else(|| {
+                    let m = format!(
+                        "grid: more than {MAX_GRID_CASES} cases (the product of the axes' lengths)"
+                    );
+                    err(path, &src, grid.span(), m)
+                })?;
             for mut i in 0..total {
                 let mut values = BTreeMap::new();
                 for (k, vs) in &axes {
@@ -498,6 +509,31 @@ mod tests {
         let e = Campaign::from_file(&write_tmp("bad4", "base = \"base.toml\"\nextra = 1\n"))
             .unwrap_err();
         assert!(e.message.contains("extra"), "{e}");
+    }
+
+    #[test]
+    fn a_grid_too_large_to_expand_is_refused() {
+        // Seven axes of ten values were expanded to 10⁷ cases before any check: a timeout of the
+        // fuzz target `campaign` (scripts/bench/fuzz.sh). Eleven axes of a hundred overflow.
+        let axis = "[1, 2, 3, 4, 5, 6, 7, 8, 9, 10]";
+        let grid: String = ["kappa", "u2_0", "kp", "ki", "c1", "c2", "c3"]
+            .iter()
+            .map(|k| format!("{k} = {axis}\n"))
+            .collect();
+        let p = write_tmp("huge", &format!("base = \"base.toml\"\n[grid]\n{grid}"));
+        let e = Campaign::from_file(&p).unwrap_err();
+        assert!(
+            e.message.contains("more than 100000 cases") && e.line == 2,
+            "{e}"
+        );
+        let axis: Vec<u32> = (1..=100).collect();
+        let grid: String = KEYS.iter().map(|k| format!("{k} = {axis:?}\n")).collect();
+        let e = Campaign::from_file(&write_tmp(
+            "overflow",
+            &format!("base = \"base.toml\"\n[grid]\n{grid}"),
+        ))
+        .unwrap_err();
+        assert!(e.message.contains("more than 100000 cases"), "{e}");
     }
 
     #[test]

@@ -3,11 +3,13 @@
 # stable toolchain (no sanitizer; SanitizerCoverage's inline 8-bit counters, PC table and
 # compare tracing are stable rustc flags, so coverage guidance is on without nightly).
 #
-#   bash scripts/bench/fuzz.sh [--runs N] [--timeout S] [--rss-mb M] [--max-len B] [target...]
+#   bash scripts/bench/fuzz.sh [--runs N] [--max-time S] [--timeout S] [--rss-mb M]
+#                              [--max-len B] [target...]
 #
 # Targets (fuzz/fuzz_targets/, entry functions in fuzz/src/targets.rs): frame, scenario,
 # scenario_toml, campaign, candump, trace_csv; all of them by default, one after another.
-# Each runs N executions (default 10 000 000, or IFOC_FUZZ_RUNS) on its corpus
+# Each runs N executions (default 10 000 000, or IFOC_FUZZ_RUNS; --max-time stops it earlier
+# after S seconds, and the executions reached are what is printed) on its corpus
 # fuzz/corpus/<target>/, which grows while it runs and is then minimized in place with
 # libFuzzer's -merge=1 (only inputs that add coverage are kept), so the committed corpus stays
 # small. A finding is a panic or abort (crash-*), an input slower than S seconds (timeout-*,
@@ -26,12 +28,14 @@ runs="${IFOC_FUZZ_RUNS:-10000000}"
 timeout=2
 rss_mb=2048
 max_len=4096
+max_time=0
 all_targets=(frame scenario scenario_toml campaign candump trace_csv)
 targets=()
-usage() { sed -n '5,6p' "$0" | sed 's/^# *//' >&2; exit 2; }
+usage() { sed -n '5,7p' "$0" | sed 's/^# *//' >&2; exit 2; }
 while [[ $# -gt 0 ]]; do
     case "$1" in
         --runs) runs="${2:?--runs needs a number}"; shift 2 ;;
+        --max-time) max_time="${2:?--max-time needs seconds}"; shift 2 ;;
         --timeout) timeout="${2:?--timeout needs seconds}"; shift 2 ;;
         --rss-mb) rss_mb="${2:?--rss-mb needs megabytes}"; shift 2 ;;
         --max-len) max_len="${2:?--max-len needs bytes}"; shift 2 ;;
@@ -43,6 +47,7 @@ while [[ $# -gt 0 ]]; do
             targets+=("$1"); shift ;;
     esac
 done
+[[ "$max_time" =~ ^[0-9]+$ ]] || { echo "error: --max-time takes seconds, got '$max_time'" >&2; exit 2; }
 for v in "$runs" "$timeout" "$rss_mb" "$max_len"; do
     [[ "$v" =~ ^[0-9]+$ && "$v" -gt 0 ]] \
         || { echo "error: --runs, --timeout, --rss-mb and --max-len take positive integers, got '$v'" >&2; exit 2; }
@@ -76,13 +81,13 @@ for t in "${targets[@]}"; do
     start=$(date +%s.%N)
     rc=0
     "$bin_dir/$t" "$corpus" -runs="$runs" -timeout="$timeout" -rss_limit_mb="$rss_mb" \
-        -max_len="$max_len" -print_final_stats=1 -artifact_prefix="$artifacts/" \
+        -max_len="$max_len" -max_total_time="$max_time" -print_final_stats=1 -artifact_prefix="$artifacts/" \
         >"$log" 2>&1 || rc=$?
     wall=$(awk -v a="$start" -v b="$(date +%s.%N)" 'BEGIN { printf "%.1f", b - a }')
     grep -E '^INFO: Loaded|INITED|DONE|ERROR|panicked|Test unit written' "$log" >&2 || true
     execs=$(sed -n 's/^stat::number_of_executed_units: *//p' "$log" | tail -n1)
-    inited=$(grep -E '#[0-9]+ +INITED' "$log" | tail -n1 | grep -oE 'cov: [0-9]+ ft: [0-9]+' || true)
-    last=$(grep -E '#[0-9]+ +(DONE|NEW|REDUCE|pulse|INITED)' "$log" | tail -n1 \
+    inited=$(grep -E '#[0-9]+[[:space:]]+INITED' "$log" | tail -n1 | grep -oE 'cov: [0-9]+ ft: [0-9]+' || true)
+    last=$(grep -E '#[0-9]+[[:space:]]+(DONE|NEW|REDUCE|pulse|INITED)' "$log" | tail -n1 \
         | grep -oE 'cov: [0-9]+ ft: [0-9]+' || true)
     if [[ $rc -ne 0 ]]; then
         findings=$((findings + 1))

@@ -17,8 +17,8 @@ fn corpus_dir(target: &str) -> PathBuf {
 /// Replays every file of one target's corpus; fails if the corpus is missing or empty.
 fn replay(target: &str) {
     let dir = corpus_dir(target);
-    let entries = std::fs::read_dir(&dir)
-        .unwrap_or_else(|e| panic!("no corpus at {}: {e}", dir.display()));
+    let entries =
+        std::fs::read_dir(&dir).unwrap_or_else(|e| panic!("no corpus at {}: {e}", dir.display()));
     let mut n = 0;
     for entry in entries {
         let path = entry.expect("corpus entry").path();
