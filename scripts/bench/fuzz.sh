@@ -11,8 +11,8 @@
 # Each runs N executions (default 10 000 000, or IFOC_FUZZ_RUNS; --max-time stops it earlier
 # after S seconds, and the executions reached are what is printed) on its corpus
 # fuzz/corpus/<target>/, which grows while it runs and is then minimized in place with
-# libFuzzer's -merge=1 (only inputs that add coverage are kept), so the committed corpus stays
-# small. A finding is a panic or abort (crash-*), an input slower than S seconds (timeout-*,
+# libFuzzer's -set_cover_merge=1 (a smallest set of inputs covering the same edges), so the
+# committed corpus stays small. A finding is a panic or abort (crash-*), an input slower than S seconds (timeout-*,
 # default 2) or one using more than M MB (oom-*, default 2048); libFuzzer stops the target at
 # its first finding and writes the input to fuzz/artifacts/<target>/.
 #
@@ -95,10 +95,11 @@ for t in "${targets[@]}"; do
         summary+=("$(printf '%-14s FINDING (exit %d) after %s s: %s; log %s' "$t" "$rc" "$wall" "${kind:-see log}" "$log")")
         continue
     fi
-    # Minimize in place: keep only inputs that add coverage.
+    # Minimize in place: a smallest set of inputs covering every edge the corpus covers (edges,
+    # not hit counts, so the committed corpus stays a few hundred kilobytes).
     min="fuzz/target/corpus-min-$t"
     rm -rf "$min" && mkdir -p "$min"
-    "$bin_dir/$t" -merge=1 "$min" "$corpus" -timeout="$timeout" -rss_limit_mb="$rss_mb" \
+    "$bin_dir/$t" -set_cover_merge=1 -use_counters=0 "$min" "$corpus" -timeout="$timeout" -rss_limit_mb="$rss_mb" \
         -max_len="$max_len" >"fuzz/target/merge-$t.log" 2>&1
     rm -rf "$corpus" && mv "$min" "$corpus"
     files=$(ls "$corpus" | wc -l)
