@@ -160,6 +160,29 @@ impl Campaign {
             column: 0,
             message: format!("cannot read: {e}"),
         })?;
+        Self::from_str_limited(&src, path, max_cases, |base_path| {
+            base_path.exists().then(|| Scenario::from_file(base_path))
+        })
+    }
+
+    /// Parses and validates campaign text, refusing more than [`domain::DEFAULT_MAX_CASES`]
+    /// cases; `path` is used in messages, for the default name and to resolve the base.
+    /// `load_base` reads the base scenario at the resolved path, `None` if it does not exist.
+    pub fn from_str_at(
+        src: &str,
+        path: &Path,
+        load_base: impl FnOnce(&Path) -> Option<Result<Scenario, ScenarioError>>,
+    ) -> Result<Campaign, ScenarioError> {
+        Self::from_str_limited(src, path, domain::DEFAULT_MAX_CASES, load_base)
+    }
+
+    /// [`Campaign::from_str_at`] with a case limit of `max_cases`.
+    pub fn from_str_limited(
+        src: &str,
+        path: &Path,
+        max_cases: u64,
+        load_base: impl FnOnce(&Path) -> Option<Result<Scenario, ScenarioError>>,
+    ) -> Result<Campaign, ScenarioError> {
         let raw: RawCampaign = toml::from_str(&src)
             .map_err(|e| err(path, &src, e.span().unwrap_or(0..0), e.message().trim()))?;
         let at = |span: std::ops::Range<usize>, m: String| err(path, &src, span, m);
@@ -167,13 +190,13 @@ impl Campaign {
             .parent()
             .unwrap_or(Path::new("."))
             .join(raw.base.get_ref());
-        if !base_path.exists() {
+        let Some(base) = load_base(&base_path) else {
             return Err(at(
                 raw.base.span(),
                 format!("base scenario {} does not exist", base_path.display()),
             ));
-        }
-        let base = Scenario::from_file(&base_path)?;
+        };
+        let base = base?;
         let mut axes = Vec::new();
         let mut grid_len: u64 = 0;
         if let Some(grid) = &raw.grid {

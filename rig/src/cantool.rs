@@ -1,7 +1,7 @@
 //! `rig can …`: the message set on a live bus or in a candump log, for people and for
 //! third-party witnesses (candump, cansend, cantools).
 
-use crate::bus::candump::read_log;
+use crate::bus::candump::{read_log, LoggedFrame};
 use crate::bus::socketcan::SocketCanBus;
 use crate::bus::{BusEvent, Transport};
 use crate::nodes::codec;
@@ -148,12 +148,17 @@ fn hex(b: &[u8]) -> String {
 }
 
 fn print_line(o: &Value, json: bool) -> std::io::Result<()> {
+    crate::outln!("{}", format_line(o, json))
+}
+
+/// One frame's line: its JSON object, or a fixed-width text line.
+fn format_line(o: &Value, json: bool) -> String {
     if json {
-        return crate::outln!("{o}");
+        return o.to_string();
     }
     let t = o["t"].as_f64().unwrap_or(0.0);
     if let Some(bits) = o.get("error_frame") {
-        return crate::outln!("{t:>14.6}  ERROR FRAME  class bits {bits}");
+        return format!("{t:>14.6}  ERROR FRAME  class bits {bits}");
     }
     let values = o
         .get("values")
@@ -165,7 +170,7 @@ fn print_line(o: &Value, json: bool) -> std::io::Result<()> {
                 .join(" ")
         })
         .unwrap_or_default();
-    crate::outln!(
+    format!(
         "{t:>14.6}  {:03X}  {:<17} {:<16} ctr={:<2} {}",
         o["id"].as_u64().unwrap_or(0),
         o["message"].as_str().unwrap_or("?"),
@@ -324,20 +329,37 @@ pub fn decode_log(path: &Path, json: bool) -> Result<u64> {
     let f = std::fs::File::open(path).with_context(|| format!("cannot open {}", path.display()))?;
     let frames =
         read_log(std::io::BufReader::new(f)).with_context(|| path.display().to_string())?;
+    let mut written = Ok(());
+    let (bad, stats) = decode_frames(&frames, json, |line| {
+        if written.is_ok() {
+            written = crate::outln!("{line}");
+        }
+    });
+    written?;
+    if !json {
+        eprintln!("{} frames, {bad} not ok; {stats}", frames.len());
+    }
+    Ok(bad)
+}
+
+/// Classifies and decodes the frames of a log as `rig can decode` prints them, handing each
+/// frame's line to `line`; returns how many frames were not `Ok` and the final counts.
+pub fn decode_frames(
+    frames: &[LoggedFrame],
+    json: bool,
+    mut line: impl FnMut(String),
+) -> (u64, Value) {
     let mut insp = Inspector::new();
     let t0 = frames.first().map_or(0, |f| f.t_us);
     let mut bad = 0;
-    for lf in &frames {
+    for lf in frames {
         let o = insp.inspect(&lf.event, (lf.t_us - t0.min(lf.t_us)) as f64 * 1e-6);
         if o["e2e"] != "Ok" {
             bad += 1;
         }
-        print_line(&o, json)?;
+        line(format_line(&o, json));
     }
-    if !json {
-        eprintln!("{} frames, {bad} not ok; {}", frames.len(), insp.stats());
-    }
-    Ok(bad)
+    (bad, insp.stats())
 }
 
 #[cfg(test)]

@@ -4,6 +4,7 @@ mod auto07p;
 mod crosscheck;
 mod domains;
 mod faults;
+mod fuzz_corpus;
 mod predict_cli;
 mod scenarios;
 mod validity;
