@@ -115,7 +115,7 @@ pub fn frame(data: &[u8]) {
 
 /// Frames classified by a receiver's `check` (error frames and timeouts are counted apart).
 fn frames_counted(s: &RxStats) -> u64 {
-    s.ok + s.wrong_crc + s.repeated_counter + s.lost + s.wrong_length + s.unknown_id
+    s.ok + s.wrong_crc + s.wrong_run + s.repeated_counter + s.lost + s.wrong_length + s.unknown_id
 }
 
 /// Scenario text through the scenario parser and validator.
@@ -189,9 +189,9 @@ pub fn campaign(data: &[u8]) {
     });
     match parsed {
         Ok(c) => {
-            assert!(!c.cases.is_empty());
-            for case in c.cases.iter().take(16) {
-                let s = campaign::apply(&c.base, case);
+            assert!(!c.is_empty());
+            for case in c.cases().take(16) {
+                let s = campaign::apply(&c.base, &case);
                 touch_scenario(&s);
             }
         }
