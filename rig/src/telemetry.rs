@@ -10,6 +10,17 @@
 //! `<run_dir>/iceoryx2/`, its shared-memory segments as `/dev/shm/<prefix>*`, the prefix being a
 //! hash of the run folder (see [`TelemetryConfig::prefix`]). [`cleanup`] removes both.
 //!
+//! `rig run` keeps each run's folder in [`runs_root`] (on `/dev/shm`, so it lives and dies with
+//! the machine's shared memory), named after the rig's process ([`RunOwner`]): a run whose rig
+//! died without cleaning up (`kill -9`, a crash) is found by the next `rig run`, which removes
+//! its segments and files ([`cleanup_stale_runs`]).
+//!
+//! The MCAP file is written in chunks, each closed and flushed to the file at least every
+//! [`RecorderOptions::mcap_flush`]: a recording cut short (the rig killed before it wrote the
+//! summary and footer) still holds every chunk closed before the cut, which a reader that
+//! tolerates a missing footer reads (the Rust `mcap` crate's `MessageStream` with
+//! `IgnoreEndMagic`, the Python `mcap` library's `make_reader`).
+//!
 //! Conventions: SI units, simulated time in seconds; the MCAP log time of a message is the
 //! sample's simulated time in nanoseconds; messages are CDR (little-endian) under `ros2msg`
 //! schemas named `ifoc_msgs/msg/PlantSample` and `ifoc_msgs/msg/ControllerSample`.
@@ -552,16 +563,22 @@ pub struct RecorderOptions {
     pub trace: Option<TraceOptions>,
     /// How long [`Recorder::run_until`] sleeps when both queues are empty.
     pub poll_interval: Duration,
+    /// The longest an MCAP chunk stays open: at the first poll after this much wall time the
+    /// chunk is closed and everything written so far is flushed to the file, so a crash loses
+    /// at most this much of the recording.
+    pub mcap_flush: Duration,
 }
 
 impl Default for RecorderOptions {
     /// No MCAP, no trace, 5 ms polls: the queue holds 0.4 s of a 10 kHz stream, and each idle
     /// wake-up of the recorder is a timer interrupt the real-time loops on the same CPU feel.
+    /// MCAP chunks closed and flushed every 0.5 s.
     fn default() -> Self {
         RecorderOptions {
             mcap: None,
             trace: None,
             poll_interval: Duration::from_millis(5),
+            mcap_flush: Duration::from_millis(500),
         }
     }
 }
@@ -648,10 +665,16 @@ struct McapSink {
     plant: u16,
     controller: u16,
     buf: Vec<u8>,
+    flush_every: Duration,
+    last_flush: Instant,
 }
 
 impl McapSink {
-    fn create(path: &StdPath, run_id: &str) -> Result<Self, mcap::McapError> {
+    fn create(
+        path: &StdPath,
+        run_id: &str,
+        flush_every: Duration,
+    ) -> Result<Self, mcap::McapError> {
         let file = BufWriter::new(File::create(path)?);
         let mut writer = mcap::WriteOptions::new().profile("").create(file)?;
         let meta = BTreeMap::from([("run_id".to_string(), run_id.to_string())]);
@@ -669,12 +692,27 @@ impl McapSink {
             name: "ifoc_run".into(),
             metadata: meta.clone(),
         })?;
+        // The header, schemas and channels reach the file at once: a recording cut at any
+        // later point still starts with them.
+        writer.flush()?;
         Ok(McapSink {
             writer,
             plant,
             controller,
             buf: Vec::with_capacity(512),
+            flush_every,
+            last_flush: Instant::now(),
         })
+    }
+
+    /// Closes the open chunk and flushes the file once [`Self::flush_every`] has passed since
+    /// the last time.
+    fn flush_if_due(&mut self) -> Result<(), RecordError> {
+        if self.last_flush.elapsed() >= self.flush_every {
+            self.writer.flush().map_err(RecordError::Mcap)?;
+            self.last_flush = Instant::now();
+        }
+        Ok(())
     }
 
     fn write<T: TelemetrySample>(&mut self, channel_id: u16, s: &T) -> Result<(), RecordError> {
@@ -756,7 +794,9 @@ impl Recorder {
             .create()
             .map_err(OpenError::Subscriber)?;
         let mcap = match &opts.mcap {
-            Some(p) => Some(McapSink::create(p, cfg.run_id()).map_err(OpenError::Mcap)?),
+            Some(p) => Some(
+                McapSink::create(p, cfg.run_id(), opts.mcap_flush).map_err(OpenError::Mcap)?,
+            ),
             None => None,
         };
         Ok(Recorder {
@@ -816,6 +856,9 @@ impl Recorder {
         }
         if let Some(pr) = &mut self.pairer {
             pr.drain(&mut self.rows, false);
+        }
+        if let Some(m) = &mut self.mcap {
+            m.flush_if_due()?;
         }
         Ok(n)
     }
@@ -1032,6 +1075,131 @@ pub fn cleanup(run_dir: &StdPath) -> io::Result<CleanupReport> {
         std::fs::remove_dir_all(&root)?;
     }
     Ok(report)
+}
+
+/// Where `rig run` keeps the iceoryx2 state of its runs: `/dev/shm/ifoc-rig-<uid>/`, one
+/// folder per run named after the rig's process ([`RunOwner::folder_name`]). On `/dev/shm`, not
+/// `/tmp`: the folders belong to the machine whose shared memory holds the segments (a VM that
+/// shares the host's `/tmp` has a `/dev/shm` of its own), and vanish with it at a reboot.
+pub fn runs_root() -> PathBuf {
+    PathBuf::from(format!("/dev/shm/ifoc-rig-{}", nix::unistd::getuid()))
+}
+
+/// The process that owns a run's folder: its pid and its start time, which tells it from a
+/// later process that got the same pid.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct RunOwner {
+    /// Process id.
+    pub pid: u32,
+    /// Start time in clock ticks after boot (field 22 of `/proc/<pid>/stat`).
+    pub start_ticks: u64,
+}
+
+/// A process as `/proc/<pid>/stat` shows it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ProcStat {
+    /// The state letter (`R`, `S`, `Z`, …).
+    pub state: char,
+    /// Start time in clock ticks after boot.
+    pub start_ticks: u64,
+}
+
+/// Parses the state and the start time out of a `/proc/<pid>/stat` line. The command name (in
+/// parentheses) may hold spaces and parentheses itself: the fields are counted after the last
+/// `)`.
+pub fn parse_proc_stat(stat: &str) -> Option<ProcStat> {
+    let rest = &stat[stat.rfind(')')? + 1..];
+    let mut fields = rest.split_whitespace();
+    // Field 3 is the state; the start time is field 22.
+    let state = fields.next()?.chars().next()?;
+    let start_ticks = fields.nth(18)?.parse().ok()?;
+    Some(ProcStat { state, start_ticks })
+}
+
+/// `/proc/<pid>/stat` of a running process, `None` if there is none.
+pub fn proc_stat(pid: u32) -> Option<ProcStat> {
+    parse_proc_stat(&std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?)
+}
+
+impl RunOwner {
+    /// This process.
+    pub fn current() -> io::Result<Self> {
+        let pid = std::process::id();
+        let st = proc_stat(pid).ok_or_else(|| {
+            io::Error::new(io::ErrorKind::NotFound, "cannot read /proc/self/stat")
+        })?;
+        Ok(RunOwner {
+            pid,
+            start_ticks: st.start_ticks,
+        })
+    }
+
+    /// The name of the owner's run folder in [`runs_root`]: `run-<pid>-<start ticks>`.
+    pub fn folder_name(&self) -> String {
+        format!("run-{}-{}", self.pid, self.start_ticks)
+    }
+
+    /// The owner a run folder's name stands for; `None` for a name [`Self::folder_name`] did
+    /// not make (that folder is not a run's, and is left alone).
+    pub fn parse(name: &str) -> Option<Self> {
+        let (pid, start) = name.strip_prefix("run-")?.split_once('-')?;
+        let owner = RunOwner {
+            pid: pid.parse().ok()?,
+            start_ticks: start.parse().ok()?,
+        };
+        (owner.folder_name() == name).then_some(owner)
+    }
+
+    /// Whether the owner is gone, given what `/proc/<pid>/stat` shows now: no such process, a
+    /// process that started at another time (the pid was reused), or a zombie (dead, not yet
+    /// reaped).
+    pub fn is_dead(&self, now: Option<ProcStat>) -> bool {
+        match now {
+            None => true,
+            Some(st) => st.start_ticks != self.start_ticks || matches!(st.state, 'Z' | 'X' | 'x'),
+        }
+    }
+}
+
+/// A dead run whose state [`cleanup_stale_runs`] removed.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct StaleRun {
+    /// The run's folder.
+    pub dir: PathBuf,
+    /// The rig process that owned it.
+    pub owner: RunOwner,
+    /// What was removed.
+    pub removed: CleanupReport,
+}
+
+/// Removes the state of every run in `root` (see [`runs_root`]) whose rig process is dead: its
+/// shared-memory segments, its iceoryx2 files and its folder. Folders of live runs, and
+/// anything not named like a run's folder, are left alone. A missing `root` is nothing to do.
+pub fn cleanup_stale_runs(root: &StdPath) -> io::Result<Vec<StaleRun>> {
+    let entries = match std::fs::read_dir(root) {
+        Ok(e) => e,
+        Err(e) if e.kind() == io::ErrorKind::NotFound => return Ok(Vec::new()),
+        Err(e) => return Err(e),
+    };
+    let mut removed = Vec::new();
+    for e in entries {
+        let e = e?;
+        let Some(owner) = e.file_name().to_str().and_then(RunOwner::parse) else {
+            continue;
+        };
+        if !owner.is_dead(proc_stat(owner.pid)) {
+            continue;
+        }
+        let dir = e.path();
+        let report = cleanup(&dir)?;
+        std::fs::remove_dir_all(&dir)?;
+        removed.push(StaleRun {
+            dir,
+            owner,
+            removed: report,
+        });
+    }
+    Ok(removed)
 }
 
 fn count_files(dir: &StdPath) -> io::Result<usize> {
@@ -1505,5 +1673,163 @@ mod tests {
             Some(FaultCode::StoppedByRig)
         );
         assert_eq!(fault_code_from_u8(200), None);
+    }
+
+    /// The messages a reader that tolerates a missing footer gets out of `bytes`: every one up
+    /// to the first record it cannot read.
+    pub(crate) fn tolerant_message_count(bytes: &[u8]) -> usize {
+        let opts = mcap::read::Options::IgnoreEndMagic.into();
+        let Ok(stream) = mcap::MessageStream::new_with_options(bytes, opts) else {
+            return 0;
+        };
+        stream.map_while(Result::ok).count()
+    }
+
+    #[test]
+    fn a_recording_cut_short_keeps_every_chunk_closed_before_the_cut() {
+        let dir = run_dir("cut");
+        let _dir_left = Leftovers(dir.clone());
+        let cfg = TelemetryConfig::new(&dir, "cut");
+        let mcap_path = dir.join("telemetry.mcap");
+        let opts = RecorderOptions {
+            mcap: Some(mcap_path.clone()),
+            // Every poll closes its chunk.
+            mcap_flush: Duration::ZERO,
+            ..RecorderOptions::default()
+        };
+        let mut rec = Recorder::open(&cfg, &opts).unwrap();
+        let mut p = PlantPublisher::open(&cfg).unwrap();
+        let mut seq = 0;
+        let mut sizes = Vec::new();
+        for _ in 0..3 {
+            for _ in 0..100 {
+                p.publish(&plant(seq, 1e-4)).unwrap();
+                seq += 1;
+            }
+            while rec.poll().unwrap() > 0 {}
+            sizes.push(std::fs::metadata(&mcap_path).unwrap().len() as usize);
+        }
+        // The rig killed here: no summary, no footer. Everything polled is in closed chunks.
+        let cut = std::fs::read(&mcap_path).unwrap();
+        assert!(!matches!(mcap::Summary::read(&cut), Ok(Some(_))), "no summary yet");
+        assert_eq!(tolerant_message_count(&cut), 300);
+        // A cut in the middle of the last chunk loses at most that chunk (the reader streams a
+        // chunk's messages, so it yields the whole ones before the cut).
+        let half = tolerant_message_count(&cut[..(sizes[1] + sizes[2]) / 2]);
+        assert!((200..300).contains(&half), "{half} messages");
+        assert_eq!(tolerant_message_count(&cut[..sizes[0]]), 100);
+        // Without the periodic flush nothing would be on disk yet: the flush is what makes it.
+        let lazy_path = dir.join("lazy.mcap");
+        let lazy = RecorderOptions {
+            mcap: Some(lazy_path.clone()),
+            mcap_flush: Duration::from_secs(3600),
+            ..RecorderOptions::default()
+        };
+        let lazy_cfg = TelemetryConfig::new(&dir, "cut-lazy");
+        let mut lazy_rec = Recorder::open(&lazy_cfg, &lazy).unwrap();
+        let mut lp = PlantPublisher::open(&lazy_cfg).unwrap();
+        for k in 0..100 {
+            lp.publish(&plant(k, 1e-4)).unwrap();
+        }
+        while lazy_rec.poll().unwrap() > 0 {}
+        assert_eq!(tolerant_message_count(&std::fs::read(&lazy_path).unwrap()), 0);
+        // Finished, the file has its summary and every message.
+        let done = lazy_rec.finish().unwrap();
+        assert_eq!(done.counts.plant_received, 100);
+        assert_eq!(mcap_samples(&lazy_path).0.len(), 100);
+        drop((p, lp, rec));
+        cleanup(&dir).unwrap();
+    }
+
+    #[test]
+    fn proc_stat_fields_are_counted_after_the_command_name() {
+        let line = "4242 (a (b) c) S 1 4242 4242 0 -1 4194560 100 0 0 0 1 2 0 0 20 0 1 0 987654 1000 100";
+        assert_eq!(
+            parse_proc_stat(line),
+            Some(ProcStat {
+                state: 'S',
+                start_ticks: 987_654
+            })
+        );
+        assert_eq!(parse_proc_stat("4242 (short) S 1 2"), None);
+        assert_eq!(parse_proc_stat("no parenthesis"), None);
+        // This process, read for real.
+        let me = RunOwner::current().unwrap();
+        assert_eq!(me.pid, std::process::id());
+        assert!(!me.is_dead(proc_stat(me.pid)));
+    }
+
+    #[test]
+    fn run_folder_names_stand_for_their_owner_and_nothing_else() {
+        let o = RunOwner {
+            pid: 31337,
+            start_ticks: 12_345_678,
+        };
+        assert_eq!(o.folder_name(), "run-31337-12345678");
+        assert_eq!(RunOwner::parse(&o.folder_name()), Some(o));
+        for other in [
+            "run-31337",
+            "run-x-1",
+            "run-1-2-3",
+            "run-01-2",
+            "iceoryx2",
+            "run--1",
+            "ifoc_0123456789abcdef_x",
+        ] {
+            assert_eq!(RunOwner::parse(other), None, "{other}");
+        }
+        let alive = |state| {
+            Some(ProcStat {
+                state,
+                start_ticks: 12_345_678,
+            })
+        };
+        assert!(!o.is_dead(alive('S')));
+        assert!(!o.is_dead(alive('R')));
+        assert!(o.is_dead(alive('Z')), "a zombie is dead");
+        assert!(o.is_dead(None), "no such process");
+        assert!(
+            o.is_dead(Some(ProcStat {
+                state: 'S',
+                start_ticks: 99
+            })),
+            "the pid was reused by a later process"
+        );
+    }
+
+    #[test]
+    fn stale_runs_are_removed_and_live_ones_left_alone() {
+        let root = run_dir("stale-root");
+        let _root_left = Leftovers(root.clone());
+        let me = RunOwner::current().unwrap();
+        // A dead run: this pid at another start time, its ports never released (as if killed).
+        let dead = RunOwner {
+            pid: me.pid,
+            start_ticks: me.start_ticks + 1,
+        };
+        let dead_dir = root.join(dead.folder_name());
+        let cfg = TelemetryConfig::new(&dead_dir, "stale");
+        let prefix = cfg.prefix().unwrap();
+        let rec = Recorder::open(&cfg, &RecorderOptions::default()).unwrap();
+        let mut p = PlantPublisher::open(&cfg).unwrap();
+        p.publish(&plant(0, 1e-4)).unwrap();
+        std::mem::forget(p);
+        std::mem::forget(rec);
+        assert!(shm_segments(&prefix) > 0);
+        // A live run (this process) and a folder that is no run's.
+        let live_dir = root.join(me.folder_name());
+        std::fs::create_dir_all(live_dir.join("iceoryx2")).unwrap();
+        std::fs::create_dir_all(root.join("not-a-run")).unwrap();
+        let removed = cleanup_stale_runs(&root).unwrap();
+        assert_eq!(removed.len(), 1, "{removed:?}");
+        assert_eq!(removed[0].owner, dead);
+        assert!(removed[0].removed.shm_segments > 0, "{removed:?}");
+        assert!(removed[0].removed.files > 0, "{removed:?}");
+        assert_eq!(shm_segments(&prefix), 0);
+        assert!(!dead_dir.exists());
+        assert!(live_dir.join("iceoryx2").exists());
+        assert!(root.join("not-a-run").exists());
+        assert!(cleanup_stale_runs(&root).unwrap().is_empty());
+        assert!(cleanup_stale_runs(&root.join("missing")).unwrap().is_empty());
     }
 }
