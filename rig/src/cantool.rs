@@ -1,7 +1,7 @@
 //! `rig can …`: the message set on a live bus or in a candump log, for people and for
 //! third-party witnesses (candump, cansend, cantools).
 
-use crate::bus::candump::read_log;
+use crate::bus::candump::read_log_tolerant;
 use crate::bus::socketcan::SocketCanBus;
 use crate::bus::{BusEvent, Transport};
 use crate::nodes::codec;
@@ -318,11 +318,14 @@ pub fn send(bus: &str, name: &str, values: &[String], count: u64, period: f64) -
     Ok(())
 }
 
-/// Decodes a candump log, printing every frame; returns how many frames were not `Ok`.
+/// Decodes a candump log, printing every frame; returns how many frames were not `Ok`. A last
+/// line cut off before its line end (the log of a writer that was killed) is not decoded: it is
+/// reported on stderr (and as a `{"cut_line": …}` object with `json`) and counts as not `Ok`.
 pub fn decode_log(path: &Path, json: bool) -> Result<u64> {
     let f = std::fs::File::open(path).with_context(|| format!("cannot open {}", path.display()))?;
-    let frames =
-        read_log(std::io::BufReader::new(f)).with_context(|| path.display().to_string())?;
+    let log = read_log_tolerant(std::io::BufReader::new(f))
+        .with_context(|| path.display().to_string())?;
+    let frames = log.frames;
     let mut insp = Inspector::new();
     let t0 = frames.first().map_or(0, |f| f.t_us);
     let mut bad = 0;
@@ -332,6 +335,18 @@ pub fn decode_log(path: &Path, json: bool) -> Result<u64> {
             bad += 1;
         }
         print_line(&o, json);
+    }
+    if let Some(c) = &log.cut {
+        bad += 1;
+        eprintln!(
+            "{}:{}: the last line is cut off before its line end ({:?}); not decoded",
+            path.display(),
+            c.line,
+            c.text
+        );
+        if json {
+            println!("{}", serde_json::json!({"cut_line": c.line, "text": c.text}));
+        }
     }
     if !json {
         eprintln!("{} frames, {bad} not ok; {}", frames.len(), insp.stats());

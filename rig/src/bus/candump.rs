@@ -1,6 +1,11 @@
 //! Raw traffic in can-utils' candump log format, `(seconds.micros) iface id#data` — what
 //! `candump -l` writes and `canplayer` replays — read and written with the `socketcan` crate's
 //! own parser and printer, so the rig's captures and can-utils' are the same files.
+//!
+//! A log whose writer was killed can end in a line cut off mid-write (no line end): a cut line
+//! is never decoded (`100#0102030405` cut from `100#0102030405060708` would read as a valid
+//! 5-byte frame). [`read_log_tolerant`] reads the whole lines and reports the cut one apart;
+//! [`read_log`] refuses a log that has one.
 
 use super::socketcan::{from_socketcan, to_socketcan};
 use super::BusEvent;
@@ -30,9 +35,62 @@ pub struct LogError {
     pub message: String,
 }
 
-/// Reads a whole candump log. Remote, extended and FD frames are reported as errors: they are not
-/// part of the rig's message set.
+/// The last line of a log, cut off before its line end.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct CutLine {
+    /// 1-based line number.
+    pub line: usize,
+    /// What the line holds, as text (lossy).
+    pub text: String,
+}
+
+/// A log as read: the frames of its whole lines, and the last line if it was cut off.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Log {
+    /// The frames of every whole line.
+    pub frames: Vec<LoggedFrame>,
+    /// The last line, if it has no line end: not decoded.
+    pub cut: Option<CutLine>,
+}
+
+/// Reads a whole candump log; a cut last line (no line end: the writer stopped in the middle of
+/// it) is an error naming it. Remote, extended and FD frames are reported as errors: they are
+/// not part of the rig's message set.
 pub fn read_log(r: impl BufRead) -> Result<Vec<LoggedFrame>, LogError> {
+    let log = read_log_tolerant(r)?;
+    match log.cut {
+        None => Ok(log.frames),
+        Some(c) => Err(LogError {
+            line: c.line,
+            message: format!(
+                "cut off before its line end ({:?}): the writer stopped in the middle of it",
+                c.text
+            ),
+        }),
+    }
+}
+
+/// Reads a candump log as [`read_log`] does, except that a last line without its line end is
+/// handed back apart, undecoded, in [`Log::cut`]: what a log of a writer that was killed holds.
+pub fn read_log_tolerant(mut r: impl BufRead) -> Result<Log, LogError> {
+    let mut bytes = Vec::new();
+    r.read_to_end(&mut bytes).map_err(|e| LogError {
+        line: 1,
+        message: e.to_string(),
+    })?;
+    let whole = bytes
+        .iter()
+        .rposition(|b| *b == b'\n')
+        .map_or(0, |i| i + 1);
+    let cut = (whole < bytes.len()).then(|| CutLine {
+        line: bytes[..whole].iter().filter(|b| **b == b'\n').count() + 1,
+        text: String::from_utf8_lossy(&bytes[whole..]).into_owned(),
+    });
+    let frames = read_whole_lines(&bytes[..whole])?;
+    Ok(Log { frames, cut })
+}
+
+fn read_whole_lines(r: impl BufRead) -> Result<Vec<LoggedFrame>, LogError> {
     let mut reader = Reader::from_reader(r);
     let mut out = Vec::new();
     let mut line = 0;
@@ -122,6 +180,38 @@ mod tests {
             assert_eq!(b.iface, "vcan0");
         }
         assert_eq!(back[1].t_us, 1_700_000_000_001_500);
+    }
+
+    #[test]
+    fn a_cut_last_line_is_reported_and_never_decoded() {
+        let mut whole = Vec::new();
+        let f = Frame::new(0x100, [1, 2, 3, 4, 5, 6, 7, 8]);
+        for k in 0..3 {
+            write_frame(&mut whole, 1_000_000 + k, "vcan0", &f).unwrap();
+        }
+        let text = String::from_utf8(whole.clone()).unwrap();
+        let line_len = text.lines().next().unwrap().len() + 1;
+        // Cut at every byte of the third line, including right after `#0102030405` (which
+        // would parse as a 5-byte frame).
+        for cut_at in 2 * line_len + 1..3 * line_len {
+            let log = read_log_tolerant(&whole[..cut_at]).unwrap();
+            assert_eq!(log.frames.len(), 2, "cut at {cut_at}");
+            let c = log.cut.expect("the cut line is reported");
+            assert_eq!(c.line, 3);
+            assert_eq!(c.text.as_bytes(), &whole[2 * line_len..cut_at]);
+            let e = read_log(&whole[..cut_at]).unwrap_err();
+            assert_eq!(e.line, 3, "{e}");
+            assert!(e.message.contains("cut off"), "{e}");
+        }
+        // Cut right after a line end: nothing is cut.
+        let log = read_log_tolerant(&whole[..2 * line_len]).unwrap();
+        assert_eq!((log.frames.len(), log.cut), (2, None));
+        assert_eq!(read_log(&whole[..]).unwrap().len(), 3);
+        let empty = read_log_tolerant(&b""[..]).unwrap();
+        assert_eq!((empty.frames.len(), empty.cut), (0, None));
+        // A cut first line.
+        let log = read_log_tolerant(&whole[..10]).unwrap();
+        assert_eq!(log.cut.map(|c| c.line), Some(1));
     }
 
     #[test]
