@@ -11,6 +11,11 @@
 //! Start-up: each node announces `Ready` in its status frame every 100 ms (simulated) until the
 //! rig's `RigControl` frame says `Start` for its run id; `Stop` ends the loop at once. At the end a
 //! node prints one JSON line on stdout with its counters and wake-up latency percentiles.
+//!
+//! A node never outlives the rig that started it: the first thing a node process does is ask
+//! the kernel for SIGKILL when its parent dies ([`die_with_parent`]), and then it checks that
+//! its parent is still the rig (`--parent-pid`), which closes the window between the rig's
+//! `fork` and that request ([`parent_is_gone`]).
 
 use crate::bus::socketcan::SocketCanBus;
 use crate::bus::{BusEvent, Transport};
@@ -28,6 +33,34 @@ use ifoc_protocol::{
 use serde_json::json;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
+
+/// Asks the kernel to SIGKILL this process when its parent dies (`PR_SET_PDEATHSIG`): call it
+/// first thing in a node process. The signal comes when the parent *thread* that started the
+/// process ends; `rig run` starts the nodes from the thread that waits for them.
+pub fn die_with_parent() -> Result<()> {
+    nix::sys::prctl::set_pdeathsig(nix::sys::signal::Signal::SIGKILL)
+        .map_err(|e| anyhow::anyhow!("cannot ask for a signal at the rig's death (prctl): {e}"))
+}
+
+/// Whether the parent the node was started by (`expected`, the rig's pid) is already gone:
+/// it died before [`die_with_parent`] took effect, and the node was handed to another parent.
+/// `None` (no `--parent-pid`): nothing to check.
+pub fn parent_is_gone(expected: Option<u32>, parent_now: u32) -> bool {
+    expected.is_some_and(|p| p != parent_now)
+}
+
+/// The start of a node process, after its command line is parsed: exits (code 4, the run did
+/// not complete) if the rig that started it is already gone, so that no node runs on alone.
+pub fn exit_if_orphaned(name: &str, parent_pid: Option<u32>) {
+    let now = nix::unistd::getppid().as_raw() as u32;
+    if parent_is_gone(parent_pid, now) {
+        eprintln!(
+            "{name}: the rig (pid {}) is gone (parent now {now}); exiting",
+            parent_pid.unwrap_or(0)
+        );
+        std::process::exit(i32::from(crate::exit::INCOMPLETE));
+    }
+}
 
 /// What a node process is told on its command line.
 #[derive(Debug, Clone)]
@@ -572,6 +605,10 @@ pub struct NodeCli {
     /// measures the command-to-feedback round trip. Both processes must be given it.
     #[arg(long)]
     pub lockstep: bool,
+    /// The pid of the rig that started this process: if the process's parent is another one
+    /// at start-up, the rig is gone and the node exits at once.
+    #[arg(long)]
+    pub parent_pid: Option<u32>,
 }
 
 impl From<NodeCli> for NodeArgs {
@@ -652,4 +689,17 @@ pub fn controller_publisher(args: &NodeArgs) -> Result<impl FnMut(&ControllerNod
         let _ = p.publish(&sample);
         seq += 1;
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_node_whose_rig_is_gone_sees_it_at_start_up() {
+        assert!(!parent_is_gone(Some(4242), 4242), "still the rig's");
+        assert!(parent_is_gone(Some(4242), 1), "handed to init");
+        assert!(parent_is_gone(Some(4242), 777), "handed to a subreaper");
+        assert!(!parent_is_gone(None, 1), "started by hand: nothing to check");
+    }
 }

@@ -2,7 +2,7 @@
 //!
 //! The rig starts the `plant` and `controller` processes (the binaries next to its own), waits
 //! until both announce `Ready` on the bus, sends `Start`, watches their status frames and records
-//! the raw bus as a candump log, and stops them at the end or on Ctrl-C. A guard kills any child
+//! the raw bus as a candump log, and stops them at the end or on a signal. A guard kills any child
 //! still running when the rig returns, whatever the path out. Then it evaluates the recorded
 //! trace exactly as `rig sim` does and adds what only a real run has: the jump loads against the
 //! in-process engine on the same scenario, wake-up latency percentiles, deadline misses,
@@ -196,7 +196,12 @@ fn monitor(
     let bus = bus.to_string();
     let command_id = codec().id(MessageKind::CurrentCommand);
     Ok(std::thread::spawn(move || {
-        let mut w = std::io::BufWriter::new(file);
+        // Whole lines only reach the file: each batch is formatted here and written with one
+        // `write_all` of complete lines, so a rig killed at any instant leaves a log that ends
+        // at a line end (a kill during a write that spans pages can still cut it, which the
+        // log's readers report: `candump::read_log_tolerant`).
+        let mut file = file;
+        let mut w: Vec<u8> = Vec::with_capacity(64 * 1024);
         let mut rtt = RoundTripMonitor::default();
         loop {
             // Read after the flag: what was on the bus before the stop is drained once more.
@@ -239,12 +244,16 @@ fn monitor(
                 }
             }
             drop(s);
+            if !w.is_empty() {
+                file.write_all(&w)?;
+                w.clear();
+            }
             if stopping {
                 break;
             }
             quiet.sleep(MONITOR_POLL);
         }
-        w.flush()?;
+        file.flush()?;
         Ok(rtt)
     }))
 }
@@ -269,6 +278,88 @@ fn rig_control(
     Ok(())
 }
 
+/// The signals that stop a run in order: SIGINT (Ctrl-C), SIGTERM and SIGHUP. The first one
+/// is recorded and the run stops as at its end (the nodes get `Stop`, the recording and the bus
+/// log are closed, the results folder is written, marked incomplete); a second one ends the
+/// rig at once (exit 4), and the nodes with it ([`crate::hil::die_with_parent`]).
+pub struct Interruption {
+    caught: Arc<std::sync::atomic::AtomicUsize>,
+    any: Arc<AtomicBool>,
+    ids: Vec<signal_hook::SigId>,
+}
+
+impl Interruption {
+    /// Installs the handlers (until dropped).
+    pub fn register() -> Result<Self> {
+        use signal_hook::consts::{SIGHUP, SIGINT, SIGTERM};
+        let caught = Arc::new(std::sync::atomic::AtomicUsize::new(0));
+        let any = Arc::new(AtomicBool::new(false));
+        let mut ids = Vec::new();
+        for sig in [SIGINT, SIGTERM, SIGHUP] {
+            // Checked before the flag is set: only a second signal ends the rig at once.
+            ids.push(signal_hook::flag::register_conditional_shutdown(
+                sig,
+                i32::from(crate::exit::INCOMPLETE),
+                Arc::clone(&any),
+            )?);
+            ids.push(signal_hook::flag::register_usize(
+                sig,
+                Arc::clone(&caught),
+                sig as usize,
+            )?);
+            ids.push(signal_hook::flag::register(sig, Arc::clone(&any))?);
+        }
+        Ok(Interruption { caught, any, ids })
+    }
+
+    /// The signal that interrupted the run, if one did.
+    pub fn caught(&self) -> Option<&'static str> {
+        use signal_hook::consts::{SIGHUP, SIGINT, SIGTERM};
+        if !self.any.load(Ordering::SeqCst) {
+            return None;
+        }
+        Some(match self.caught.load(Ordering::SeqCst) as i32 {
+            SIGINT => "SIGINT",
+            SIGTERM => "SIGTERM",
+            SIGHUP => "SIGHUP",
+            _ => "a signal",
+        })
+    }
+}
+
+impl Drop for Interruption {
+    fn drop(&mut self) {
+        for id in self.ids.drain(..) {
+            signal_hook::low_level::unregister(id);
+        }
+    }
+}
+
+/// The run's iceoryx2 state folder ([`crate::telemetry::runs_root`]): removed, with its
+/// shared-memory segments, whatever the way out of [`run_processes`].
+struct StateDir(PathBuf);
+
+impl StateDir {
+    /// Removes the folder and the run's segments; what was removed.
+    fn remove(&self) -> std::io::Result<crate::telemetry::CleanupReport> {
+        let r = crate::telemetry::cleanup(&self.0)?;
+        if self.0.exists() {
+            std::fs::remove_dir_all(&self.0)?;
+        }
+        Ok(r)
+    }
+}
+
+impl Drop for StateDir {
+    fn drop(&mut self) {
+        let _ = self.remove();
+    }
+}
+
+/// How long the nodes have to stop by themselves after the rig's `Stop` (wall time) before the
+/// rig kills them.
+const STOP_GRACE: Duration = Duration::from_secs(5);
+
 /// The outcome of the processes of one run.
 #[derive(Debug, Clone)]
 pub struct ProcessRun {
@@ -282,12 +373,23 @@ pub struct ProcessRun {
     pub bus: BusLog,
     /// Wall time of the run (s).
     pub wall_s: f64,
-    /// Whether Ctrl-C stopped it.
-    pub interrupted: bool,
+    /// The signal that interrupted the run (`SIGINT`, `SIGTERM`, `SIGHUP`), if one did.
+    pub interrupted: Option<&'static str>,
+    /// Why the run did not complete, one line each: a node that died without a `kill_process`
+    /// fault scheduling it, an interruption, the wall-time budget. Empty: the processes ran to
+    /// the end (the trace's coverage is checked on top, by `experiment::evaluate`).
+    pub incomplete: Vec<String>,
+    /// When the scenario's `kill_process` fault killed the plant (simulated s), if it did.
+    pub plant_killed_at: Option<f64>,
     /// The telemetry recorded (counts and trace rows).
     pub recording: crate::telemetry::Recording,
     /// What removing the run's iceoryx2 files did.
     pub cleanup: String,
+    /// The run's iceoryx2 state folder (gone after the run) and the prefix of its segments in
+    /// `/dev/shm`.
+    pub state: (PathBuf, String),
+    /// The state of dead runs found at the start and removed.
+    pub stale_runs: Vec<crate::telemetry::StaleRun>,
     /// Command-to-feedback times as the bus monitor saw them.
     pub round_trip: RoundTripMonitor,
     /// The scheduling policy of the rig's own threads (monitor, recorder, supervision), and
@@ -295,9 +397,16 @@ pub struct ProcessRun {
     pub rig_policy: (String, Option<String>),
 }
 
-/// Starts both nodes on `opts.bus`, runs the scenario file `scenario` and stops them. A
-/// `kill_process` fault of the scenario is carried out by the rig at its simulated time.
-pub fn run_processes(scenario_path: &Path, s: &Scenario, opts: &RunOptions) -> Result<ProcessRun> {
+/// Starts both nodes on `opts.bus`, runs the scenario file `scenario` and stops them, writing
+/// `bus.log` and `telemetry.mcap` into `dir`. A `kill_process` fault of the scenario is carried
+/// out by the rig at its simulated time. A signal of [`Interruption`] stops the run in order.
+pub fn run_processes(
+    scenario_path: &Path,
+    s: &Scenario,
+    opts: &RunOptions,
+    dir: &Path,
+    signals: &Interruption,
+) -> Result<ProcessRun> {
     // The rig's own threads never compete with the nodes' loops: whatever policy the rig was
     // started with, it and every thread and process it starts from here run SCHED_OTHER (the
     // nodes take their own priority, `--rt-priority`).
@@ -306,13 +415,25 @@ pub fn run_processes(scenario_path: &Path, s: &Scenario, opts: &RunOptions) -> R
         eprintln!("rig run: started under {p}; its own threads run SCHED_OTHER, the nodes take --rt-priority");
     }
     let rig_policy = (crate::rt::thread_policy(), left);
+    // What dead runs left behind (a rig killed before it could clean up) goes first.
+    let runs_root = crate::telemetry::runs_root();
+    let stale_runs = crate::telemetry::cleanup_stale_runs(&runs_root)
+        .with_context(|| format!("cannot remove the state of dead runs in {}", runs_root.display()))?;
+    for r in &stale_runs {
+        eprintln!(
+            "rig run: removed what a dead run (rig pid {}) left: {} shared-memory segments, {} iceoryx2 files ({})",
+            r.owner.pid,
+            r.removed.shm_segments,
+            r.removed.files,
+            r.dir.display()
+        );
+    }
     let run_id = (std::process::id() & 0xFFFF) as u16;
     let mut port = SocketCanBus::open(&opts.bus)?;
     // The control port only sends: with no filter the kernel would queue it a copy of every
     // frame on the bus, which nothing reads.
     port.set_filters(&[])?;
-    std::fs::create_dir_all(&opts.out)
-        .with_context(|| format!("cannot create {}", opts.out.display()))?;
+    std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     let stop = Arc::new(AtomicBool::new(false));
     let seen = Arc::new(Mutex::new(BusLog::default()));
     let quiet = Arc::new(QuietPhase::new(Duration::from_secs_f64(
@@ -320,23 +441,22 @@ pub fn run_processes(scenario_path: &Path, s: &Scenario, opts: &RunOptions) -> R
     )));
     let mon = monitor(
         &opts.bus,
-        &opts.out.join("bus.log"),
+        &dir.join("bus.log"),
         Arc::clone(&stop),
         Arc::clone(&seen),
         Arc::clone(&quiet),
     )?;
-    let interrupted = Arc::new(AtomicBool::new(false));
-    {
-        let i = Arc::clone(&interrupted);
-        // A second handler cannot be installed in the same process (tests run several runs).
-        let _ = ctrlc::set_handler(move || i.store(true, Ordering::SeqCst));
-    }
     // The recorder subscribes before the nodes start publishing.
     let run_name = format!("{}-{}", std::process::id(), run_id);
-    let iox_dir = opts.out.join("iceoryx2-run");
+    let owner = crate::telemetry::RunOwner::current()?;
+    let state = StateDir(runs_root.join(owner.folder_name()));
+    let iox_dir = state.0.clone();
     let tcfg = crate::telemetry::TelemetryConfig::new(&iox_dir, &run_name);
+    let shm_prefix = tcfg
+        .prefix()
+        .with_context(|| format!("cannot create {}", iox_dir.display()))?;
     let ropts = crate::telemetry::RecorderOptions {
-        mcap: Some(opts.out.join("telemetry.mcap")),
+        mcap: Some(dir.join("telemetry.mcap")),
         trace: Some(crate::telemetry::TraceOptions {
             decimation: (s.rates.plant_hz / 1000.0).round().max(1.0) as u64,
             u2_0: s.drive.u2_0,
@@ -371,6 +491,8 @@ pub fn run_processes(scenario_path: &Path, s: &Scenario, opts: &RunOptions) -> R
         Ok(Err(e)) => bail!("cannot open the telemetry recorder: {e}"),
         Err(_) => bail!("the telemetry recorder thread died"),
     }
+    // Started from this thread, which waits for them: a node's parent-death signal comes when
+    // the thread that started it ends.
     let mut children = Children(Vec::new());
     for name in ["plant", "controller"] {
         let mut cmd = Command::new(node_binary(name)?);
@@ -379,11 +501,16 @@ pub fn run_processes(scenario_path: &Path, s: &Scenario, opts: &RunOptions) -> R
             .args(["--bus", &opts.bus])
             .args(["--run-id", &run_id.to_string()])
             .args(["--time-scale", &opts.time_scale.to_string()])
+            .args(["--parent-pid", &std::process::id().to_string()])
             .args(&opts.node_args);
         cmd.arg("--telemetry-dir")
             .arg(&iox_dir)
             .args(["--run-name", &run_name]);
+        // A process group of their own: a Ctrl-C at the terminal reaches the rig alone, which
+        // stops the nodes in order.
+        std::os::unix::process::CommandExt::process_group(&mut cmd, 0);
         let child = cmd
+            .stdin(Stdio::null())
             .stdout(Stdio::piped())
             .stderr(Stdio::inherit())
             .spawn()
@@ -392,7 +519,12 @@ pub fn run_processes(scenario_path: &Path, s: &Scenario, opts: &RunOptions) -> R
     }
     // Both announce Ready before anything starts.
     let ready_deadline = Instant::now() + Duration::from_secs(30);
+    let mut started = true;
     loop {
+        if signals.caught().is_some() {
+            started = false;
+            break;
+        }
         let s = seen.lock().expect("bus log").clone();
         if s.plant_state == Some(NodeState::Ready) && s.controller_state == Some(NodeState::Ready) {
             break;
@@ -412,7 +544,10 @@ pub fn run_processes(scenario_path: &Path, s: &Scenario, opts: &RunOptions) -> R
         quiet.sleep(Duration::from_millis(20));
     }
     let start = Instant::now();
-    rig_control(&mut port, RigCommand::Start, run_id, opts.time_scale)?;
+    let sim_now = |start: Instant| start.elapsed().as_secs_f64() * opts.time_scale;
+    if started {
+        rig_control(&mut port, RigCommand::Start, run_id, opts.time_scale)?;
+    }
     let wall_budget = Duration::from_secs_f64(s.duration / opts.time_scale * 1.5 + 30.0);
     let kill_at: Vec<(String, f64)> = s
         .faults
@@ -421,13 +556,39 @@ pub fn run_processes(scenario_path: &Path, s: &Scenario, opts: &RunOptions) -> R
         .filter_map(|f| f.target.clone().map(|t| (t, f.at / opts.time_scale)))
         .collect();
     let mut exits = Vec::new();
-    loop {
+    // Nodes the scenario's faults killed (expected), and nodes that died otherwise (reported).
+    let mut scheduled: Vec<(String, f64)> = Vec::new();
+    let mut died: Vec<String> = Vec::new();
+    let mut stopped: Option<String> = None;
+    let note_deaths = |children: &mut Children,
+                       scheduled: &[(String, f64)],
+                       died: &mut Vec<String>,
+                       t_sim: f64| {
+        for (name, c) in &mut children.0 {
+            let seen_dead = died.iter().any(|d| d.starts_with(name.as_str()));
+            let expected = scheduled.iter().any(|(n, _)| n == name);
+            if let Ok(Some(st)) = c.try_wait() {
+                if !st.success() && !expected && !seen_dead {
+                    died.push(format!(
+                        "{name} died ({st}) at about t = {t_sim:.3} s (simulated), with no kill_process fault scheduling it"
+                    ));
+                }
+            }
+        }
+    };
+    if !started {
+        stopped = signals
+            .caught()
+            .map(|sig| format!("interrupted by {sig} before the start"));
+    }
+    while started {
         let elapsed = start.elapsed();
         for (who, at) in &kill_at {
             if elapsed.as_secs_f64() >= *at {
                 if let Some((_, c)) = children.0.iter_mut().find(|(n, _)| n == who) {
                     if let Ok(None) = c.try_wait() {
                         let _ = c.kill();
+                        scheduled.push((who.clone(), at * opts.time_scale));
                         exits.push(format!(
                             "{who} killed by the rig at t = {:.3} s (simulated)",
                             at * opts.time_scale
@@ -436,9 +597,12 @@ pub fn run_processes(scenario_path: &Path, s: &Scenario, opts: &RunOptions) -> R
                 }
             }
         }
-        if interrupted.load(Ordering::SeqCst) {
-            rig_control(&mut port, RigCommand::Stop, run_id, opts.time_scale)?;
-            std::thread::sleep(Duration::from_millis(500));
+        note_deaths(&mut children, &scheduled, &mut died, sim_now(start));
+        if let Some(sig) = signals.caught() {
+            stopped = Some(format!(
+                "interrupted by {sig} at about t = {:.3} s (simulated)",
+                sim_now(start)
+            ));
             break;
         }
         if children
@@ -449,18 +613,43 @@ pub fn run_processes(scenario_path: &Path, s: &Scenario, opts: &RunOptions) -> R
             break;
         }
         if elapsed > wall_budget {
-            rig_control(&mut port, RigCommand::Stop, run_id, opts.time_scale)?;
-            std::thread::sleep(Duration::from_millis(500));
+            stopped = Some(format!(
+                "stopped by the wall-time budget ({:.0} s) at about t = {:.3} s (simulated)",
+                wall_budget.as_secs_f64(),
+                sim_now(start)
+            ));
             exits.push("the run overran its wall-time budget and was stopped".into());
             break;
         }
         quiet.sleep(Duration::from_millis(20));
+    }
+    if stopped.is_some() {
+        // The nodes stop at once on `Stop` and print their summaries; what is still running
+        // after the grace time is killed below.
+        if let Err(e) = rig_control(&mut port, RigCommand::Stop, run_id, opts.time_scale) {
+            eprintln!("rig run: cannot send Stop: {e:#}");
+        }
+        let grace = Instant::now() + STOP_GRACE;
+        while Instant::now() < grace
+            && children
+                .0
+                .iter_mut()
+                .any(|(_, c)| matches!(c.try_wait(), Ok(None)))
+        {
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    } else if started {
+        note_deaths(&mut children, &scheduled, &mut died, sim_now(start));
     }
     let wall_s = start.elapsed().as_secs_f64();
     let mut summaries = [Value::Null, Value::Null];
     for (i, (name, c)) in children.0.iter_mut().enumerate() {
         if let Ok(None) = c.try_wait() {
             let _ = c.kill();
+            exits.push(format!(
+                "{name} did not stop within {} s of the rig's Stop and was killed",
+                STOP_GRACE.as_secs()
+            ));
         }
         let status = c.wait()?;
         exits.push(format!("{name}: {status}"));
@@ -480,23 +669,68 @@ pub fn run_processes(scenario_path: &Path, s: &Scenario, opts: &RunOptions) -> R
     let recording = rec_thread
         .join()
         .map_err(|_| anyhow::anyhow!("the telemetry recorder panicked"))??;
-    let cleanup = crate::telemetry::cleanup(&iox_dir)
+    let cleanup = state
+        .remove()
         .map(|c| format!("{c:?}"))
         .unwrap_or_else(|e| format!("cleanup failed: {e}"));
     let bus = seen.lock().expect("bus log").clone();
     let [plant, controller] = summaries;
+    let mut incomplete = died;
+    incomplete.extend(stopped);
     Ok(ProcessRun {
         plant,
         controller,
         exits,
         bus,
         wall_s,
-        interrupted: interrupted.load(Ordering::SeqCst),
+        interrupted: signals.caught(),
+        incomplete,
+        plant_killed_at: scheduled
+            .iter()
+            .find(|(n, _)| n == "plant")
+            .map(|(_, t)| *t),
         recording,
         cleanup,
+        state: (iox_dir, shm_prefix),
+        stale_runs,
         round_trip,
         rig_policy,
     })
+}
+
+/// The start of the line `experiment::evaluate` gives a trace that ends before the scenario.
+const TRACE_ENDS_EARLY: &str = "the trace ends at t = ";
+
+/// Coverage when the scenario's `kill_process` fault killed the plant at `t_kill`: the motor
+/// ends there, and so does the trace (one row per plant sample). The run counts as covering
+/// its duration when everything that still existed did: the trace reaches the kill, the
+/// controller ran to the scenario's end (its `t_end`) and nothing else cut the run short. Then
+/// the trace's "ends before the duration" is no reason for incompleteness; expectations whose
+/// window lies after the kill still fail, with nothing to measure.
+fn judge_plant_kill(
+    report: &mut crate::experiment::RunReport,
+    s: &Scenario,
+    rows: &[crate::trace::TraceRow],
+    t_kill: f64,
+    controller_t_end: Option<f64>,
+    other_reasons: bool,
+) {
+    let slack = crate::experiment::coverage_slack(s, rows);
+    let reaches_kill = rows.last().is_some_and(|r| r.t >= t_kill - slack);
+    let controller_ran = controller_t_end.is_some_and(|t| t >= s.duration - slack);
+    let note = format!(
+        "the plant was killed by the scenario at t = {t_kill:.3} s: the trace (the motor's) covers up to it ({}), the controller up to t = {} s",
+        if reaches_kill { "it does" } else { "it does not" },
+        controller_t_end.map_or("(no summary)".into(), |t| format!("{t:.3}"))
+    );
+    report.extra["coverage"] = json!(note);
+    if !reaches_kill || !controller_ran || other_reasons {
+        return;
+    }
+    let v = &mut report.validity;
+    v.incomplete.retain(|r| !r.starts_with(TRACE_ENDS_EARLY));
+    v.complete = v.incomplete.is_empty();
+    report.passed = report.validity.ok() && report.expectations.iter().all(|e| e.pass);
 }
 
 /// Bus load figures of a run: frames per simulated second and the share of a 500 kbit/s and a
@@ -517,13 +751,19 @@ pub fn bus_load(log: &BusLog, sim_s: f64) -> Value {
     })
 }
 
-/// Runs the processes, evaluates the recorded trace like `rig sim` and writes the run folder.
+/// Runs the processes, evaluates the recorded trace like `rig sim` and writes the run folder:
+/// written aside and moved into place whole at the end ([`crate::output::Staging`]), an
+/// interrupted run's too (marked incomplete), so that a crash of the rig leaves the previous
+/// results as they were. A run that did not complete (see [`ProcessRun::incomplete`]) is
+/// marked so in its report: it fails, and `rig run` exits 4.
 pub fn run_and_report(
     scenario_path: &Path,
     s: &Scenario,
     opts: &RunOptions,
 ) -> Result<crate::experiment::RunReport> {
-    let mut pr = run_processes(scenario_path, s, opts)?;
+    let staging = crate::output::Staging::new(&opts.out)?;
+    let signals = Interruption::register().context("cannot install the signal handlers")?;
+    let mut pr = run_processes(scenario_path, s, opts, staging.path(), &signals)?;
     // The controller publishes its own ĉ1; the recorder, given the true c1, traces κ = ĉ1 / c1.
     let rows = std::mem::take(&mut pr.recording.trace);
     let counts = pr.recording.counts;
@@ -547,12 +787,20 @@ pub fn run_and_report(
         .zip(&sim_jumps)
         .map(|(h, m)| json!({"direction": h.direction, "hil_load_nm": h.load_nm, "sim_load_nm": m.load_nm, "relative_difference": (h.load_nm - m.load_nm).abs() / m.load_nm.abs()}))
         .collect();
+    let stale: Vec<Value> = pr
+        .stale_runs
+        .iter()
+        .map(|r| json!({"rig_pid": r.owner.pid, "dir": r.dir, "shm_segments": r.removed.shm_segments, "files": r.removed.files}))
+        .collect();
     let extra = json!({
         "telemetry": {
             "plant_received": counts.plant_received, "plant_lost": counts.plant_lost,
             "controller_received": counts.controller_received, "controller_lost": counts.controller_lost,
             "out_of_order": counts.plant_out_of_order + counts.controller_out_of_order,
             "cleanup": pr.cleanup,
+            "state_dir": pr.state.0,
+            "shm_prefix": pr.state.1,
+            "stale_runs_removed": stale,
         },
         "hil_vs_sim": {"hil_jumps": hil_jumps.len(), "sim_jumps": sim_jumps.len(), "jumps": jump_compare},
         "plant": pr.plant,
@@ -572,10 +820,26 @@ pub fn run_and_report(
         "rig_started_under": pr.rig_policy.1,
         "wall_s": pr.wall_s,
         "time_scale": opts.time_scale,
-        "interrupted": pr.interrupted,
+        "interrupted": pr.interrupted.is_some(),
+        "interrupted_by": pr.interrupted,
     });
-    let report = crate::experiment::evaluate(s, "bus", &rows, extra);
-    crate::output::write_run(&opts.out, &report, &rows)?;
+    let mut report = crate::experiment::evaluate(s, "bus", &rows, extra);
+    if let Some(t_kill) = pr.plant_killed_at {
+        let controller_t_end = pr.controller["t_end"].as_f64();
+        judge_plant_kill(
+            &mut report,
+            s,
+            &rows,
+            t_kill,
+            controller_t_end,
+            !pr.incomplete.is_empty(),
+        );
+    }
+    for why in &pr.incomplete {
+        report.mark_incomplete(why.clone());
+    }
+    crate::output::write_run(staging.path(), &report, &rows)?;
+    staging.commit()?;
     Ok(report)
 }
 
@@ -604,6 +868,66 @@ mod tests {
                 cmd_echo: echo,
             }))
             .frame
+    }
+
+    fn scenario(expect: &str) -> Scenario {
+        let src = format!(
+            "name = \"k\"\nduration = 4.0\nkappa = 1.0\nspeed_ref = 100.0\nload = 1.0\n\n[drive]\nu2_0 = 4.0\nkp = 0.1\nki = 2.0\n\n[[fault]]\nkind = \"kill_process\"\ntarget = \"plant\"\nat = 2.0\n{expect}"
+        );
+        Scenario::from_str_at(&src, Path::new("k.toml")).unwrap()
+    }
+
+    /// Rows every 1 ms up to `until` (s), the speed on its reference.
+    fn rows_until(until: f64) -> Vec<crate::trace::TraceRow> {
+        (0..=(until * 1000.0).round() as usize)
+            .map(|k| crate::trace::TraceRow {
+                t: k as f64 * 1e-3,
+                w: 100.0,
+                w_ref: 100.0,
+                ..Default::default()
+            })
+            .collect()
+    }
+
+    #[test]
+    fn a_plant_killed_by_the_scenario_counts_as_covered_only_when_the_rest_ran_to_the_end() {
+        let s = scenario("\n[[expect]]\nkind = \"speed_error\"\nmax = 0.5\nafter = 1.0\n");
+        let rows = rows_until(2.0);
+        let fresh = || crate::experiment::evaluate(&s, "bus", &rows, json!({}));
+        // The trace stops at the kill: evaluate calls it incomplete, with the line this module
+        // recognises.
+        let r = fresh();
+        assert!(!r.validity.complete);
+        assert!(
+            r.validity.incomplete.iter().any(|l| l.starts_with(TRACE_ENDS_EARLY)),
+            "{:?}",
+            r.validity.incomplete
+        );
+        // The controller ran to the end, nothing else went wrong: complete, and it passes.
+        let mut r = fresh();
+        judge_plant_kill(&mut r, &s, &rows, 2.0, Some(4.001), false);
+        assert!(r.validity.complete, "{:?}", r.validity);
+        assert!(r.passed);
+        assert!(r.extra["coverage"].as_str().unwrap().contains("killed by the scenario"));
+        // The controller stopped early, there was no summary, another reason, or the trace
+        // stops before the kill: incomplete.
+        for (rows, t_end, other) in [
+            (rows.clone(), Some(3.0), false),
+            (rows.clone(), None, false),
+            (rows.clone(), Some(4.001), true),
+            (rows_until(1.5), Some(4.001), false),
+        ] {
+            let mut r = crate::experiment::evaluate(&s, "bus", &rows, json!({}));
+            judge_plant_kill(&mut r, &s, &rows, 2.0, t_end, other);
+            assert!(!r.validity.complete, "{t_end:?} {other}");
+            assert!(!r.passed);
+        }
+        // An expectation whose window lies after the kill measures nothing and fails.
+        let late = scenario("\n[[expect]]\nkind = \"speed_error\"\nmax = 0.5\nafter = 3.0\n");
+        let mut r = crate::experiment::evaluate(&late, "bus", &rows, json!({}));
+        judge_plant_kill(&mut r, &late, &rows, 2.0, Some(4.001), false);
+        assert!(r.validity.complete);
+        assert!(!r.passed, "{:?}", r.expectations);
     }
 
     #[test]

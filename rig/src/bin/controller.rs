@@ -18,7 +18,13 @@ struct Args {
 }
 
 fn main() -> ExitCode {
+    // First: no node outlives the rig, whatever kills it.
+    if let Err(e) = ifoc_rig::hil::die_with_parent() {
+        eprintln!("controller: error: {e:#}");
+        return ExitCode::from(ifoc_rig::exit::ENVIRONMENT);
+    }
     let a = Args::parse();
+    ifoc_rig::hil::exit_if_orphaned("controller", a.node.parent_pid);
     let args: NodeArgs = a.node.into();
     let run = ifoc_rig::hil::controller_publisher(&args)
         .and_then(|publish| run_controller(&args, publish));

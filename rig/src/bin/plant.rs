@@ -18,7 +18,13 @@ struct Args {
 }
 
 fn main() -> ExitCode {
+    // First: no node outlives the rig, whatever kills it.
+    if let Err(e) = ifoc_rig::hil::die_with_parent() {
+        eprintln!("plant: error: {e:#}");
+        return ExitCode::from(ifoc_rig::exit::ENVIRONMENT);
+    }
     let a = Args::parse();
+    ifoc_rig::hil::exit_if_orphaned("plant", a.node.parent_pid);
     let args: NodeArgs = a.node.into();
     let run = ifoc_rig::hil::plant_publisher(&args).and_then(|publish| run_plant(&args, publish));
     match run {
