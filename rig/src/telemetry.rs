@@ -733,6 +733,43 @@ impl McapSink {
     }
 }
 
+/// What a recording holds, read as far as it goes: [`read_mcap_tolerant`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct McapContents {
+    /// Messages on `/plant`.
+    pub plant: u64,
+    /// Messages on `/controller`.
+    pub controller: u64,
+    /// Whether the file stops before its end (no footer: the recorder was killed). The counts
+    /// are then those of every message before the cut.
+    pub cut: bool,
+}
+
+/// Reads an MCAP recording from its start as far as it can: every message of every chunk
+/// before a cut, without needing the summary or the footer (what a crash of the rig leaves).
+pub fn read_mcap_tolerant(bytes: &[u8]) -> McapContents {
+    let mut c = McapContents::default();
+    let opts = mcap::read::Options::IgnoreEndMagic.into();
+    let Ok(stream) = mcap::MessageStream::new_with_options(bytes, opts) else {
+        c.cut = true;
+        return c;
+    };
+    for m in stream {
+        match m {
+            Ok(m) if m.channel.topic == "/plant" => c.plant += 1,
+            Ok(m) if m.channel.topic == "/controller" => c.controller += 1,
+            Ok(_) => {}
+            Err(_) => {
+                c.cut = true;
+                break;
+            }
+        }
+    }
+    // A whole file ends with the magic after its footer.
+    c.cut |= !bytes.ends_with(mcap::MAGIC);
+    c
+}
+
 /// Simulated time (s) as MCAP nanoseconds; negative and non-finite times as 0.
 fn sim_time_ns(t: f64) -> u64 {
     if t.is_finite() && t > 0.0 {
@@ -1675,14 +1712,9 @@ mod tests {
         assert_eq!(fault_code_from_u8(200), None);
     }
 
-    /// The messages a reader that tolerates a missing footer gets out of `bytes`: every one up
-    /// to the first record it cannot read.
-    pub(crate) fn tolerant_message_count(bytes: &[u8]) -> usize {
-        let opts = mcap::read::Options::IgnoreEndMagic.into();
-        let Ok(stream) = mcap::MessageStream::new_with_options(bytes, opts) else {
-            return 0;
-        };
-        stream.map_while(Result::ok).count()
+    fn tolerant_message_count(bytes: &[u8]) -> usize {
+        let c = read_mcap_tolerant(bytes);
+        (c.plant + c.controller) as usize
     }
 
     #[test]
@@ -1737,6 +1769,9 @@ mod tests {
         let done = lazy_rec.finish().unwrap();
         assert_eq!(done.counts.plant_received, 100);
         assert_eq!(mcap_samples(&lazy_path).0.len(), 100);
+        let whole = read_mcap_tolerant(&std::fs::read(&lazy_path).unwrap());
+        assert_eq!((whole.plant, whole.cut), (100, false));
+        assert!(read_mcap_tolerant(&cut).cut);
         drop((p, lp, rec));
         cleanup(&dir).unwrap();
     }

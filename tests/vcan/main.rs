@@ -15,6 +15,8 @@ use ifoc_tests::{python, repo_root, rig_bin, temp_dir};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
+mod lifecycle;
+
 const BUS: &str = "vcan0";
 
 fn open() -> SocketCanBus {
