@@ -345,7 +345,10 @@ pub fn decode_log(path: &Path, json: bool) -> Result<u64> {
             c.text
         );
         if json {
-            println!("{}", serde_json::json!({"cut_line": c.line, "text": c.text}));
+            println!(
+                "{}",
+                serde_json::json!({"cut_line": c.line, "text": c.text})
+            );
         }
     }
     if !json {

@@ -700,6 +700,9 @@ mod tests {
         assert!(!parent_is_gone(Some(4242), 4242), "still the rig's");
         assert!(parent_is_gone(Some(4242), 1), "handed to init");
         assert!(parent_is_gone(Some(4242), 777), "handed to a subreaper");
-        assert!(!parent_is_gone(None, 1), "started by hand: nothing to check");
+        assert!(
+            !parent_is_gone(None, 1),
+            "started by hand: nothing to check"
+        );
     }
 }

@@ -417,8 +417,12 @@ pub fn run_processes(
     let rig_policy = (crate::rt::thread_policy(), left);
     // What dead runs left behind (a rig killed before it could clean up) goes first.
     let runs_root = crate::telemetry::runs_root();
-    let stale_runs = crate::telemetry::cleanup_stale_runs(&runs_root)
-        .with_context(|| format!("cannot remove the state of dead runs in {}", runs_root.display()))?;
+    let stale_runs = crate::telemetry::cleanup_stale_runs(&runs_root).with_context(|| {
+        format!(
+            "cannot remove the state of dead runs in {}",
+            runs_root.display()
+        )
+    })?;
     for r in &stale_runs {
         eprintln!(
             "rig run: removed what a dead run (rig pid {}) left: {} shared-memory segments, {} iceoryx2 files ({})",
@@ -899,7 +903,10 @@ mod tests {
         let r = fresh();
         assert!(!r.validity.complete);
         assert!(
-            r.validity.incomplete.iter().any(|l| l.starts_with(TRACE_ENDS_EARLY)),
+            r.validity
+                .incomplete
+                .iter()
+                .any(|l| l.starts_with(TRACE_ENDS_EARLY)),
             "{:?}",
             r.validity.incomplete
         );
@@ -908,7 +915,10 @@ mod tests {
         judge_plant_kill(&mut r, &s, &rows, 2.0, Some(4.001), false);
         assert!(r.validity.complete, "{:?}", r.validity);
         assert!(r.passed);
-        assert!(r.extra["coverage"].as_str().unwrap().contains("killed by the scenario"));
+        assert!(r.extra["coverage"]
+            .as_str()
+            .unwrap()
+            .contains("killed by the scenario"));
         // The controller stopped early, there was no summary, another reason, or the trace
         // stops before the kill: incomplete.
         for (rows, t_end, other) in [

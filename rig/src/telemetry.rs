@@ -831,9 +831,9 @@ impl Recorder {
             .create()
             .map_err(OpenError::Subscriber)?;
         let mcap = match &opts.mcap {
-            Some(p) => Some(
-                McapSink::create(p, cfg.run_id(), opts.mcap_flush).map_err(OpenError::Mcap)?,
-            ),
+            Some(p) => {
+                Some(McapSink::create(p, cfg.run_id(), opts.mcap_flush).map_err(OpenError::Mcap)?)
+            }
             None => None,
         };
         Ok(Recorder {
@@ -1743,7 +1743,10 @@ mod tests {
         }
         // The rig killed here: no summary, no footer. Everything polled is in closed chunks.
         let cut = std::fs::read(&mcap_path).unwrap();
-        assert!(!matches!(mcap::Summary::read(&cut), Ok(Some(_))), "no summary yet");
+        assert!(
+            !matches!(mcap::Summary::read(&cut), Ok(Some(_))),
+            "no summary yet"
+        );
         assert_eq!(tolerant_message_count(&cut), 300);
         // A cut in the middle of the last chunk loses at most that chunk (the reader streams a
         // chunk's messages, so it yields the whole ones before the cut).
@@ -1764,7 +1767,10 @@ mod tests {
             lp.publish(&plant(k, 1e-4)).unwrap();
         }
         while lazy_rec.poll().unwrap() > 0 {}
-        assert_eq!(tolerant_message_count(&std::fs::read(&lazy_path).unwrap()), 0);
+        assert_eq!(
+            tolerant_message_count(&std::fs::read(&lazy_path).unwrap()),
+            0
+        );
         // Finished, the file has its summary and every message.
         let done = lazy_rec.finish().unwrap();
         assert_eq!(done.counts.plant_received, 100);
@@ -1778,7 +1784,8 @@ mod tests {
 
     #[test]
     fn proc_stat_fields_are_counted_after_the_command_name() {
-        let line = "4242 (a (b) c) S 1 4242 4242 0 -1 4194560 100 0 0 0 1 2 0 0 20 0 1 0 987654 1000 100";
+        let line =
+            "4242 (a (b) c) S 1 4242 4242 0 -1 4194560 100 0 0 0 1 2 0 0 20 0 1 0 987654 1000 100";
         assert_eq!(
             parse_proc_stat(line),
             Some(ProcStat {
@@ -1865,6 +1872,8 @@ mod tests {
         assert!(live_dir.join("iceoryx2").exists());
         assert!(root.join("not-a-run").exists());
         assert!(cleanup_stale_runs(&root).unwrap().is_empty());
-        assert!(cleanup_stale_runs(&root.join("missing")).unwrap().is_empty());
+        assert!(cleanup_stale_runs(&root.join("missing"))
+            .unwrap()
+            .is_empty());
     }
 }

@@ -89,9 +89,7 @@ fn child_named(rig: u32, name: &str) -> Option<u32> {
 /// The hidden folder `rig run` writes its results into until the end.
 fn partial(out: &Path, rig: u32) -> PathBuf {
     let name = out.file_name().unwrap().to_string_lossy();
-    out.parent()
-        .unwrap()
-        .join(format!(".{name}.partial-{rig}"))
+    out.parent().unwrap().join(format!(".{name}.partial-{rig}"))
 }
 
 /// Waits until both nodes of the rig `rig` run and the controller has sent 200 commands
@@ -235,7 +233,10 @@ fn an_interrupted_rig_stops_in_order_and_leaves_nothing() {
         let prefix = t["shm_prefix"].as_str().unwrap();
         assert!(prefix.starts_with("ifoc_"), "{prefix}");
         assert_eq!(segments(prefix), Vec::<String>::new(), "SIG{sig}");
-        assert!(!partial(&out, rig_pid).exists(), "the folder was moved into place");
+        assert!(
+            !partial(&out, rig_pid).exists(),
+            "the folder was moved into place"
+        );
         bus_log_is_whole(&out);
         let witness = Command::new(python())
             .arg(repo_root().join("scripts/crosscheck/mcap_witness.py"))

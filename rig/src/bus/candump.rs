@@ -78,10 +78,7 @@ pub fn read_log_tolerant(mut r: impl BufRead) -> Result<Log, LogError> {
         line: 1,
         message: e.to_string(),
     })?;
-    let whole = bytes
-        .iter()
-        .rposition(|b| *b == b'\n')
-        .map_or(0, |i| i + 1);
+    let whole = bytes.iter().rposition(|b| *b == b'\n').map_or(0, |i| i + 1);
     let cut = (whole < bytes.len()).then(|| CutLine {
         line: bytes[..whole].iter().filter(|b| **b == b'\n').count() + 1,
         text: String::from_utf8_lossy(&bytes[whole..]).into_owned(),
