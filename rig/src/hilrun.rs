@@ -585,7 +585,7 @@ pub fn run_processes(
             .caught()
             .map(|sig| format!("interrupted by {sig} before the start"));
     }
-    while started {
+    while started && stopped.is_none() {
         let elapsed = start.elapsed();
         for (who, at) in &kill_at {
             if elapsed.as_secs_f64() >= *at {

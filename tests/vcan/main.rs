@@ -655,7 +655,7 @@ fn no_node_process_left() {
 /// process or shared-memory segment is left behind.
 #[test]
 fn fig4_over_vcan_matches_the_simulation() {
-    let dir = temp_dir("vcan-run-fig4");
+    let dir = temp_dir("vcan-run-fig4").join("out");
     let (o, r) = rig_run(
         &repo_root().join("scenarios/fig4_kappa4_ramp.toml"),
         &dir,
@@ -716,7 +716,9 @@ fn a_killed_controller_leaves_the_plant_safe_and_the_recording_intact() {
         "name = \"kill\"\nduration = 4.0\nkappa = 1.0\nspeed_ref = 100.0\nload = 1.0\n\n[drive]\nu2_0 = 4.0\nkp = 0.1\nki = 2.0\n\n[[fault]]\nkind = \"kill_process\"\ntarget = \"controller\"\nat = 2.0\n\n[[expect]]\nkind = \"speed_error\"\nmax = 0.5\nafter = 1.0\n",
     )
     .unwrap();
-    let (_, r) = rig_run(&scenario, &dir, "0.1", &[]);
+    // The results go to a folder of their own: the rig replaces only folders it wrote.
+    let out = dir.join("out");
+    let (_, r) = rig_run(&scenario, &out, "0.1", &[]);
     let exits = r["extra"]["exits"].to_string();
     assert!(exits.contains("controller killed by the rig"), "{exits}");
     let events = r["extra"]["plant"]["events"]
@@ -736,7 +738,7 @@ fn a_killed_controller_leaves_the_plant_safe_and_the_recording_intact() {
     // The speed expectation fails: with zero current the loaded motor slows down.
     assert_eq!(r["passed"], false);
     // The recording covers the whole run and shows zero current after the safe state.
-    let rows = ifoc_rig::trace::read_csv(&std::fs::read_to_string(dir.join("trace.csv")).unwrap())
+    let rows = ifoc_rig::trace::read_csv(&std::fs::read_to_string(out.join("trace.csv")).unwrap())
         .unwrap();
     assert!(
         rows.last().unwrap().t > 3.9,
@@ -775,7 +777,7 @@ fn a_lockstep_run_measures_every_round_trip() {
     let (o, r) = rig_run_under(
         &["chrt", "-f", "70"],
         &scenario,
-        &dir,
+        &dir.join("out"),
         "0.1",
         &["--lockstep", "--rt-priority", "60"],
     );
