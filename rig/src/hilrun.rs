@@ -182,6 +182,11 @@ const MONITOR_POLL: Duration = Duration::from_millis(5);
 /// 0.5 s of the full-rate 1 kHz loop. Frames the kernel still drops are counted and reported.
 const MONITOR_QUEUE_BYTES: usize = 1 << 20;
 
+/// The bus log is written in whole lines, this many bytes at a time at least ...
+const LOG_WRITE_BYTES: usize = 8 * 1024;
+/// ... or at least this often.
+const LOG_WRITE_EVERY: Duration = Duration::from_secs(1);
+
 fn monitor(
     bus: &str,
     log_path: &Path,
@@ -196,12 +201,15 @@ fn monitor(
     let bus = bus.to_string();
     let command_id = codec().id(MessageKind::CurrentCommand);
     Ok(std::thread::spawn(move || {
-        // Whole lines only reach the file: each batch is formatted here and written with one
-        // `write_all` of complete lines, so a rig killed at any instant leaves a log that ends
-        // at a line end (a kill during a write that spans pages can still cut it, which the
-        // log's readers report: `candump::read_log_tolerant`).
+        // Whole lines only reach the file: lines are gathered here and written with one
+        // `write_all` of complete lines once 8 KiB or a second's worth have gathered (a write
+        // per batch would cost a system call every few milliseconds, which a slow file system
+        // such as a VM's 9p share turns into CPU time the nodes miss), so a rig killed at any
+        // instant leaves a log that ends at a line end (a kill during a write that spans pages
+        // can still cut it, which the log's readers report: `candump::read_log_tolerant`).
         let mut file = file;
-        let mut w: Vec<u8> = Vec::with_capacity(64 * 1024);
+        let mut w: Vec<u8> = Vec::with_capacity(2 * LOG_WRITE_BYTES);
+        let mut last_write = Instant::now();
         let mut rtt = RoundTripMonitor::default();
         loop {
             // Read after the flag: what was on the bus before the stop is drained once more.
@@ -244,9 +252,12 @@ fn monitor(
                 }
             }
             drop(s);
-            if !w.is_empty() {
+            if w.len() >= LOG_WRITE_BYTES
+                || (stopping || last_write.elapsed() >= LOG_WRITE_EVERY) && !w.is_empty()
+            {
                 file.write_all(&w)?;
                 w.clear();
+                last_write = Instant::now();
             }
             if stopping {
                 break;
