@@ -291,6 +291,20 @@ pub fn first_non_finite(r: &TraceRow) -> Option<Divergence> {
         })
 }
 
+/// How far a trace may end before the run's end and still count as covering it: one interval
+/// of the trace, or of the slowest loop, plus rounding (s).
+pub fn coverage_slack(s: &Scenario, rows: &[TraceRow]) -> f64 {
+    let interval = match rows {
+        [.., a, b] => (b.t - a.t).abs(),
+        _ => 0.0,
+    };
+    slack_of(s, interval)
+}
+
+fn slack_of(s: &Scenario, interval: f64) -> f64 {
+    interval.max(1.0 / s.rates.control_hz.min(s.rates.feedback_hz)) + 1e-9 * s.duration.max(1.0)
+}
+
 /// When the trace must reach for the run to count as covering its scenario: the duration, or
 /// the instant a `kill_process` fault of the plant ends it (the plant is what is traced; the
 /// scenario asked for that end).
@@ -380,11 +394,7 @@ impl<'a> Evaluator<'a> {
     fn validity(&self) -> Validity {
         let s = self.s;
         let mut incomplete = Vec::new();
-        // One interval of the slowest loop, or of the trace, plus rounding.
-        let slack = (self.last_t - self.prev_t)
-            .abs()
-            .max(1.0 / s.rates.control_hz.min(s.rates.feedback_hz))
-            + 1e-9 * s.duration.max(1.0);
+        let slack = slack_of(s, (self.last_t - self.prev_t).abs());
         let end = expected_end(s);
         if self.rows == 0 {
             incomplete.push("no trace was recorded".to_string());

@@ -360,16 +360,19 @@ fn run(cli: Cli) -> Result<ExitCode> {
             // Ctrl-C or SIGTERM: start no new case, keep the finished ones; a second one ends
             // the process at once (the partial folder stays behind under its hidden name).
             let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
-            let flag = std::sync::Arc::clone(&stop);
-            if let Err(e) = ctrlc::set_handler(move || {
-                if flag.swap(true, std::sync::atomic::Ordering::SeqCst) {
-                    std::process::exit(i32::from(ifoc_rig::exit::INCOMPLETE));
-                }
-                eprintln!("rig campaign: stopping: no new case starts; the running ones finish (again to quit at once)");
-            }) {
-                eprintln!(
-                    "rig campaign: cannot handle Ctrl-C ({e}); an interruption loses the campaign"
-                );
+            for sig in [
+                signal_hook::consts::SIGINT,
+                signal_hook::consts::SIGTERM,
+                signal_hook::consts::SIGHUP,
+            ] {
+                // Checked before the flag is set: only a second signal ends it at once.
+                signal_hook::flag::register_conditional_shutdown(
+                    sig,
+                    i32::from(ifoc_rig::exit::INCOMPLETE),
+                    std::sync::Arc::clone(&stop),
+                )
+                .and_then(|_| signal_hook::flag::register(sig, std::sync::Arc::clone(&stop)))
+                .context("cannot handle SIGINT, SIGTERM and SIGHUP")?;
             }
             let bar = if args.quiet {
                 indicatif::ProgressBar::hidden()

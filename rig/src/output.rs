@@ -94,24 +94,46 @@ impl Staging {
         sync_dir(&self.dir)?;
         if self.final_dir.exists() {
             check_replaceable(&self.final_dir)?;
-            nix::fcntl::renameat2(
+            let exchanged = nix::fcntl::renameat2(
                 nix::fcntl::AT_FDCWD,
                 &self.dir,
                 nix::fcntl::AT_FDCWD,
                 &self.final_dir,
                 nix::fcntl::RenameFlags::RENAME_EXCHANGE,
-            )
-            .with_context(|| {
-                format!(
-                    "cannot move {} into place at {}",
-                    self.dir.display(),
-                    self.final_dir.display()
-                )
-            })?;
-            // `dir` now holds the previous results.
-            std::fs::remove_dir_all(&self.dir).with_context(|| {
-                format!("cannot remove the previous results {}", self.dir.display())
-            })?;
+            );
+            let old = match exchanged {
+                // `dir` now holds the previous results.
+                Ok(()) => self.dir.clone(),
+                // A file system without the exchange (9p, some network ones): the previous
+                // folder is moved aside first, so for a moment there is none in place, never a
+                // mixed one.
+                Err(nix::errno::Errno::EINVAL | nix::errno::Errno::ENOSYS) => {
+                    let aside = self.dir.with_extension("previous");
+                    std::fs::rename(&self.final_dir, &aside).with_context(|| {
+                        format!("cannot move {} aside", self.final_dir.display())
+                    })?;
+                    std::fs::rename(&self.dir, &self.final_dir).with_context(|| {
+                        format!(
+                            "cannot move {} into place at {} (the previous results are in {})",
+                            self.dir.display(),
+                            self.final_dir.display(),
+                            aside.display()
+                        )
+                    })?;
+                    aside
+                }
+                Err(e) => {
+                    return Err(e).with_context(|| {
+                        format!(
+                            "cannot move {} into place at {}",
+                            self.dir.display(),
+                            self.final_dir.display()
+                        )
+                    })
+                }
+            };
+            std::fs::remove_dir_all(&old)
+                .with_context(|| format!("cannot remove the previous results {}", old.display()))?;
         } else {
             std::fs::rename(&self.dir, &self.final_dir).with_context(|| {
                 format!(
