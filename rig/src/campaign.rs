@@ -183,9 +183,9 @@ impl Campaign {
         max_cases: u64,
         load_base: impl FnOnce(&Path) -> Option<Result<Scenario, ScenarioError>>,
     ) -> Result<Campaign, ScenarioError> {
-        let raw: RawCampaign = toml::from_str(&src)
-            .map_err(|e| err(path, &src, e.span().unwrap_or(0..0), e.message().trim()))?;
-        let at = |span: std::ops::Range<usize>, m: String| err(path, &src, span, m);
+        let raw: RawCampaign = toml::from_str(src)
+            .map_err(|e| err(path, src, e.span().unwrap_or(0..0), e.message().trim()))?;
+        let at = |span: std::ops::Range<usize>, m: String| err(path, src, span, m);
         let base_path = path
             .parent()
             .unwrap_or(Path::new("."))

@@ -863,11 +863,6 @@ pub fn run_and_report(
     // The controller publishes its own ĉ1; the recorder, given the true c1, traces κ = ĉ1 / c1.
     let rows = std::mem::take(&mut pr.recording.trace);
     let counts = pr.recording.counts;
-    // The same scenario in-process, for the HIL-vs-simulation comparison of the jumps.
-    let mut sim_rows = Vec::new();
-    crate::sim::simulate(s, &crate::sim::SimOptions { decimation: 10 }, |r| {
-        sim_rows.push(*r)
-    });
     let scale = crate::theory::ClosedLoop {
         motor: s.motor,
         drive: s.drive,
@@ -876,8 +871,14 @@ pub fn run_and_report(
     }
     .torque_scale();
     let cfg = crate::analysis::JumpConfig::default();
+    // The same scenario in-process, for the HIL-vs-simulation comparison of the jumps (streamed
+    // through the detector: no second trace is held).
+    let mut sim_detector = crate::analysis::StreamingJumps::new(scale, cfg);
+    crate::sim::simulate(s, &crate::sim::SimOptions { decimation: 10 }, |r| {
+        sim_detector.push(r)
+    });
     let hil_jumps = crate::analysis::detect_jumps(&rows, scale, &cfg);
-    let sim_jumps = crate::analysis::detect_jumps(&sim_rows, scale, &cfg);
+    let sim_jumps = sim_detector.finish();
     let jump_compare: Vec<Value> = hil_jumps
         .iter()
         .zip(&sim_jumps)
@@ -997,18 +998,10 @@ mod tests {
         let s = scenario("\n[[expect]]\nkind = \"speed_error\"\nmax = 0.5\nafter = 1.0\n");
         let rows = rows_until(2.0);
         let fresh = || crate::experiment::evaluate(&s, "bus", &rows, json!({}));
-        // The trace stops at the kill: evaluate calls it incomplete, with the line this module
-        // recognises.
+        // The trace stops at the kill the scenario schedules: the evaluator counts it as
+        // covering the run's motor part.
         let r = fresh();
-        assert!(!r.validity.complete);
-        assert!(
-            r.validity
-                .incomplete
-                .iter()
-                .any(|l| l.starts_with(TRACE_ENDS_EARLY)),
-            "{:?}",
-            r.validity.incomplete
-        );
+        assert!(r.validity.complete, "{:?}", r.validity);
         // The controller ran to the end, nothing else went wrong: complete, and it passes.
         let mut r = fresh();
         judge_plant_kill(&mut r, &s, &rows, 2.0, Some(4.001), false);
@@ -1028,6 +1021,10 @@ mod tests {
         ] {
             let mut r = crate::experiment::evaluate(&s, "bus", &rows, json!({}));
             judge_plant_kill(&mut r, &s, &rows, 2.0, t_end, other);
+            if other {
+                // As `run_and_report` does with the run's other reasons.
+                r.mark_incomplete("another reason");
+            }
             assert!(!r.validity.complete, "{t_end:?} {other}");
             assert!(!r.passed);
         }
