@@ -259,36 +259,19 @@ fn check_jump(s: &Scenario, e: &crate::scenario::Expect, jumps: &[Jump]) -> Expe
     }
 }
 
-/// The trace's columns by CSV name, for messages about a row.
-fn columns(r: &TraceRow) -> [(&'static str, f64); 14] {
-    [
-        ("t_s", r.t),
-        ("x1_wb", r.x1),
-        ("x2_wb", r.x2),
-        ("w_rad_s", r.w),
-        ("w_ref_rad_s", r.w_ref),
-        ("speed_error_rad_s", r.speed_error),
-        ("integral_rad", r.integral),
-        ("u1_rad_s", r.u1),
-        ("u2_a", r.u2),
-        ("u3_a", r.u3),
-        ("t_m_nm", r.t_m),
-        ("t_e_nm", r.t_e),
-        ("kappa", r.kappa),
-        ("r", r.r),
-    ]
-}
-
-/// The first non-finite value of a row, if any.
+/// The first non-finite value of a row, if any, named by its CSV column.
 pub fn first_non_finite(r: &TraceRow) -> Option<Divergence> {
-    columns(r)
-        .into_iter()
-        .find(|(_, v)| !v.is_finite())
-        .map(|(name, v)| Divergence {
-            t: r.t,
-            quantity: name.into(),
-            value: format!("{v}"),
-        })
+    let values = r.values();
+    let i = values.iter().position(|v| !v.is_finite())?;
+    Some(Divergence {
+        t: r.t,
+        quantity: crate::trace::CSV_HEADER
+            .split(',')
+            .nth(i)
+            .unwrap_or("?")
+            .into(),
+        value: format!("{}", values[i]),
+    })
 }
 
 /// How far a trace may end before the run's end and still count as covering it: one interval

@@ -42,6 +42,26 @@ pub const CSV_HEADER: &str =
     "t_s,x1_wb,x2_wb,w_rad_s,w_ref_rad_s,speed_error_rad_s,integral_rad,u1_rad_s,u2_a,u3_a,t_m_nm,t_e_nm,kappa,r";
 
 impl TraceRow {
+    /// The row's values in the order of [`CSV_HEADER`].
+    pub fn values(&self) -> [f64; 14] {
+        [
+            self.t,
+            self.x1,
+            self.x2,
+            self.w,
+            self.w_ref,
+            self.speed_error,
+            self.integral,
+            self.u1,
+            self.u2,
+            self.u3,
+            self.t_m,
+            self.t_e,
+            self.kappa,
+            self.r,
+        ]
+    }
+
     /// Writes the row as one CSV line (shortest round-trip representation of each value).
     pub fn write_csv(&self, w: &mut impl Write) -> io::Result<()> {
         writeln!(
