@@ -25,10 +25,12 @@
 //! values repeated on one axis and two cases of one name are errors at their file:line:column.
 //! Each case writes its folder `cases/<folder>` as it finishes: the name where it is a safe
 //! folder name of at most 96 characters, otherwise the name made safe, shortened, and followed
-//! by the CRC-32 of the full name, so two names never share a folder (a collision is refused).
-//! Only a compact summary per case stays in memory for `campaign.json`, `summary.md` and
-//! `junit.xml`, written at the end. A stop request (Ctrl-C, SIGTERM) lets the running cases
-//! finish, starts no new one, and the three files list the cases that did not run.
+//! by `-g` and its index for a grid point or the CRC-32 of the full name for an explicit case,
+//! so two names never share a folder (an explicit case's collision is refused).
+//! Results stream to disk in campaign order as the cases finish ([`results`]): nothing per case
+//! stays in memory, so a campaign's memory is flat with its case count. A stop request (Ctrl-C,
+//! SIGTERM) lets the running cases finish, starts no new one, and `campaign.json`,
+//! `summary.md` and `junit.xml` list the cases that did not run.
 
 use crate::domain;
 use crate::experiment::{ExpectOutcome, RunReport};
@@ -38,6 +40,9 @@ use serde::{Deserialize, Serialize};
 use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::AtomicBool;
+
+mod results;
+pub use results::read_results;
 use toml::Spanned;
 
 /// Parameters a case may override, in the order they appear in case names.
@@ -80,7 +85,7 @@ struct RawCase {
 }
 
 /// One variation of the base scenario.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Case {
     /// Position in the campaign (grid points first, then the explicit cases).
     pub index: usize,
@@ -254,15 +259,17 @@ impl Campaign {
             explicit: Vec::new(),
         };
         // Names and folders must be unique; each case must fit the domain's limits between
-        // fields (run length, normalised load) once applied to the base.
-        let mut names: HashMap<String, usize> = HashMap::with_capacity(grid_len + raw.case.len());
-        let mut folders: HashMap<String, usize> = HashMap::with_capacity(grid_len + raw.case.len());
+        // fields (run length, normalised load) once applied to the base. Grid points are
+        // distinct by construction (distinct values on every axis, folders of long names made
+        // distinct by their index), so only the explicit cases are kept for the check: an
+        // explicit one is compared with the grid by reading its name back as a grid point
+        // ([`Campaign::grid_index_of`]), and memory stays flat with the grid's size.
+        let mut names: HashMap<String, usize> = HashMap::with_capacity(raw.case.len());
+        let mut folders: HashMap<String, usize> = HashMap::with_capacity(raw.case.len());
         let grid_span = raw.grid.as_ref().map_or(0..0, |g| g.span());
         for i in 0..grid_len {
             let case = c.grid_case(i);
             check_case(&c.base, &case).map_err(|m| at(grid_span.clone(), format!("grid: {m}")))?;
-            names.insert(case.name, i);
-            folders.insert(case.folder, i);
         }
         for (j, rc) in raw.case.iter().enumerate() {
             let span = rc.span();
@@ -287,7 +294,10 @@ impl Campaign {
                 name,
                 values: rc.values.clone(),
             };
-            if let Some(&other) = names.get(&case.name) {
+            if let Some(&other) = names
+                .get(&case.name)
+                .or(c.grid_index_of(&case.name).as_ref())
+            {
                 return Err(at(
                     span,
                     format!(
@@ -301,7 +311,10 @@ impl Campaign {
                     ),
                 ));
             }
-            if let Some(&other) = folders.get(&case.folder) {
+            let grid_folder = c
+                .grid_index_of(&case.folder)
+                .filter(|&i| c.grid_case(i).folder == case.folder);
+            if let Some(&other) = folders.get(&case.folder).or(grid_folder.as_ref()) {
                 return Err(at(
                     span,
                     format!(
@@ -359,10 +372,36 @@ impl Campaign {
         let name = case_name(&values);
         Case {
             index,
-            folder: folder_name(&name),
+            folder: grid_folder_name(&name, index),
             name,
             values,
         }
+    }
+
+    /// The grid point named `name`, if there is one: the name read back as `key=value,…` in
+    /// the grid's keys, each value found on its axis, and the point's name checked to be it.
+    fn grid_index_of(&self, name: &str) -> Option<usize> {
+        if self.grid_len == 0 {
+            return None;
+        }
+        let mut given: BTreeMap<&str, f64> = BTreeMap::new();
+        for part in name.split(',') {
+            let (k, v) = part.split_once('=')?;
+            if given.insert(k, v.parse::<f64>().ok()?).is_some() {
+                return None;
+            }
+        }
+        if given.len() != self.axes.len() {
+            return None;
+        }
+        let (mut index, mut stride) = (0usize, 1usize);
+        for (k, vs) in &self.axes {
+            let v = given.get(k.as_str())?;
+            let at = vs.iter().position(|x| x.to_bits() == v.to_bits())?;
+            index += at * stride;
+            stride *= vs.len();
+        }
+        (self.grid_case(index).name == name).then_some(index)
     }
 }
 
@@ -426,6 +465,20 @@ pub fn folder_name(name: &str) -> String {
     format!("{s}-{:08x}", crc32fast::hash(name.as_bytes()))
 }
 
+/// The folder of grid point `index` named `name`: `name` itself where [`folder_name`] keeps
+/// it, otherwise the name made safe and cut as there, followed by `-g` and the index (not a
+/// CRC: two grid points never share a folder, and the `g` keeps it apart from every explicit
+/// case's folder, which ends in 8 hex digits when changed and is at most
+/// [`MAX_FOLDER_CHARS`] long when not).
+fn grid_folder_name(name: &str, index: usize) -> String {
+    let f = folder_name(name);
+    if f == name {
+        return f;
+    }
+    let cut = f.len() - 9; // "-" and 8 hex digits
+    format!("{}-g{index}", &f[..cut])
+}
+
 /// The base scenario with a case's overrides applied.
 pub fn apply(base: &Scenario, case: &Case) -> Scenario {
     let mut s = base.clone();
@@ -452,7 +505,7 @@ pub fn apply(base: &Scenario, case: &Case) -> Scenario {
 }
 
 /// One expectation's outcome, as a campaign keeps it.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct ExpectSummary {
     /// The check.
     pub kind: ExpectKind,
@@ -462,8 +515,8 @@ pub struct ExpectSummary {
     pub detail: String,
 }
 
-/// One case's outcome, as a campaign keeps it in memory: its full report is in its folder.
-#[derive(Debug, Clone, Serialize)]
+/// One case's outcome, a line of `results.jsonl`: its full report is in its folder.
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct CaseSummary {
     /// The case.
     pub case: Case,
@@ -507,8 +560,9 @@ impl CaseSummary {
     }
 }
 
-/// The whole campaign's outcome: `campaign.json`.
-#[derive(Debug, Clone, Serialize)]
+/// The whole campaign's totals, as `campaign.json` begins with them (its per-case results are
+/// on disk: `results.jsonl`, [`read_results`]).
+#[derive(Debug, Clone)]
 pub struct CampaignReport {
     /// Campaign name.
     pub name: String,
@@ -522,14 +576,17 @@ pub struct CampaignReport {
     pub passed: usize,
     /// The campaign was stopped (Ctrl-C, SIGTERM) before every case ran.
     pub interrupted: bool,
-    /// Names of the cases that did not run, in campaign order.
-    pub not_run: Vec<String>,
+    /// Number of cases that did not run: those from `first_not_run` on, in campaign order.
+    pub not_run: usize,
+    /// Index of the first case that did not run (`cases` if every case ran).
+    pub first_not_run: usize,
     /// Wall time of the whole campaign (s).
     pub wall_s: f64,
     /// Cases run per wall second.
     pub cases_per_s: f64,
-    /// Per case that ran, in campaign order.
-    pub results: Vec<CaseSummary>,
+    /// What the terminal shows: the head of `summary.md` and at most 50 of its rows (every
+    /// row if at most 50 ran, else the failed ones), and at most 20 names not run.
+    pub digest: String,
 }
 
 impl CampaignReport {
@@ -560,9 +617,15 @@ pub fn write_case(cases_dir: &Path, case: &Case, r: &RunReport) -> anyhow::Resul
     Ok(())
 }
 
-/// Runs the cases on `threads` threads, writing each case's folder under `out/cases` as it
-/// finishes and keeping only its [`CaseSummary`]; calls `tick` after each case. Once `stop` is
-/// set, no new case starts: the report is marked interrupted and lists the cases not run.
+/// Results that may wait for an earlier, slower case, per thread: bounds memory whatever the
+/// case count.
+const WAITING_PER_THREAD: usize = 16;
+
+/// Runs the cases on `threads` threads into `out`: each case's folder under `out/cases` as it
+/// finishes, its summary streamed to `out/results.jsonl` in campaign order, and at the end
+/// `campaign.json`, `summary.md` and `junit.xml`. Calls `tick` after each case. Once `stop` is
+/// set, no new case starts: the report is marked interrupted and lists the cases not run. A
+/// case that cannot be written ends the campaign with that error.
 pub fn run(
     c: &Campaign,
     threads: usize,
@@ -573,168 +636,27 @@ pub fn run(
 ) -> anyhow::Result<CampaignReport> {
     let t = std::time::Instant::now();
     let cases_dir = out.join("cases");
-    let slots = crate::parallel::map_indexed_until(c.len(), threads, stop, tick, |i| {
-        let t = std::time::Instant::now();
-        let case = c.case(i);
-        let report = run_case(&c.base, &case, decimation);
-        write_case(&cases_dir, &case, &report)?;
-        Ok::<_, anyhow::Error>(CaseSummary::of(case, &report, t.elapsed().as_secs_f64()))
-    });
-    let wall_s = t.elapsed().as_secs_f64();
-    let mut results = Vec::new();
-    let mut not_run = Vec::new();
-    for (i, slot) in slots.into_iter().enumerate() {
-        match slot {
-            Some(r) => results.push(r?),
-            None => not_run.push(c.case(i).name),
-        }
-    }
-    Ok(CampaignReport {
-        name: c.name.clone(),
-        base: c.base_path.clone(),
-        cases: c.len(),
-        run: results.len(),
-        passed: results.iter().filter(|r| r.passed).count(),
-        interrupted: !not_run.is_empty(),
-        not_run,
-        wall_s,
-        cases_per_s: results.len() as f64 / wall_s.max(1e-9),
-        results,
-    })
-}
-
-fn junit_time(s: f64) -> std::time::Duration {
-    std::time::Duration::try_from_secs_f64(s).unwrap_or_default()
-}
-
-/// JUnit XML: one test suite per campaign; per case a `validity` test case (the run covered
-/// its duration with finite values) and one per expectation; a case that did not run is one
-/// test case in error.
-pub fn junit_xml(r: &CampaignReport) -> String {
-    junit_report(r).to_string().unwrap_or_default()
-}
-
-fn junit_report(r: &CampaignReport) -> quick_junit::Report {
-    use quick_junit::{NonSuccessKind, Report, TestCase, TestCaseStatus, TestSuite};
-    let mut suite = TestSuite::new(r.name.clone());
-    for cr in &r.results {
-        let classname = format!("{}.{}", r.name, cr.case.name);
-        let status = match &cr.invalid {
-            None => TestCaseStatus::success(),
-            Some(why) => {
-                let mut s = TestCaseStatus::non_success(NonSuccessKind::Failure);
-                s.set_message(format!("the run is not valid: {why}"));
-                s
-            }
-        };
-        let mut tc = TestCase::new(format!("{}#validity", cr.case.name), status);
-        tc.set_classname(classname.clone());
-        tc.set_time(junit_time(cr.wall_s));
-        suite.add_test_case(tc);
-        for (i, e) in cr.expectations.iter().enumerate() {
-            let status = if e.pass {
-                TestCaseStatus::success()
-            } else {
-                let mut s = TestCaseStatus::non_success(NonSuccessKind::Failure);
-                s.set_message(e.detail.clone());
-                s
-            };
-            let mut tc = TestCase::new(format!("{}#{i}:{:?}", cr.case.name, e.kind), status);
-            tc.set_classname(classname.clone());
-            tc.set_time(junit_time(cr.wall_s));
-            tc.set_system_out(e.detail.clone());
-            suite.add_test_case(tc);
-        }
-    }
-    for name in &r.not_run {
-        let mut s = TestCaseStatus::non_success(NonSuccessKind::Error);
-        s.set_message("not run: the campaign was interrupted");
-        let mut tc = TestCase::new(format!("{name}#not_run"), s);
-        tc.set_classname(format!("{}.{name}", r.name));
-        suite.add_test_case(tc);
-    }
-    let mut report = Report::new(format!("rig campaign {}", r.name));
-    report.set_time(junit_time(r.wall_s));
-    report.add_test_suite(suite);
-    report
-}
-
-/// The Markdown summary table.
-pub fn summary_markdown(r: &CampaignReport) -> String {
-    use std::fmt::Write;
-    let mut s = String::new();
-    let _ = writeln!(s, "# campaign {}\n", r.name);
-    if r.interrupted {
-        let _ = writeln!(
-            s,
-            "**INTERRUPTED**: {} of {} cases ran; the {} not run are listed below.\n",
-            r.run,
-            r.cases,
-            r.not_run.len()
-        );
-    }
-    let _ = writeln!(
-        s,
-        "{} of {} cases passed; {:.2} s wall, {:.1} cases/s.\n",
-        r.passed, r.cases, r.wall_s, r.cases_per_s
+    let mut sink = results::Sink::create(out)?;
+    let threads = threads.max(1);
+    let (ran, error) = crate::parallel::for_each_ordered_until(
+        c.len(),
+        threads,
+        WAITING_PER_THREAD * threads,
+        stop,
+        tick,
+        |i| {
+            let t = std::time::Instant::now();
+            let case = c.case(i);
+            let report = run_case(&c.base, &case, decimation);
+            write_case(&cases_dir, &case, &report)?;
+            Ok::<_, anyhow::Error>(CaseSummary::of(case, &report, t.elapsed().as_secs_f64()))
+        },
+        |_, summary| sink.push(&summary?),
     );
-    let _ = writeln!(s, "| case | result | predicted fold up (N·m) | jumps | first jump T_m (N·m) | failed expectations |");
-    let _ = writeln!(s, "|---|---|---|---|---|---|");
-    for cr in &r.results {
-        let mut failed: Vec<String> = cr
-            .expectations
-            .iter()
-            .filter(|e| !e.pass)
-            .map(|e| format!("{:?}", e.kind))
-            .collect();
-        if cr.invalid.is_some() {
-            failed.insert(0, "not valid".into());
-        }
-        let _ = writeln!(
-            s,
-            "| {} | {} | {} | {} | {} | {} |",
-            cr.case.name,
-            if cr.passed { "pass" } else { "**FAIL**" },
-            cr.load_up_nm.map_or("–".into(), |l| format!("{l:.4}")),
-            cr.jumps,
-            cr.first_jump_nm.map_or("–".into(), |l| format!("{l:.4}")),
-            if failed.is_empty() {
-                "–".into()
-            } else {
-                failed.join(", ")
-            }
-        );
+    if let Some(e) = error {
+        return Err(e);
     }
-    if !r.not_run.is_empty() {
-        let _ = writeln!(s, "\nNot run:\n");
-        for n in &r.not_run {
-            let _ = writeln!(s, "- {n}");
-        }
-    }
-    s
-}
-
-/// Writes `campaign.json`, `summary.md` and `junit.xml` into `dir` (the case folders are
-/// written by [`run`] as the cases finish).
-pub fn write(dir: &Path, r: &CampaignReport) -> anyhow::Result<()> {
-    use anyhow::Context;
-    std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
-    let create = |name: &str| {
-        let p = dir.join(name);
-        std::fs::File::create(&p)
-            .map(std::io::BufWriter::new)
-            .with_context(|| format!("cannot write {}", p.display()))
-    };
-    let mut w = create("campaign.json")?;
-    serde_json::to_writer_pretty(&mut w, r)?;
-    std::io::Write::flush(&mut w)?;
-    std::fs::write(dir.join("summary.md"), summary_markdown(r))?;
-    let mut w = create("junit.xml")?;
-    junit_report(r)
-        .serialize(&mut w)
-        .map_err(|e| anyhow::anyhow!("cannot write junit.xml: {e}"))?;
-    std::io::Write::flush(&mut w)?;
-    Ok(())
+    sink.finish(c, ran, t.elapsed().as_secs_f64())
 }
 
 #[cfg(test)]
@@ -807,15 +729,37 @@ mod tests {
             r.passed, 1,
             "κ = 2 has no fold, so its jump_up expectation fails"
         );
-        assert!(!r.interrupted && r.not_run.is_empty() && r.run == 2);
+        assert!(!r.interrupted && r.not_run == 0 && r.run == 2 && r.first_not_run == 2);
         assert!(out.join("cases/ok/report.json").exists());
         assert!(out.join("cases/no-fold/summary.md").exists());
-        let xml = junit_xml(&r);
+        let xml = std::fs::read_to_string(out.join("junit.xml")).unwrap();
         // Per case: its validity and its one expectation.
         assert!(
             xml.contains("tests=\"4\"") && xml.contains("failures=\"1\""),
             "{xml}"
         );
+        let back: Vec<CaseSummary> = read_results(&out).unwrap().map(Result::unwrap).collect();
+        let names: Vec<&str> = back.iter().map(|r| r.case.name.as_str()).collect();
+        assert_eq!(names, ["ok", "no-fold"], "in campaign order");
+        assert!(back[0].passed && !back[1].passed);
+        let v: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(out.join("campaign.json")).unwrap())
+                .unwrap();
+        assert_eq!(v["results"].as_array().unwrap().len(), 2);
+        assert_eq!(v["results"][1]["case"]["name"], "no-fold");
+        assert_eq!(
+            (v["passed"].as_u64(), v["interrupted"].as_bool()),
+            (Some(1), Some(false))
+        );
+        assert_eq!(v["not_run"].as_array().map(Vec::len), Some(0));
+        // The bodies written aside are gone.
+        let hidden: Vec<_> = std::fs::read_dir(&out)
+            .unwrap()
+            .filter_map(|e| e.ok()?.file_name().into_string().ok())
+            .filter(|n| n.starts_with('.'))
+            .collect();
+        assert!(hidden.is_empty(), "{hidden:?}");
+        assert!(r.digest.contains("| no-fold | **FAIL** |"), "{}", r.digest);
     }
 
     #[test]
@@ -828,52 +772,91 @@ mod tests {
         let out = p.parent().unwrap().join("out");
         let r = run(&c, 1, 10, &out, &AtomicBool::new(true), || {}).unwrap();
         assert!(r.interrupted && r.run == 0 && r.passed == 0 && !r.all_passed());
-        assert_eq!(r.not_run.len(), 3);
-        let xml = junit_xml(&r);
+        assert_eq!((r.not_run, r.first_not_run), (3, 0));
+        let xml = std::fs::read_to_string(out.join("junit.xml")).unwrap();
         assert!(
             xml.contains("errors=\"3\"") && xml.contains("not run"),
             "{xml}"
         );
-        assert!(summary_markdown(&r).contains("INTERRUPTED"));
+        let md = std::fs::read_to_string(out.join("summary.md")).unwrap();
+        assert!(
+            md.contains("INTERRUPTED") && md.contains("- kappa=4.5"),
+            "{md}"
+        );
+        let v: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(out.join("campaign.json")).unwrap())
+                .unwrap();
+        assert_eq!(v["not_run"][2], "kappa=4.5");
+        assert_eq!(v["results"].as_array().map(Vec::len), Some(0));
     }
 
     #[test]
-    fn an_invalid_case_fails_in_junit() {
+    fn an_invalid_case_fails_in_junit_and_odd_names_stay_well_formed() {
+        let dir = std::env::temp_dir().join(format!("ifoc-campaign-{}-sink", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let p = write_tmp(
+            "sink",
+            "base = \"base.toml\"\n[[case]]\nname = \"x\"\nkappa = 4.0\n",
+        );
+        let mut c = Campaign::from_file(&p).unwrap();
+        c.name = "c <&> \"q\" \u{1}".into();
         let case = Case {
             index: 0,
-            name: "x".into(),
+            name: "a|b <x> & \"y\" \u{7}".into(),
             folder: "x".into(),
             values: BTreeMap::new(),
         };
-        let r = CampaignReport {
-            name: "c".into(),
-            base: PathBuf::new(),
-            cases: 1,
-            run: 1,
-            passed: 0,
-            interrupted: false,
-            not_run: Vec::new(),
-            wall_s: 1.0,
-            cases_per_s: 1.0,
-            results: vec![CaseSummary {
-                case,
-                passed: false,
-                invalid: Some("diverged at t = 1 s: w = NaN".into()),
-                load_up_nm: None,
-                jumps: 0,
-                first_jump_nm: None,
-                expectations: Vec::new(),
-                wall_s: 0.1,
+        let mut sink = results::Sink::create(&dir).unwrap();
+        sink.push(&CaseSummary {
+            case,
+            passed: false,
+            invalid: Some("diverged at t = 1 s: w = NaN".into()),
+            load_up_nm: None,
+            jumps: 0,
+            first_jump_nm: None,
+            expectations: vec![ExpectSummary {
+                kind: ExpectKind::JumpUp,
+                pass: false,
+                detail: "no jump in [1, 2] s <>&".into(),
             }],
-        };
-        let xml = junit_xml(&r);
+            wall_s: f64::NAN,
+        })
+        .unwrap();
+        let r = sink.finish(&c, 1, 1.0).unwrap();
+        assert!(!r.all_passed() && r.run == 1 && r.passed == 0);
+        let xml = std::fs::read_to_string(dir.join("junit.xml")).unwrap();
         assert!(
-            xml.contains("tests=\"1\"")
-                && xml.contains("failures=\"1\"")
-                && xml.contains("not valid"),
+            xml.contains("tests=\"2\"")
+                && xml.contains("failures=\"2\"")
+                && xml.contains("not valid")
+                && xml.contains("a|b &lt;x&gt; &amp; &quot;y&quot; \u{FFFD}#validity")
+                && !xml.contains('\u{7}'),
             "{xml}"
         );
-        assert!(!r.all_passed());
+        // Well-formed: every element read back by an XML parser.
+        let mut reader = quick_xml::Reader::from_str(&xml);
+        let mut cases = 0;
+        loop {
+            match reader.read_event().unwrap() {
+                quick_xml::events::Event::Start(e) | quick_xml::events::Event::Empty(e)
+                    if e.name().as_ref() == b"testcase" =>
+                {
+                    cases += 1
+                }
+                quick_xml::events::Event::Eof => break,
+                _ => {}
+            }
+        }
+        assert_eq!(cases, 2);
+        let md = std::fs::read_to_string(dir.join("summary.md")).unwrap();
+        assert!(
+            md.contains("| a\\|b <x>"),
+            "a | in a name is escaped in the table: {md}"
+        );
+        let v: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(dir.join("campaign.json")).unwrap())
+                .unwrap();
+        assert!(v["results"][0]["wall_s"].is_null(), "a NaN is null in JSON");
     }
 
     #[test]
@@ -963,6 +946,64 @@ mod tests {
         assert_eq!(folder_name("a_b"), "a_b");
         assert_eq!(folder_name("kappa=4,u2_0=3.5"), "kappa=4,u2_0=3.5");
         assert_ne!(folder_name("a/b"), "a_b");
+    }
+
+    #[test]
+    fn long_grid_names_get_distinct_folders_and_explicit_cases_are_checked_against_the_grid() {
+        // Names that share their first 96 characters: only the index tells the folders apart.
+        let speeds = (1..=9)
+            .map(|d| format!("100.12345678901{d}"))
+            .collect::<Vec<_>>()
+            .join(", ");
+        let p = write_tmp(
+            "long",
+            &format!("base = \"base.toml\"\n[grid]\nkappa = [3.1234567890123457]\nu2_0 = [3.1234567890123457]\nkp = [0.09876543210987654]\nki = [1.9876543210987654]\nspeed_ref = [{speeds}]\nc1 = [13.671234567, 13.681234567, 13.691234567]\n"),
+        );
+        let c = Campaign::from_file(&p).unwrap();
+        let folders: std::collections::HashSet<String> = c.cases().map(|c| c.folder).collect();
+        assert_eq!(folders.len(), 27, "{folders:?}");
+        assert!(
+            folders
+                .iter()
+                .all(|f| f.len() <= MAX_FOLDER_CHARS + 5 && f.contains("-g")),
+            "{folders:?}"
+        );
+        let prefixes: std::collections::HashSet<&str> =
+            folders.iter().map(|f| &f[..MAX_FOLDER_CHARS]).collect();
+        assert_eq!(
+            prefixes.len(),
+            1,
+            "the test's names share their first 96 characters"
+        );
+        for i in [0, 13, 26] {
+            assert_eq!(c.grid_index_of(&c.case(i).name), Some(i));
+        }
+        assert_eq!(c.grid_index_of("kappa=3.5,u2_0=3.5"), None);
+        // An explicit case named as a grid point (values written otherwise) is refused.
+        let p = write_tmp(
+            "dup-grid",
+            "base = \"base.toml\"\n[grid]\nkappa = [3.5, 4.0]\nu2_0 = [3.0, 4.0]\n[[case]]\nname = \"kappa=4,u2_0=3\"\nkappa = 1.0\n",
+        );
+        let e = Campaign::from_file(&p).unwrap_err();
+        assert!(
+            e.message.contains("two cases are named \"kappa=4,u2_0=3\"")
+                && e.message.contains("case 1, a grid point"),
+            "{e}"
+        );
+        // The same with a one-axis grid.
+        let p = write_tmp(
+            "dup-folder",
+            "base = \"base.toml\"\n[grid]\nkappa = [3.5, 4.0]\n[[case]]\nname = \"kappa=4\"\nkappa = 1.0\n",
+        );
+        assert!(Campaign::from_file(&p)
+            .unwrap_err()
+            .message
+            .contains("two cases are named"));
+        let p = write_tmp(
+            "ok-near",
+            "base = \"base.toml\"\n[grid]\nkappa = [3.5, 4.0]\n[[case]]\nname = \"kappa=4.5\"\nkappa = 1.0\n[[case]]\nname = \"kappa=4,x=1\"\nkappa = 1.0\n",
+        );
+        assert_eq!(Campaign::from_file(&p).unwrap().len(), 4);
     }
 
     #[test]

@@ -393,15 +393,13 @@ fn run(cli: Cli) -> Result<ExitCode> {
                 || bar.inc(1),
             )?;
             bar.finish_and_clear();
-            ifoc_rig::campaign::write(staging.path(), &r)?;
             staging.commit()?;
-            ifoc_rig::out!("{}", ifoc_rig::campaign::summary_markdown(&r))?;
+            ifoc_rig::out!("{}", r.digest)?;
             ifoc_rig::outln!("\nwritten to {}", dir.display())?;
             Ok(if r.interrupted {
                 eprintln!(
                     "rig campaign: interrupted: {} of {} cases did not run",
-                    r.not_run.len(),
-                    r.cases
+                    r.not_run, r.cases
                 );
                 ifoc_rig::exit::code(ifoc_rig::exit::INCOMPLETE)
             } else if r.all_passed() {

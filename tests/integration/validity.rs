@@ -367,3 +367,66 @@ fn memory_stays_flat_with_the_run_length() {
         "peak RSS {short} B for 50 000 rows, {long} B for 500 000"
     );
 }
+
+/// A campaign streams its results: its peak memory does not grow with its case count. Held in
+/// memory, a case's summary took about 1.6 kB (and the parser's name and folder sets more), so
+/// the 9 900 extra cases of the larger campaign would add well over 10 MB.
+#[test]
+fn campaign_memory_stays_flat_with_the_case_count() {
+    let dir = temp_dir("campaign-memory");
+    std::fs::write(
+        dir.join("tiny.toml"),
+        "name = \"tiny\"\nduration = 0.05\nkappa = 1.0\nspeed_ref = 100.0\nload = 0.5\n\
+         [rates]\nplant_hz = 2000.0\ncontrol_hz = 1000.0\nfeedback_hz = 1000.0\n\
+         [[expect]]\nkind = \"no_jump\"\n",
+    )
+    .unwrap();
+    let peak = |a: usize, b: usize| {
+        let axis = |n: usize, from: f64| {
+            (0..n)
+                .map(|i| format!("{}", from + i as f64 * 1e-3))
+                .collect::<Vec<_>>()
+                .join(", ")
+        };
+        let c = dir.join(format!("c{a}x{b}.toml"));
+        std::fs::write(
+            &c,
+            format!(
+                "base = \"tiny.toml\"\n[grid]\nkappa = [{}]\nu2_0 = [{}]\n",
+                axis(a, 1.0),
+                axis(b, 3.0)
+            ),
+        )
+        .unwrap();
+        let out = dir.join(format!("out{a}x{b}"));
+        let o = rig(&[
+            "campaign",
+            c.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+            "--threads",
+            "1",
+            "--quiet",
+        ]);
+        assert_eq!(o.status.code(), Some(0), "{o:?}");
+        let v: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(out.join("campaign.json")).unwrap())
+                .unwrap();
+        assert_eq!(v["passed"].as_u64(), Some((a * b) as u64));
+        assert_eq!(v["results"].as_array().map(Vec::len), Some(a * b));
+        // The terminal digest stays short: head, at most 50 rows and the note.
+        let stdout = String::from_utf8_lossy(&o.stdout);
+        assert!(stdout.lines().count() < 70, "{}", stdout.lines().count());
+        let rss = v["peak_rss_bytes"]
+            .as_u64()
+            .expect("peak RSS in campaign.json");
+        let _ = std::fs::remove_dir_all(&out);
+        rss
+    };
+    let small = peak(10, 10);
+    let large = peak(100, 100);
+    assert!(
+        large < small + 2_000_000,
+        "peak RSS {small} B for 100 cases, {large} B for 10 000"
+    );
+}
