@@ -1,7 +1,9 @@
 //! The node processes of a hardware-in-the-loop run: the plant emulator and the controller,
 //! each a periodic real-time loop around its pure node (`crate::nodes`) on a SocketCAN bus.
 //!
-//! Both load the same scenario file. Time scale `s` (simulated seconds per wall second) sets the
+//! Each is given its own setup, resolved by the rig from the scenario
+//! ([`crate::nodes::resolve`]): the plant its motor, load, rates and timeouts, the controller
+//! its drive settings and estimate ĉ1(t), never the motor. Time scale `s` (simulated seconds per wall second) sets the
 //! wall period of each loop: the plant wakes every `h / s`, the controller every `T / s`, so the
 //! same scenario runs at full rate on a real machine and slowed down in an emulated VM with the
 //! same behaviour in simulated time. Simulated time is the loop's step count times its step,
@@ -20,18 +22,17 @@
 use crate::bus::socketcan::SocketCanBus;
 use crate::bus::{BusEvent, Transport};
 use crate::cantool::alive_counter;
-use crate::nodes::{codec, ControllerConfig, ControllerNode, PlantConfig, PlantNode};
+use crate::nodes::{codec, ControllerNode, ControllerSetup, PlantNode, PlantSetup};
 use crate::rt::{apply, now_ns, LatencyHistogram, PeriodicTimer, RtSettings};
 use crate::scenario::ProfileCursor;
-use crate::scenario::Scenario;
 use crate::telemetry::PlantSample;
-use anyhow::Result;
+use anyhow::{Context, Result};
 use ifoc_protocol::{
     saturating_u8, E2eSender, FaultCode, Frame, Message, MessageKind, Node, NodeState, NodeStatus,
     RigCommand, RxStats,
 };
 use serde_json::json;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 /// Asks the kernel to SIGKILL this process when its parent dies (`PR_SET_PDEATHSIG`): call it
@@ -65,8 +66,8 @@ pub fn exit_if_orphaned(name: &str, parent_pid: Option<u32>) {
 /// What a node process is told on its command line.
 #[derive(Debug, Clone)]
 pub struct NodeArgs {
-    /// The scenario file.
-    pub scenario: PathBuf,
+    /// The node's setup file (JSON: [`PlantSetup`] or [`ControllerSetup`]).
+    pub setup: PathBuf,
     /// CAN interface.
     pub bus: String,
     /// The run identity: every frame of the run is protected under it, and the rig's
@@ -347,21 +348,35 @@ fn periodic(
     Ok(k)
 }
 
+/// Reads a node's setup (JSON, as `rig run` writes it into the run folder).
+pub fn read_setup<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T> {
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("cannot read the node setup {}", path.display()))?;
+    serde_json::from_str(&text).map_err(|e| {
+        anyhow::anyhow!(
+            "{}:{}:{}: not a node setup: {e}",
+            path.display(),
+            e.line(),
+            e.column()
+        )
+    })
+}
+
 /// The plant emulator's process body. `publish` gets one sample per step.
 pub fn run_plant(
     args: &NodeArgs,
     mut publish: impl FnMut(&mut PlantSample),
 ) -> Result<serde_json::Value> {
-    let s = Scenario::from_file(&args.scenario)?;
-    let mut cfg = PlantConfig::from_scenario(&s);
+    let setup: PlantSetup = read_setup(&args.setup)?;
+    let mut cfg = setup.config;
     cfg.run = args.run_id;
     let h = cfg.step;
     let (mut bus, mut status) = start(args, Node::Plant, MessageKind::CurrentCommand)?;
     let mut node = PlantNode::new(cfg, 0.0);
-    let feedback_every = (s.rates.plant_hz / s.rates.feedback_hz).round() as u64;
-    let per_command = (s.rates.plant_hz / s.rates.control_hz).round().max(1.0) as u64;
-    let status_every = (0.1 / h).round() as u64;
-    let n_steps = (s.duration / h).round() as u64;
+    let feedback_every = setup.schedule.feedback_every;
+    let per_command = setup.schedule.control_every;
+    let status_every = setup.schedule.status_every;
+    let n_steps = setup.schedule.steps;
     let period = Duration::from_secs_f64(h / args.time_scale);
     let mut out = LoopOutcome::new(period.as_nanos() as i64);
     out.answer = args.lockstep.then(LatencyHistogram::default);
@@ -482,22 +497,20 @@ pub fn run_plant(
     Ok(summary)
 }
 
-/// The controller's process body. It never reads the motor parameters: the scenario is turned
-/// into a [`ControllerConfig`] at once.
+/// The controller's process body. It is given its [`ControllerSetup`] only: no motor
+/// parameter reaches it.
 pub fn run_controller(
     args: &NodeArgs,
     mut publish: impl FnMut(&ControllerNode, f64, u64),
 ) -> Result<serde_json::Value> {
-    let s = Scenario::from_file(&args.scenario)?;
-    let duration = s.duration;
-    let mut cfg = ControllerConfig::from_scenario(&s);
+    let setup: ControllerSetup = read_setup(&args.setup)?;
+    let mut cfg = setup.config;
     cfg.run = args.run_id;
-    drop(s);
     let period_sim = cfg.period;
     let (mut bus, mut status) = start(args, Node::Controller, MessageKind::SpeedFeedback)?;
     let mut node = ControllerNode::new(cfg, 0.0);
-    let n_steps = (duration / period_sim).round() as u64;
-    let status_every = (0.1 / period_sim).round().max(1.0) as u64;
+    let n_steps = setup.schedule.steps;
+    let status_every = setup.schedule.status_every;
     let period = Duration::from_secs_f64(period_sim / args.time_scale);
     let mut timer = PeriodicTimer::new(period, now_ns());
     let mut out = LoopOutcome::new(timer.period_ns());
@@ -570,9 +583,11 @@ pub fn run_controller(
 /// The command line of both node processes.
 #[derive(clap::Args, Debug, Clone)]
 pub struct NodeCli {
-    /// Scenario file (TOML).
+    /// The node's setup (JSON), as `rig run` resolves it from a scenario and writes it into the
+    /// run folder (`plant.json`, `controller.json`): the plant's motor, load, rates and
+    /// timeouts; the controller's drive settings and estimate ĉ1(t), never the motor.
     #[arg(long)]
-    pub scenario: PathBuf,
+    pub setup: PathBuf,
     /// CAN interface.
     #[arg(long, default_value = "vcan0")]
     pub bus: String,
@@ -615,7 +630,7 @@ pub struct NodeCli {
 impl From<NodeCli> for NodeArgs {
     fn from(c: NodeCli) -> Self {
         NodeArgs {
-            scenario: c.scenario,
+            setup: c.setup,
             bus: c.bus,
             run_id: c.run_id,
             time_scale: c.time_scale,

@@ -477,11 +477,12 @@ pub struct ProcessRun {
     pub rig_policy: (String, Option<String>),
 }
 
-/// Starts both nodes on `opts.bus`, runs the scenario file `scenario` and stops them, writing
-/// `bus.log` and `telemetry.mcap` into `dir`. A `kill_process` fault of the scenario is carried
+/// Starts both nodes on `opts.bus`, runs the scenario `s` (a file's, a campaign case's or a
+/// sweep point's alike: the nodes are given their resolved setups, `plant.json` and
+/// `controller.json` in `dir`) and stops them, writing `bus.log` and `telemetry.mcap` into
+/// `dir`. A `kill_process` fault of the scenario is carried
 /// out by the rig at its simulated time. A signal of [`Interruption`] stops the run in order.
 pub fn run_processes(
-    scenario_path: &Path,
     s: &Scenario,
     opts: &RunOptions,
     dir: &Path,
@@ -581,10 +582,24 @@ pub fn run_processes(
     // Started from this thread, which waits for them: a node's parent-death signal comes when
     // the thread that started it ends.
     let mut children = Children(Vec::new());
+    // Each node is given its own setup, resolved here once: the controller's holds no motor
+    // parameter. Kept in the run folder, so the report shows what each node was told.
+    let resolved = crate::nodes::resolve(s);
+    let setups = [
+        ("plant", serde_json::to_string_pretty(&resolved.plant)?),
+        (
+            "controller",
+            serde_json::to_string_pretty(&resolved.controller)?,
+        ),
+    ];
+    for (name, text) in &setups {
+        let p = dir.join(format!("{name}.json"));
+        std::fs::write(&p, text).with_context(|| format!("cannot write {}", p.display()))?;
+    }
     for name in ["plant", "controller"] {
         let mut cmd = Command::new(node_binary(name)?);
-        cmd.arg("--scenario")
-            .arg(scenario_path)
+        cmd.arg("--setup")
+            .arg(dir.join(format!("{name}.json")))
             .args(["--bus", &opts.bus])
             .args(["--run-id", &run_id.to_string()])
             .args(["--time-scale", &opts.time_scale.to_string()])
@@ -852,14 +867,10 @@ pub fn bus_load(log: &BusLog, sim_s: f64) -> Value {
 /// interrupted run's too (marked incomplete), so that a crash of the rig leaves the previous
 /// results as they were. A run that did not complete (see [`ProcessRun::incomplete`]) is
 /// marked so in its report: it fails, and `rig run` exits 4.
-pub fn run_and_report(
-    scenario_path: &Path,
-    s: &Scenario,
-    opts: &RunOptions,
-) -> Result<crate::experiment::RunReport> {
+pub fn run_and_report(s: &Scenario, opts: &RunOptions) -> Result<crate::experiment::RunReport> {
     let staging = crate::output::Staging::new(&opts.out)?;
     let signals = Interruption::register().context("cannot install the signal handlers")?;
-    let mut pr = run_processes(scenario_path, s, opts, staging.path(), &signals)?;
+    let mut pr = run_processes(s, opts, staging.path(), &signals)?;
     // The controller publishes its own ĉ1; the recorder, given the true c1, traces κ = ĉ1 / c1.
     let rows = std::mem::take(&mut pr.recording.trace);
     let counts = pr.recording.counts;

@@ -41,6 +41,10 @@ enum Command {
     /// Run one scenario at several load-ramp rates, fit the slow-passage delay law and
     /// extrapolate the jump load to zero rate.
     Sweep(SweepArgs),
+    /// Resolve a scenario into what each node process is given (`plant.json`: motor, load,
+    /// rates, timeouts; `controller.json`: drive settings and its estimate ĉ1(t), never the
+    /// motor), as `rig run` does; for starting a node by hand (`plant --setup plant.json`).
+    Resolve(ResolveArgs),
     /// Run a campaign (a grid or list of variations of a base scenario) in parallel; write
     /// campaign.json, summary.md and junit.xml. Exit code 1 if any expectation fails.
     Campaign(CampaignArgs),
@@ -281,6 +285,15 @@ struct SimArgs {
 }
 
 #[derive(Args)]
+struct ResolveArgs {
+    /// Scenario file (TOML).
+    scenario: PathBuf,
+    /// Folder to write `plant.json` and `controller.json` into.
+    #[arg(long)]
+    out: PathBuf,
+}
+
+#[derive(Args)]
 struct PlotArgs {
     #[command(flatten)]
     system: SystemArgs,
@@ -336,6 +349,25 @@ fn run(cli: Cli) -> Result<ExitCode> {
             let written = cli::write_plots(&setup, &args.out, args.kappa_max, args.grid as usize)?;
             for f in written {
                 ifoc_rig::outln!("{}", f.display())?;
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Resolve(args) => {
+            let scenario = ifoc_rig::scenario::Scenario::from_file(&args.scenario)?;
+            let r = ifoc_rig::nodes::resolve(&scenario);
+            std::fs::create_dir_all(&args.out)
+                .with_context(|| format!("cannot create {}", args.out.display()))?;
+            for (name, text) in [
+                ("plant.json", serde_json::to_string_pretty(&r.plant)?),
+                (
+                    "controller.json",
+                    serde_json::to_string_pretty(&r.controller)?,
+                ),
+            ] {
+                let p = args.out.join(name);
+                std::fs::write(&p, text)
+                    .with_context(|| format!("cannot write {}", p.display()))?;
+                ifoc_rig::outln!("{}", p.display())?;
             }
             Ok(ExitCode::SUCCESS)
         }
@@ -438,7 +470,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
                 node_args,
                 out: dir.clone(),
             };
-            let report = ifoc_rig::hilrun::run_and_report(&args.scenario, &scenario, &opts)?;
+            let report = ifoc_rig::hilrun::run_and_report(&scenario, &opts)?;
             report_outcome(&report, &dir)
         }
         Command::Bench { action } => match action {

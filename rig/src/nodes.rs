@@ -25,6 +25,7 @@ use ifoc_protocol::{
     Codec, CurrentCommand, E2eReceiver, E2eSender, FaultCode, Frame, Message, MessageKind,
     NodeState, RxStats, SpeedFeedback,
 };
+use serde::{Deserialize, Serialize};
 
 /// The codec of the bundled DBC, parsed once per process.
 pub fn codec() -> &'static Codec {
@@ -34,7 +35,8 @@ pub fn codec() -> &'static Codec {
 
 /// What the controller process is allowed to know: its drive settings, its own estimate ĉ1 over
 /// time, the speed reference and its rates. No motor parameter.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct ControllerConfig {
     /// Flux current, PI gains, current limit.
     pub drive: DriveSettings,
@@ -53,7 +55,8 @@ pub struct ControllerConfig {
 }
 
 /// What the plant emulator knows: the true motor, the load it plays, its rates.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct PlantConfig {
     /// True motor parameters.
     pub motor: MotorParams,
@@ -143,23 +146,104 @@ impl ControllerConfig {
 }
 
 impl PlantConfig {
-    /// The plant's view of a scenario.
-    pub fn from_scenario(s: &Scenario) -> Self {
-        let (x0, iq0) = initial_point(s);
+    /// The plant's view of a scenario. The command it applies until the first one arrives is
+    /// the controller's own first command (`first_command`, from
+    /// [`ControllerNode::first_command`]): the plant holds no copy of the control law.
+    pub fn from_scenario(s: &Scenario, first_command: MotorInputs) -> Self {
+        let (x0, _) = initial_point(s);
         PlantConfig {
             motor: s.motor,
             load: s.load.clone(),
             step: 1.0 / s.rates.plant_hz,
             command_timeout: s.safety.command_timeout,
             initial: x0,
-            initial_command: MotorInputs {
-                u1: s.kappa.initial * s.motor.c1 * iq0 / s.drive.u2_0,
-                u2: s.drive.u2_0,
-                u3: iq0,
-            },
+            initial_command: first_command,
             command_period: 1.0 / s.rates.control_hz,
             run: run_identity_of_seed(s.seed),
         }
+    }
+}
+
+/// When the plant does what, in plant steps: the one schedule of the simulation engine and
+/// the plant process.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PlantSchedule {
+    /// Steps to integrate: the run ends at `steps × step`.
+    pub steps: u64,
+    /// Feedback every this many steps (from step 0).
+    pub feedback_every: u64,
+    /// Plant steps per control period.
+    pub control_every: u64,
+    /// Status every this many steps (0.1 s).
+    pub status_every: u64,
+}
+
+/// When the controller does what, in control periods.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ControllerSchedule {
+    /// Control periods: the run ends at `steps × period`.
+    pub steps: u64,
+    /// Status every this many periods (0.1 s).
+    pub status_every: u64,
+}
+
+/// Everything the plant process is given: its configuration and its schedule.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PlantSetup {
+    /// What it knows.
+    pub config: PlantConfig,
+    /// When it acts.
+    pub schedule: PlantSchedule,
+}
+
+/// Everything the controller process is given: no motor parameter, its own estimate ĉ1(t).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ControllerSetup {
+    /// What it knows.
+    pub config: ControllerConfig,
+    /// When it acts.
+    pub schedule: ControllerSchedule,
+}
+
+/// A scenario resolved once into what each node may know — the same for the simulation
+/// engine, the node processes of `rig run`, a campaign case and a sweep point.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Resolved {
+    /// The plant's.
+    pub plant: PlantSetup,
+    /// The controller's.
+    pub controller: ControllerSetup,
+}
+
+/// Resolves a scenario into the nodes' setups (see [`Resolved`]).
+pub fn resolve(s: &Scenario) -> Resolved {
+    let controller = ControllerConfig::from_scenario(s);
+    let first = ControllerNode::first_command(&controller);
+    let plant = PlantConfig::from_scenario(s, first);
+    let h = plant.step;
+    let period = controller.period;
+    let steps_of = |d: f64, step: f64| (d / step).round() as u64;
+    Resolved {
+        plant: PlantSetup {
+            schedule: PlantSchedule {
+                steps: steps_of(s.duration, h),
+                feedback_every: (s.rates.plant_hz / s.rates.feedback_hz).round().max(1.0) as u64,
+                control_every: (s.rates.plant_hz / s.rates.control_hz).round().max(1.0) as u64,
+                status_every: (0.1 / h).round().max(1.0) as u64,
+            },
+            config: plant,
+        },
+        controller: ControllerSetup {
+            schedule: ControllerSchedule {
+                steps: steps_of(s.duration, period),
+                status_every: (0.1 / period).round().max(1.0) as u64,
+            },
+            config: controller,
+        },
     }
 }
 
@@ -570,6 +654,20 @@ impl ControllerNode {
         }
     }
 
+    /// The command a controller of `cfg` sends first, at t = 0 with the speed on its
+    /// reference: what the plant applies until that command arrives.
+    pub fn first_command(cfg: &ControllerConfig) -> MotorInputs {
+        let mut ifoc = Ifoc::new(cfg.drive, cfg.c1_hat.value(0.0), cfg.period);
+        ifoc.set_integral(cfg.initial_integral);
+        let w_ref = cfg.speed_ref.value(0.0);
+        let c = ifoc.step(w_ref, w_ref);
+        MotorInputs {
+            u1: c.u1,
+            u2: c.u2,
+            u3: c.u3,
+        }
+    }
+
     /// Takes a received frame. Only speed feedback concerns the controller.
     pub fn on_frame(&mut self, frame: &Frame, now: f64) {
         if frame.id != self.feedback_id {
@@ -687,9 +785,66 @@ mod tests {
     }
 
     #[test]
+    fn the_controller_is_given_no_motor_parameter_and_the_plant_no_control_law() {
+        let s = scenario();
+        let r = resolve(&s);
+        let text = serde_json::to_string(&r.controller).unwrap();
+        let v: serde_json::Value = serde_json::from_str(&text).unwrap();
+        // Every key of the controller's setup, at any depth.
+        fn keys(v: &serde_json::Value, out: &mut Vec<String>) {
+            match v {
+                serde_json::Value::Object(m) => {
+                    for (k, x) in m {
+                        out.push(k.clone());
+                        keys(x, out);
+                    }
+                }
+                serde_json::Value::Array(a) => a.iter().for_each(|x| keys(x, out)),
+                _ => {}
+            }
+        }
+        let mut ks = Vec::new();
+        keys(&v, &mut ks);
+        for forbidden in [
+            "motor",
+            "c1",
+            "c2",
+            "c3",
+            "c4",
+            "c5",
+            "load",
+            "initial_command",
+        ] {
+            assert!(!ks.iter().any(|k| k == forbidden), "{forbidden} in {text}");
+        }
+        // Its estimate is κ(t) c1, and nothing else carries c1.
+        assert_eq!(r.controller.config.c1_hat, s.kappa.scaled(s.motor.c1));
+        // The plant's command before the first one arrives is the controller's first command.
+        let mut ctl = ControllerNode::new(r.controller.config.clone(), 0.0);
+        ctl.tick(0.0);
+        let first = ctl.last_command();
+        let held = r.plant.config.initial_command;
+        assert_eq!(
+            (held.u1, held.u2, held.u3),
+            (first.slip, first.id, first.iq)
+        );
+        // Both setups come back from their JSON unchanged.
+        let back: Resolved = serde_json::from_str(&serde_json::to_string(&r).unwrap()).unwrap();
+        assert_eq!(back, r);
+        assert_eq!(
+            r.plant.schedule.steps,
+            (s.duration * s.rates.plant_hz).round() as u64
+        );
+        assert_eq!(
+            r.controller.schedule.steps,
+            (s.duration * s.rates.control_hz).round() as u64
+        );
+    }
+
+    #[test]
     fn feedback_echoes_the_counter_of_the_last_accepted_command() {
         let s = scenario();
-        let mut plant = PlantNode::new(PlantConfig::from_scenario(&s), 0.0);
+        let mut plant = PlantNode::new(resolve(&s).plant.config, 0.0);
         let mut ctl = ControllerNode::new(ControllerConfig::from_scenario(&s), 0.0);
         let period = 1.0 / s.rates.control_hz;
         for k in 0..40u32 {
@@ -736,7 +891,7 @@ mod tests {
         use crate::bus::Transport;
         let s = scenario();
         let (pcfg, ccfg) = (
-            PlantConfig::from_scenario(&s),
+            resolve(&s).plant.config,
             ControllerConfig::from_scenario(&s),
         );
         let steps = (s.rates.plant_hz / s.rates.control_hz).round() as u32;
@@ -855,7 +1010,7 @@ mod tests {
     #[test]
     fn commands_of_another_run_are_rejected_as_wrong_run_and_never_applied() {
         let s = scenario();
-        let mut pcfg = PlantConfig::from_scenario(&s);
+        let mut pcfg = resolve(&s).plant.config;
         let mut ccfg = ControllerConfig::from_scenario(&s);
         pcfg.run = 0xA;
         ccfg.run = 0xB;
@@ -882,7 +1037,7 @@ mod tests {
     fn the_run_identity_comes_from_the_seed_so_the_simulation_stays_deterministic() {
         let mut s = scenario();
         s.duration = 0.5;
-        let a = PlantConfig::from_scenario(&s).run;
+        let a = resolve(&s).plant.config.run;
         assert_eq!(
             a,
             ControllerConfig::from_scenario(&s).run,
@@ -913,7 +1068,7 @@ mod tests {
         // Three random frames per period (m = 3, detected within ceil(7 / 2) + 1 = 5 periods),
         // over 300 seeds: some of them pass the 8-bit CRC of the run, none is applied.
         let command_id = codec().id(MessageKind::CurrentCommand);
-        let run = PlantConfig::from_scenario(&scenario()).run;
+        let run = resolve(&scenario()).plant.config.run;
         let mut crc_passed = 0;
         for seed in 1..=300u64 {
             let mut noise = Noise(seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1);

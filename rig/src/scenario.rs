@@ -336,8 +336,11 @@ pub struct Segment {
     pub to: Option<f64>,
 }
 
-/// A signal over time: a constant, or an initial value and segments tiling time.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+/// A signal over time: a constant, or an initial value and segments tiling time. (A scenario
+/// reads it through [`RawProfile`], which also takes a bare number; the derived
+/// `Deserialize` reads the form `Serialize` writes, as in the nodes' setups.)
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Profile {
     /// Value at t = 0.
     pub initial: f64,

@@ -10,7 +10,7 @@
 
 use crate::bus::inproc::{BusCounters, InProcessBus};
 use crate::bus::Transport;
-use crate::nodes::{ControllerConfig, ControllerNode, PlantConfig, PlantNode};
+use crate::nodes::{ControllerNode, PlantNode};
 use crate::scenario::{FaultKind, Scenario};
 use crate::trace::TraceRow;
 use ifoc_plant::electrical_torque;
@@ -73,12 +73,13 @@ fn rx_counts(s: &ifoc_protocol::RxStats) -> [u64; 7] {
 /// Runs a scenario to its end (or until the plant process is killed by a fault), calling `sink`
 /// with a trace row every `opts.decimation` plant steps, starting at t = 0.
 pub fn simulate(s: &Scenario, opts: &SimOptions, mut sink: impl FnMut(&TraceRow)) -> SimOutcome {
-    let pcfg = PlantConfig::from_scenario(s);
-    let ccfg = ControllerConfig::from_scenario(s);
+    let resolved = crate::nodes::resolve(s);
+    let (pcfg, ccfg) = (resolved.plant.config, resolved.controller.config);
+    let schedule = resolved.plant.schedule;
     let h = pcfg.step;
-    let control_every = (s.rates.plant_hz / s.rates.control_hz).round() as u64;
-    let feedback_every = (s.rates.plant_hz / s.rates.feedback_hz).round() as u64;
-    let n_steps = (s.duration / h).round() as u64;
+    let control_every = schedule.control_every;
+    let feedback_every = schedule.feedback_every;
+    let n_steps = schedule.steps;
     let u2_0 = s.drive.u2_0;
     let c1 = s.motor.c1;
     let kill = |who: &str| {

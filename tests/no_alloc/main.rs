@@ -5,7 +5,7 @@
 //!
 //! One test function: dhat's profiler is process-wide, so the checks run one after the other.
 
-use ifoc_rig::nodes::{ControllerConfig, ControllerNode, PlantConfig, PlantNode};
+use ifoc_rig::nodes::{ControllerNode, PlantNode};
 use ifoc_rig::scenario::Scenario;
 use ifoc_rig::telemetry::{
     PlantSample, Recorder, RecorderOptions, TelemetryConfig, TelemetryPublisher,
@@ -38,10 +38,11 @@ fn the_loop_bodies_allocate_nothing() {
 
     // Plant and controller nodes exchanging frames, as the processes' loops do each period.
     let s = scenario();
-    let mut plant = PlantNode::new(PlantConfig::from_scenario(&s), 0.0);
-    let mut ctl = ControllerNode::new(ControllerConfig::from_scenario(&s), 0.0);
+    let resolved = ifoc_rig::nodes::resolve(&s);
+    let mut plant = PlantNode::new(resolved.plant.config, 0.0);
+    let mut ctl = ControllerNode::new(resolved.controller.config, 0.0);
     let h = 1.0 / s.rates.plant_hz;
-    let per = (s.rates.plant_hz / s.rates.control_hz).round() as u64;
+    let per = resolved.plant.schedule.control_every;
     let mut k = 0u64;
     let mut period = |plant: &mut PlantNode, ctl: &mut ControllerNode| {
         let t = k as f64 * h;

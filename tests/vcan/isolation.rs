@@ -34,11 +34,21 @@ fn scenario_with(dir: &std::path::Path, duration: f64, more: &str) -> std::path:
     p
 }
 
-/// Starts the `plant` process alone on the bus for run identity `run`.
+/// Starts the `plant` process alone on the bus for run identity `run`, with the setup
+/// `rig resolve` writes for the scenario.
 fn plant_alone(scenario: &std::path::Path, run: u32, time_scale: f64) -> Child {
-    Command::new(rig_bin().with_file_name("plant"))
-        .arg("--scenario")
+    let setups = scenario.with_extension("nodes");
+    let o = Command::new(rig_bin())
+        .arg("resolve")
         .arg(scenario)
+        .arg("--out")
+        .arg(&setups)
+        .output()
+        .expect("rig resolve");
+    assert!(o.status.success(), "{o:?}");
+    Command::new(rig_bin().with_file_name("plant"))
+        .arg("--setup")
+        .arg(setups.join("plant.json"))
         .args(["--bus", BUS, "--run-id", &run.to_string()])
         .args([
             "--time-scale",
