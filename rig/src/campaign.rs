@@ -602,6 +602,7 @@ pub fn run_case(base: &Scenario, case: &Case, decimation: u32) -> RunReport {
     // Streamed through the evaluator: a case holds no trace in memory.
     let mut eval = crate::experiment::Evaluator::new(&s);
     let outcome = simulate(&s, &SimOptions { decimation }, |r| eval.push(r));
+    eval.sim_events(&outcome.events);
     eval.finish("sim", serde_json::json!({ "sim": outcome }))
 }
 

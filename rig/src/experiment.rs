@@ -5,6 +5,7 @@
 //! `[[expect]]` of the scenario with measured and predicted values side by side.
 
 use crate::analysis::{hysteresis_width, Direction, Jump, JumpConfig, StreamingJumps};
+use crate::nodes::NodeEvent;
 use crate::scenario::{ExpectKind, FaultKind, Scenario};
 use crate::theory::{fold_loads, ClosedLoop};
 use crate::trace::TraceRow;
@@ -156,21 +157,28 @@ pub struct RunReport {
 #[derive(Debug, Clone, Copy)]
 struct MaxAbsAfter {
     after: f64,
+    /// End of the window (exclusive; infinite: the run's end).
+    until: f64,
     max: f64,
     n: usize,
 }
 
 impl MaxAbsAfter {
     fn new(after: f64) -> Self {
+        Self::between(after, f64::INFINITY)
+    }
+
+    fn between(after: f64, until: f64) -> Self {
         MaxAbsAfter {
             after,
+            until,
             max: 0.0,
             n: 0,
         }
     }
 
     fn push(&mut self, t: f64, v: f64) {
-        if t >= self.after {
+        if t >= self.after && t < self.until {
             let v = v.abs();
             self.max = if v.is_nan() || self.max.is_nan() {
                 f64::NAN
@@ -314,8 +322,158 @@ pub struct Evaluator<'a> {
     diverged: Option<Divergence>,
     speed_error: MaxAbsAfter,
     iq: MaxAbsAfter,
-    /// One per `[[expect]]` (used by the bounds only).
+    /// One per `[[expect]]` (used by the bounds and `recovers` only).
     windows: Vec<MaxAbsAfter>,
+    /// The nodes' events (safe states, E2E detections), for the fault reactions.
+    events: Vec<(f64, NodeEvent)>,
+}
+
+/// Where `recovers` of fault `i` looks: from its end plus `within` to the start of the next
+/// fault that starts after that end (or the run's end).
+fn recovery_window(s: &Scenario, i: usize, within: f64) -> (f64, f64) {
+    let f = &s.faults[i];
+    let end = f.at + f.duration.unwrap_or(0.0);
+    let next = s
+        .faults
+        .iter()
+        .map(|g| g.at)
+        .filter(|&a| a >= end)
+        .fold(f64::INFINITY, f64::min);
+    (end + within, next)
+}
+
+/// The end of the window `rides_through` of fault `i` looks at: its end plus the longer
+/// receive timeout and two control periods.
+fn ride_through_end(s: &Scenario, i: usize) -> f64 {
+    let f = &s.faults[i];
+    f.at + f.duration.unwrap_or(0.0)
+        + s.safety.command_timeout.max(s.safety.feedback_timeout)
+        + 2.0 / s.rates.control_hz
+}
+
+fn node_of(n: crate::scenario::NodeName) -> ifoc_protocol::Node {
+    match n {
+        crate::scenario::NodeName::Plant => ifoc_protocol::Node::Plant,
+        crate::scenario::NodeName::Controller => ifoc_protocol::Node::Controller,
+    }
+}
+
+/// A fault reaction checked on the run's events (and, for `recovers`, its window).
+fn check_reaction(
+    s: &Scenario,
+    e: &crate::scenario::Expect,
+    events: &[(f64, NodeEvent)],
+    w: &MaxAbsAfter,
+) -> ExpectOutcome {
+    let i = e.fault.unwrap_or(0);
+    let f = &s.faults[i];
+    let fault = format!("fault {i} ({:?} at {} s)", f.kind, f.at);
+    let out = |pass: bool, measured: Option<f64>, predicted: Option<f64>, accepted, detail| {
+        ExpectOutcome {
+            kind: e.kind,
+            pass,
+            measured,
+            predicted,
+            accepted,
+            detail,
+        }
+    };
+    match e.kind {
+        ExpectKind::SafeState => {
+            let node = node_of(e.node.unwrap_or(crate::scenario::NodeName::Plant));
+            let within = e.within.unwrap_or(0.0);
+            let first = events
+                .iter()
+                .filter(|(t, ev)| ev.is_safe_state() && ev.node() == node && *t >= f.at)
+                .map(|(t, _)| *t)
+                .next();
+            let after = first.map(|t| t - f.at);
+            let pass = after.is_some_and(|d| d <= within);
+            out(
+                pass,
+                after,
+                Some(within),
+                Some([0.0, within]),
+                match after {
+                    Some(d) => format!(
+                        "{node:?} safe state {:.1} ms after the start of {fault}; allowed {:.1} ms",
+                        d * 1e3,
+                        within * 1e3
+                    ),
+                    None => format!("no safe state of the {node:?} after the start of {fault}"),
+                },
+            )
+        }
+        ExpectKind::Detected => {
+            let node = node_of(e.node.unwrap_or(crate::scenario::NodeName::Plant));
+            let class = e.class.unwrap_or(crate::nodes::E2eClass::WrongCrc);
+            let period = 1.0 / s.rates.control_hz;
+            let within = e.within_periods.unwrap_or(0.0);
+            let want = NodeEvent::Detected(node, class);
+            let first = events
+                .iter()
+                .filter(|(t, ev)| *ev == want && *t >= f.at)
+                .map(|(t, _)| *t)
+                .next();
+            let periods = first.map(|t| (t - f.at) / period);
+            out(
+                periods.is_some_and(|p| p <= within),
+                periods,
+                Some(within),
+                Some([0.0, within]),
+                match periods {
+                    Some(p) => format!(
+                        "{node:?} counted {class:?} {p:.2} control periods after the start of {fault}; allowed {within}"
+                    ),
+                    None => format!(
+                        "the {node:?} never counted {class:?} after the start of {fault}"
+                    ),
+                },
+            )
+        }
+        ExpectKind::Recovers => {
+            let max = e.max.unwrap_or(0.0);
+            let (m, n) = (w.max, w.n);
+            out(
+                n > 0 && m <= max,
+                (n > 0).then_some(m),
+                Some(max),
+                Some([0.0, max]),
+                if n == 0 {
+                    format!(
+                        "no trace sample in [{}, {}) s after {fault}: nothing was checked",
+                        w.after, w.until
+                    )
+                } else {
+                    format!(
+                        "max |w_ref − w| over {n} samples in [{:.3}, {}) s after {fault} is {m:.4} rad/s; bound {max} rad/s",
+                        w.after,
+                        if w.until.is_finite() { format!("{:.3}", w.until) } else { "the end".into() }
+                    )
+                },
+            )
+        }
+        ExpectKind::RidesThrough => {
+            let until = ride_through_end(s, i);
+            let tripped: Vec<&(f64, NodeEvent)> = events
+                .iter()
+                .filter(|(t, ev)| ev.is_safe_state() && *t >= f.at && *t <= until)
+                .collect();
+            out(
+                tripped.is_empty(),
+                Some(tripped.len() as f64),
+                Some(0.0),
+                Some([0.0, 0.0]),
+                match tripped.first() {
+                    None => format!("no safe state from the start of {fault} to t = {until:.4} s"),
+                    Some((t, ev)) => {
+                        format!("{} at t = {t:.4} s, during or after {fault}", ev.what())
+                    }
+                },
+            )
+        }
+        _ => unreachable!("not a fault reaction"),
+    }
 }
 
 impl<'a> Evaluator<'a> {
@@ -340,8 +498,33 @@ impl<'a> Evaluator<'a> {
             windows: s
                 .expect
                 .iter()
-                .map(|e| MaxAbsAfter::new(e.after.unwrap_or(0.0)))
+                .map(|e| match (e.kind, e.fault) {
+                    (ExpectKind::Recovers, Some(i)) => {
+                        let (a, b) = recovery_window(s, i, e.within.unwrap_or(0.0));
+                        MaxAbsAfter::between(a, b)
+                    }
+                    _ => MaxAbsAfter::new(e.after.unwrap_or(0.0)),
+                })
                 .collect(),
+            events: Vec::new(),
+        }
+    }
+
+    /// Takes a node's event (a safe state, an E2E detection) at `t`.
+    pub fn event(&mut self, t: f64, ev: NodeEvent) {
+        self.events.push((t, ev));
+    }
+
+    /// Takes the events of a run's report: `{t, what}` objects as the simulation and the node
+    /// processes write them (texts that name no event are skipped).
+    pub fn events_from_json(&mut self, events: &serde_json::Value) {
+        for e in events.as_array().into_iter().flatten() {
+            if let (Some(t), Some(ev)) = (
+                e["t"].as_f64(),
+                e["what"].as_str().and_then(NodeEvent::from_what),
+            ) {
+                self.event(t, ev);
+            }
         }
     }
 
@@ -362,7 +545,7 @@ impl<'a> Evaluator<'a> {
         self.iq.push(r.t, r.u3);
         for (e, w) in self.s.expect.iter().zip(&mut self.windows) {
             match e.kind {
-                ExpectKind::SpeedError => w.push(r.t, r.w_ref - r.w),
+                ExpectKind::SpeedError | ExpectKind::Recovers => w.push(r.t, r.w_ref - r.w),
                 ExpectKind::IqBound => w.push(r.t, r.u3),
                 _ => {}
             }
@@ -401,6 +584,8 @@ impl<'a> Evaluator<'a> {
         let validity = self.validity();
         let rows = self.rows;
         let windows = self.windows;
+        let mut events = self.events;
+        events.sort_by(|a, b| a.0.total_cmp(&b.0));
         let jumps = self.jumps.finish();
         let measurements = Measurements {
             hysteresis_nm: hysteresis_width(&jumps),
@@ -424,6 +609,10 @@ impl<'a> Evaluator<'a> {
                     detail: "no trace was recorded".into(),
                 },
                 ExpectKind::JumpUp | ExpectKind::JumpDown => check_jump(s, e, &measurements.jumps),
+                ExpectKind::SafeState
+                | ExpectKind::Detected
+                | ExpectKind::Recovers
+                | ExpectKind::RidesThrough => check_reaction(s, e, &events, w),
                 ExpectKind::NoJump => ExpectOutcome {
                     kind: e.kind,
                     pass: measurements.jumps.is_empty(),
@@ -518,6 +707,37 @@ pub fn evaluate(
         e.push(r);
     }
     e.finish(mode, extra)
+}
+
+/// As [`evaluate`], with the nodes' events of the run for the fault reactions: each of
+/// `event_lists` a JSON array of `{t, what}` (the node processes' summaries, the simulation's
+/// outcome).
+pub fn evaluate_with_events(
+    s: &Scenario,
+    mode: &str,
+    rows: &[TraceRow],
+    event_lists: &[&serde_json::Value],
+    extra: serde_json::Value,
+) -> RunReport {
+    let mut e = Evaluator::new(s);
+    for r in rows {
+        e.push(r);
+    }
+    for list in event_lists {
+        e.events_from_json(list);
+    }
+    e.finish(mode, extra)
+}
+
+impl Evaluator<'_> {
+    /// Takes the simulation engine's events.
+    pub fn sim_events(&mut self, events: &[crate::sim::Event]) {
+        for ev in events {
+            if let Some(k) = NodeEvent::from_what(ev.what) {
+                self.event(ev.t, k);
+            }
+        }
+    }
 }
 
 #[cfg(test)]

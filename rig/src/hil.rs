@@ -121,7 +121,7 @@ impl StatusTx {
 
 /// What a `RigControl` frame asks of run `run_id`, if it is one: protected under that run
 /// identity and carrying its low 16 bits.
-fn rig_command(f: &Frame, run_id: u32) -> Option<RigCommand> {
+pub(crate) fn rig_command(f: &Frame, run_id: u32) -> Option<RigCommand> {
     if f.id != codec().id(MessageKind::RigControl) || !ifoc_protocol::crc_matches(f, run_id) {
         return None;
     }
@@ -447,6 +447,9 @@ pub fn run_plant(
                         status_due = true;
                     }
                 }
+                while let Some((t, ev)) = node.take_detection() {
+                    out.events.push((t, ev.what()));
+                }
                 k += 1;
             }
             // The answer first, then the status and the telemetry of the period it covered.
@@ -485,6 +488,9 @@ pub fn run_plant(
                     let (st, fault) = node.status();
                     bus.send(&status.frame(st, fault, node.rx_stats(), out.overruns))?;
                 }
+            }
+            while let Some((t, ev)) = node.take_detection() {
+                out.events.push((t, ev.what()));
             }
             Ok(true)
         })?;
@@ -563,6 +569,9 @@ pub fn run_controller(
         if k.is_multiple_of(status_every) {
             let (st, fault) = node.status();
             bus.send(&status.frame(st, fault, node.rx_stats(), out.overruns))?;
+        }
+        while let Some((t, ev)) = node.take_detection() {
+            out.events.push((t, ev.what()));
         }
         publish(&node, t, out.overruns);
         Ok(true)

@@ -34,6 +34,16 @@ pub struct RunOptions {
     pub node_args: Vec<String>,
     /// Output folder.
     pub out: PathBuf,
+    /// The controller's CAN interface when the scenario's bus faults put `rig gateway` between
+    /// the plant (on `bus`) and the controller (on this one).
+    pub controller_bus: String,
+    /// Extra arguments for the gateway (real-time settings).
+    pub gateway_args: Vec<String>,
+}
+
+/// Whether a run of `s` puts `rig gateway` between the nodes: when it has bus faults.
+pub fn needs_gateway(s: &Scenario) -> bool {
+    s.faults.iter().any(crate::faults::is_bus_fault)
 }
 
 /// Kills the children it holds when dropped.
@@ -447,6 +457,9 @@ pub struct ProcessRun {
     pub plant: Value,
     /// The controller's.
     pub controller: Value,
+    /// With bus faults: the gateway's interfaces, what the controller-side monitor saw and
+    /// the gateway's summary.
+    pub gateway: Option<Value>,
     /// Exit statuses, as text.
     pub exits: Vec<String>,
     /// What the bus monitor saw.
@@ -515,6 +528,21 @@ pub fn run_processes(
             r.dir.display()
         );
     }
+    let gateway = needs_gateway(s);
+    if gateway {
+        if opts.controller_bus == opts.bus {
+            bail!(
+                "the scenario has bus faults, which `rig run` applies in `rig gateway` between two interfaces: the controller's (--controller-bus) must differ from the plant's ({})",
+                opts.bus
+            );
+        }
+        ensure_bus_idle(&opts.controller_bus, BUSY_LISTEN)?;
+    }
+    let controller_bus = if gateway {
+        &opts.controller_bus
+    } else {
+        &opts.bus
+    };
     let run_id = random_run_identity();
     let mut control = codec().sender(MessageKind::RigControl).for_run(run_id);
     let mut port = SocketCanBus::open(&opts.bus)?;
@@ -534,6 +562,20 @@ pub fn run_processes(
         Arc::clone(&seen),
         Arc::clone(&quiet),
     )?;
+    // With a gateway, the controller's side is logged too: the two logs show what the faults
+    // dropped, altered or delayed.
+    let seen_controller_side = Arc::new(Mutex::new(BusLog::default()));
+    let mon_controller_side = if gateway {
+        Some(monitor(
+            controller_bus,
+            &dir.join("bus-controller.log"),
+            Arc::clone(&stop),
+            Arc::clone(&seen_controller_side),
+            Arc::clone(&quiet),
+        )?)
+    } else {
+        None
+    };
     // The recorder subscribes before the nodes start publishing.
     let run_name = format!("{}-{:08x}", std::process::id(), run_id);
     let owner = crate::telemetry::RunOwner::current()?;
@@ -596,11 +638,57 @@ pub fn run_processes(
         let p = dir.join(format!("{name}.json"));
         std::fs::write(&p, text).with_context(|| format!("cannot write {}", p.display()))?;
     }
+    // The gateway first: the nodes' Ready and the rig's Start pass through it.
+    let mut gw = Children(Vec::new());
+    if gateway {
+        let setup = dir.join("gateway.json");
+        std::fs::write(
+            &setup,
+            serde_json::to_string_pretty(&crate::gateway::GatewaySetup::of(s))?,
+        )
+        .with_context(|| format!("cannot write {}", setup.display()))?;
+        let exe = std::env::current_exe().context("cannot find the rig executable")?;
+        let mut cmd = Command::new(exe);
+        cmd.arg("gateway")
+            .args(["--plant-side", &opts.bus])
+            .args(["--controller-side", controller_bus])
+            .arg("--setup")
+            .arg(&setup)
+            .args(["--run-id", &run_id.to_string()])
+            .args(["--time-scale", &opts.time_scale.to_string()])
+            .args(["--parent-pid", &std::process::id().to_string()])
+            .args(&opts.gateway_args);
+        std::os::unix::process::CommandExt::process_group(&mut cmd, 0);
+        let mut child = cmd
+            .stdin(Stdio::piped())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .context("cannot start rig gateway")?;
+        let mut line = String::new();
+        if let Some(out) = child.stdout.as_mut() {
+            // One line, read byte by byte: the summary that follows at the end stays unread.
+            let mut b = [0u8; 1];
+            while std::io::Read::read(out, &mut b).unwrap_or(0) == 1 && b[0] != b'\n' {
+                line.push(char::from(b[0]));
+            }
+        }
+        if line.trim() != "ready" {
+            let st = child.wait()?;
+            bail!("rig gateway did not start ({st}); see its message above");
+        }
+        gw.0.push(("gateway".into(), child));
+    }
     for name in ["plant", "controller"] {
+        let bus = if name == "controller" {
+            controller_bus
+        } else {
+            &opts.bus
+        };
         let mut cmd = Command::new(node_binary(name)?);
         cmd.arg("--setup")
             .arg(dir.join(format!("{name}.json")))
-            .args(["--bus", &opts.bus])
+            .args(["--bus", bus])
             .args(["--run-id", &run_id.to_string()])
             .args(["--time-scale", &opts.time_scale.to_string()])
             .args(["--parent-pid", &std::process::id().to_string()])
@@ -700,6 +788,7 @@ pub fn run_processes(
             }
         }
         note_deaths(&mut children, &scheduled, &mut died, sim_now(start));
+        note_deaths(&mut gw, &[], &mut died, sim_now(start));
         if let Some(sig) = signals.caught() {
             stopped = Some(format!(
                 "interrupted by {sig} at about t = {:.3} s (simulated)",
@@ -763,10 +852,36 @@ pub fn run_processes(
             }
         }
     }
+    // The gateway ends when its standard input closes, and prints its summary.
+    let mut gateway_summary = Value::Null;
+    for (_, c) in &mut gw.0 {
+        drop(c.stdin.take());
+        let deadline = Instant::now() + STOP_GRACE;
+        while matches!(c.try_wait(), Ok(None)) && Instant::now() < deadline {
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        if let Ok(None) = c.try_wait() {
+            let _ = c.kill();
+            exits.push("gateway did not end when told and was killed".into());
+        }
+        let status = c.wait()?;
+        exits.push(format!("gateway: {status}"));
+        if let Some(out) = c.stdout.take() {
+            for line in std::io::BufReader::new(out).lines().map_while(|l| l.ok()) {
+                if let Ok(v) = serde_json::from_str::<Value>(&line) {
+                    gateway_summary = v;
+                }
+            }
+        }
+    }
     stop.store(true, Ordering::Release);
     let round_trip = mon
         .join()
         .map_err(|_| anyhow::anyhow!("the bus monitor panicked"))??;
+    if let Some(m) = mon_controller_side {
+        m.join()
+            .map_err(|_| anyhow::anyhow!("the controller-side bus monitor panicked"))??;
+    }
     rec_stop.store(true, Ordering::Relaxed);
     let recording = rec_thread
         .join()
@@ -779,9 +894,24 @@ pub fn run_processes(
     let [plant, controller] = summaries;
     let mut incomplete = died;
     incomplete.extend(stopped);
+    let controller_side = gateway.then(|| {
+        let b = seen_controller_side.lock().expect("bus log").clone();
+        json!({
+            "interface": controller_bus,
+            "by_message": b.frames,
+            "bus_log_dropped": b.dropped,
+        })
+    });
     Ok(ProcessRun {
         plant,
         controller,
+        gateway: gateway.then(|| {
+            json!({
+                "plant_side": opts.bus,
+                "controller_side": controller_side,
+                "summary": gateway_summary,
+            })
+        }),
         exits,
         bus,
         wall_s,
@@ -913,6 +1043,9 @@ pub fn run_and_report(s: &Scenario, opts: &RunOptions) -> Result<crate::experime
         "hil_vs_sim": {"hil_jumps": hil_jumps.len(), "sim_jumps": sim_jumps.len(), "jumps": jump_compare},
         "plant": pr.plant,
         "controller": pr.controller,
+        // Bus faults are applied by `rig gateway` between the plant's and the controller's
+        // interfaces; null: the nodes shared one interface and no fault was on the bus.
+        "gateway": pr.gateway,
         "exits": pr.exits,
         "bus": bus_load(&pr.bus, s.duration),
         "bus_log_dropped": pr.bus.dropped,
@@ -931,7 +1064,13 @@ pub fn run_and_report(s: &Scenario, opts: &RunOptions) -> Result<crate::experime
         "interrupted": pr.interrupted.is_some(),
         "interrupted_by": pr.interrupted,
     });
-    let mut report = crate::experiment::evaluate(s, "bus", &rows, extra);
+    let mut report = crate::experiment::evaluate_with_events(
+        s,
+        "bus",
+        &rows,
+        &[&extra["plant"]["events"], &extra["controller"]["events"]],
+        extra.clone(),
+    );
     if let Some(t_kill) = pr.plant_killed_at {
         let controller_t_end = pr.controller["t_end"].as_f64();
         judge_plant_kill(

@@ -12,6 +12,8 @@ pub mod cli;
 pub mod domain;
 pub mod exit;
 pub mod experiment;
+pub mod faults;
+pub mod gateway;
 pub mod hil;
 pub mod hilrun;
 pub mod nodes;

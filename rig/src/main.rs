@@ -41,6 +41,10 @@ enum Command {
     /// Run one scenario at several load-ramp rates, fit the slow-passage delay law and
     /// extrapolate the jump load to zero rate.
     Sweep(SweepArgs),
+    /// Forward frames between the plant's and the controller's CAN interfaces, applying a
+    /// scenario's bus faults on the run's time (started by `rig run` when the scenario has bus
+    /// faults; see `rig/src/gateway.rs`).
+    Gateway(GatewayArgs),
     /// Resolve a scenario into what each node process is given (`plant.json`: motor, load,
     /// rates, timeouts; `controller.json`: drive settings and its estimate ĉ1(t), never the
     /// motor), as `rig run` does; for starting a node by hand (`plant --setup plant.json`).
@@ -73,9 +77,13 @@ enum Command {
 struct RunArgs {
     /// Scenario file (TOML).
     scenario: PathBuf,
-    /// CAN interface the nodes talk on.
+    /// CAN interface the nodes talk on (the plant's, when a gateway is put in).
     #[arg(long, default_value = "vcan0")]
     bus: String,
+    /// The controller's CAN interface when the scenario has bus faults: `rig gateway` then
+    /// forwards between `--bus` (the plant) and this one, applying the faults.
+    #[arg(long, default_value = "vcan1")]
+    controller_bus: String,
     /// Simulated seconds per wall second (slow down on a slow or emulated machine), in [1e-3, 1e3].
     #[arg(long, default_value_t = 1.0, value_parser = domain::parser("time_scale"))]
     time_scale: f64,
@@ -285,6 +293,34 @@ struct SimArgs {
 }
 
 #[derive(Args)]
+struct GatewayArgs {
+    /// The plant's CAN interface (the rig's control frames come from this side).
+    #[arg(long)]
+    plant_side: String,
+    /// The controller's CAN interface.
+    #[arg(long)]
+    controller_side: String,
+    /// The gateway's setup (JSON: `{"faults": [...]}`, as `rig run` writes it).
+    #[arg(long)]
+    setup: PathBuf,
+    /// The run identity (the rig draws one per run).
+    #[arg(long)]
+    run_id: u32,
+    /// Simulated seconds per wall second.
+    #[arg(long, default_value_t = 1.0, value_parser = ifoc_rig::domain::parser("time_scale"))]
+    time_scale: f64,
+    /// SCHED_FIFO priority (1–99); refused without the right, and reported.
+    #[arg(long)]
+    rt_priority: Option<u8>,
+    /// Lock memory (mlockall).
+    #[arg(long)]
+    lock_memory: bool,
+    /// The pid of the rig that started this process (see the node processes).
+    #[arg(long)]
+    parent_pid: Option<u32>,
+}
+
+#[derive(Args)]
 struct ResolveArgs {
     /// Scenario file (TOML).
     scenario: PathBuf,
@@ -350,6 +386,29 @@ fn run(cli: Cli) -> Result<ExitCode> {
             for f in written {
                 ifoc_rig::outln!("{}", f.display())?;
             }
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Gateway(args) => {
+            ifoc_rig::hil::die_with_parent()?;
+            ifoc_rig::hil::exit_if_orphaned("gateway", args.parent_pid);
+            let setup: ifoc_rig::gateway::GatewaySetup = ifoc_rig::hil::read_setup(&args.setup)?;
+            for line in ifoc_rig::rt::apply(&ifoc_rig::rt::RtSettings {
+                fifo_priority: args.rt_priority,
+                lock_memory: args.lock_memory,
+                cpu: None,
+            }) {
+                eprintln!("gateway: {line}");
+            }
+            let stop = ifoc_rig::gateway::stop_on_stdin_eof();
+            let opts = ifoc_rig::gateway::GatewayOptions {
+                plant_side: args.plant_side,
+                controller_side: args.controller_side,
+                run_id: args.run_id,
+                time_scale: args.time_scale,
+                stop_grace: std::time::Duration::from_secs(1),
+            };
+            let summary = ifoc_rig::gateway::run(&setup, &opts, &stop)?;
+            ifoc_rig::outln!("{}", serde_json::to_string(&summary)?)?;
             Ok(ExitCode::SUCCESS)
         }
         Command::Resolve(args) => {
@@ -461,6 +520,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
             if args.lock_memory {
                 node_args.push("--lock-memory".into());
             }
+            let gateway_args = node_args.clone();
             if args.lockstep {
                 node_args.push("--lockstep".into());
             }
@@ -469,6 +529,8 @@ fn run(cli: Cli) -> Result<ExitCode> {
                 time_scale: args.time_scale,
                 node_args,
                 out: dir.clone(),
+                controller_bus: args.controller_bus.clone(),
+                gateway_args,
             };
             let report = ifoc_rig::hilrun::run_and_report(&scenario, &opts)?;
             report_outcome(&report, &dir)

@@ -22,7 +22,7 @@ use crate::theory::{equilibrium_currents, ClosedLoop};
 use ifoc_controller::{DriveSettings, Ifoc};
 use ifoc_plant::{Motor, MotorInputs, MotorParams, MotorState, Rk4Map};
 use ifoc_protocol::{
-    Codec, CurrentCommand, E2eReceiver, E2eSender, FaultCode, Frame, Message, MessageKind,
+    Codec, CurrentCommand, E2eReceiver, E2eSender, FaultCode, Frame, Message, MessageKind, Node,
     NodeState, RxStats, SpeedFeedback,
 };
 use serde::{Deserialize, Serialize};
@@ -254,6 +254,8 @@ pub enum NodeEvent {
     PlantSafeState,
     /// The controller saw no valid feedback within its timeout and stopped the drive.
     ControllerSafeStop,
+    /// A node's E2E receiver counted a class of failure, first in its episode.
+    Detected(Node, E2eClass),
     /// The plant saw a babbling source on the command id and zeroed its currents.
     PlantBabbling,
 }
@@ -267,7 +269,158 @@ impl NodeEvent {
             NodeEvent::PlantBabbling => {
                 "plant: babbling source on the command id, safe state (currents zero)"
             }
+            NodeEvent::Detected(node, class) => DETECTED[node_index(node)][class as usize],
         }
+    }
+
+    /// The node it happened in.
+    pub fn node(self) -> Node {
+        match self {
+            NodeEvent::PlantSafeState | NodeEvent::PlantBabbling => Node::Plant,
+            NodeEvent::ControllerSafeStop => Node::Controller,
+            NodeEvent::Detected(node, _) => node,
+        }
+    }
+
+    /// Whether it is a safe state (the plant's currents zeroed, the controller's safe stop).
+    pub fn is_safe_state(self) -> bool {
+        !matches!(self, NodeEvent::Detected(..))
+    }
+
+    /// Every event there is, for reading reports back.
+    pub fn all() -> impl Iterator<Item = NodeEvent> {
+        [
+            NodeEvent::PlantSafeState,
+            NodeEvent::ControllerSafeStop,
+            NodeEvent::PlantBabbling,
+        ]
+        .into_iter()
+        .chain([Node::Plant, Node::Controller].into_iter().flat_map(|n| {
+            E2eClass::ALL
+                .into_iter()
+                .map(move |c| NodeEvent::Detected(n, c))
+        }))
+    }
+
+    /// The event a report's text names (the inverse of [`NodeEvent::what`]).
+    pub fn from_what(what: &str) -> Option<NodeEvent> {
+        Self::all().find(|e| e.what() == what)
+    }
+}
+
+fn node_index(n: Node) -> usize {
+    match n {
+        Node::Plant => 0,
+        Node::Controller => 1,
+    }
+}
+
+/// The texts of [`NodeEvent::Detected`], by node and class.
+const DETECTED: [[&str; 6]; 2] = [
+    [
+        "plant: E2E detected wrong_crc",
+        "plant: E2E detected repeated_counter",
+        "plant: E2E detected lost_frames",
+        "plant: E2E detected wrong_length",
+        "plant: E2E detected timeout",
+        "plant: E2E detected wrong_run",
+    ],
+    [
+        "controller: E2E detected wrong_crc",
+        "controller: E2E detected repeated_counter",
+        "controller: E2E detected lost_frames",
+        "controller: E2E detected wrong_length",
+        "controller: E2E detected timeout",
+        "controller: E2E detected wrong_run",
+    ],
+];
+
+/// The classes a node's E2E receiver counts, as a `detected` expectation names them.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum E2eClass {
+    /// A frame whose CRC (over the run identity too) does not match.
+    WrongCrc,
+    /// A frame that repeats the previous alive counter.
+    RepeatedCounter,
+    /// An accepted frame after a gap in the alive counter.
+    LostFrames,
+    /// A frame of the wrong length.
+    WrongLength,
+    /// No valid frame within the receive timeout.
+    Timeout,
+    /// A frame of another run (its CRC matches another run identity's).
+    WrongRun,
+}
+
+impl E2eClass {
+    /// All of them, in the order of [`DETECTED`].
+    pub const ALL: [E2eClass; 6] = [
+        E2eClass::WrongCrc,
+        E2eClass::RepeatedCounter,
+        E2eClass::LostFrames,
+        E2eClass::WrongLength,
+        E2eClass::Timeout,
+        E2eClass::WrongRun,
+    ];
+
+    fn count(self, s: &RxStats) -> u64 {
+        match self {
+            E2eClass::WrongCrc => s.wrong_crc,
+            E2eClass::RepeatedCounter => s.repeated_counter,
+            E2eClass::LostFrames => s.lost,
+            E2eClass::WrongLength => s.wrong_length,
+            E2eClass::Timeout => s.timeouts,
+            E2eClass::WrongRun => s.wrong_run,
+        }
+    }
+}
+
+/// When a receiver first counted each E2E class in an episode: a class is reported at its
+/// first count after the start or after an accepted frame, so a fault that corrupts every
+/// frame for a while is one detection, and a run's events stay few. Fixed size, no allocation.
+#[derive(Debug, Clone, Copy)]
+struct Detections {
+    seen: [u64; 6],
+    accepted: u64,
+    armed: [bool; 6],
+    pending: [Option<f64>; 6],
+}
+
+impl Detections {
+    fn new() -> Self {
+        Detections {
+            seen: [0; 6],
+            accepted: 0,
+            armed: [true; 6],
+            pending: [None; 6],
+        }
+    }
+
+    /// Looks at the receiver's counters after a check at `now`.
+    fn update(&mut self, s: &RxStats, now: f64) {
+        for (i, c) in E2eClass::ALL.iter().enumerate() {
+            let n = c.count(s);
+            if n > self.seen[i] {
+                self.seen[i] = n;
+                if self.armed[i] {
+                    self.armed[i] = false;
+                    self.pending[i].get_or_insert(now);
+                }
+            }
+        }
+        let accepted = s.ok + s.lost;
+        if accepted > self.accepted {
+            self.accepted = accepted;
+            self.armed = [true; 6];
+        }
+    }
+
+    /// The next detection not yet taken.
+    fn take(&mut self, node: Node) -> Option<(f64, NodeEvent)> {
+        let i = self.pending.iter().position(Option::is_some)?;
+        let t = self.pending[i].take()?;
+        Some((t, NodeEvent::Detected(node, E2eClass::ALL[i])))
     }
 }
 
@@ -459,6 +612,7 @@ pub struct PlantNode {
     guard: CommandGuard,
     /// An event of a frame (babbling), reported by the next step.
     pending_event: Option<NodeEvent>,
+    detections: Detections,
     state: NodeState,
     fault: FaultCode,
     load_now: f64,
@@ -484,6 +638,7 @@ impl PlantNode {
             command_id: codec.id(MessageKind::CurrentCommand),
             guard: CommandGuard::new(cfg.command_period),
             pending_event: None,
+            detections: Detections::new(),
             state: NodeState::Running,
             fault: FaultCode::None,
             load_now: cfg.load.value(t0),
@@ -504,6 +659,7 @@ impl PlantNode {
         }
         let after_timeout = self.command_rx.check_timeout(now);
         let status = self.command_rx.check(frame, now);
+        self.detections.update(self.command_rx.stats(), now);
         match self.guard.judge(status, after_timeout, now) {
             GuardVerdict::Apply => {
                 if let Ok(Message::CurrentCommand(c)) = self.codec.decode(frame) {
@@ -560,6 +716,7 @@ impl PlantNode {
             self.applied = MotorInputs::ZERO;
             event = Some(NodeEvent::PlantSafeState);
         }
+        self.detections.update(self.command_rx.stats(), now);
         self.load_now = self.cfg.load.value_at(now, &mut self.load_cursor);
         if self.map_inputs != self.applied {
             self.map = Rk4Map::new(&self.cfg.motor, &self.applied, self.cfg.step);
@@ -595,6 +752,12 @@ impl PlantNode {
         (self.state, self.fault)
     }
 
+    /// The next E2E detection not yet taken (see [`E2eClass`]): the loops take them after
+    /// each frame and step, as they take the safe-state events.
+    pub fn take_detection(&mut self) -> Option<(f64, NodeEvent)> {
+        self.detections.take(Node::Plant)
+    }
+
     /// Counts of received command frames by class.
     pub fn rx_stats(&self) -> &RxStats {
         self.command_rx.stats()
@@ -618,6 +781,7 @@ pub struct ControllerNode {
     last_command: CurrentCommand,
     saturated_frames: u64,
     feedback_echo: Option<u8>,
+    detections: Detections,
 }
 
 impl ControllerNode {
@@ -650,6 +814,7 @@ impl ControllerNode {
             },
             saturated_frames: 0,
             feedback_echo: None,
+            detections: Detections::new(),
             cfg,
         }
     }
@@ -673,7 +838,9 @@ impl ControllerNode {
         if frame.id != self.feedback_id {
             return;
         }
-        if !self.feedback_rx.check(frame, now).is_accepted() {
+        let accepted = self.feedback_rx.check(frame, now).is_accepted();
+        self.detections.update(self.feedback_rx.stats(), now);
+        if !accepted {
             return;
         }
         if let Ok(Message::SpeedFeedback(f)) = self.codec.decode(frame) {
@@ -691,6 +858,7 @@ impl ControllerNode {
             self.fault = FaultCode::FeedbackTimeout;
             event = Some(NodeEvent::ControllerSafeStop);
         }
+        self.detections.update(self.feedback_rx.stats(), now);
         let cmd = if self.state == NodeState::Running {
             self.ifoc.set_c1_hat(self.cfg.c1_hat.value(now));
             self.w_ref = self.cfg.speed_ref.value(now);
@@ -752,6 +920,11 @@ impl ControllerNode {
     /// Node state and fault code.
     pub fn status(&self) -> (NodeState, FaultCode) {
         (self.state, self.fault)
+    }
+
+    /// The next E2E detection not yet taken (see [`E2eClass`]).
+    pub fn take_detection(&mut self) -> Option<(f64, NodeEvent)> {
+        self.detections.take(Node::Controller)
     }
 
     /// Counts of received feedback frames by class.

@@ -510,6 +510,7 @@ pub fn run_sim(s: &crate::scenario::Scenario, decimation: u32, dir: &Path) -> Re
         "realtime_factor": outcome.t_end / wall_s,
         "peak_rss_bytes": peak_rss_bytes(),
     });
+    eval.sim_events(&outcome.events);
     let report = eval.finish("sim", extra);
     write_report(staging.path(), &report, &envelope.rows())?;
     staging.commit()?;

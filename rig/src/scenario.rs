@@ -142,9 +142,23 @@ ranged! {
     r_fault_duration, r_fault_duration_opt => "duration", "fault_duration";
     r_delay, r_delay_opt => "delay", "delay";
     r_max, r_max_opt => "max", "max";
+    r_within, r_within_opt => "within", "within";
+    r_within_periods, r_within_periods_opt => "within_periods", "within_periods";
     r_expect_load, r_expect_load_opt => "load", "load";
     r_duration, r_duration_opt => "duration", "duration";
     r_tolerance, r_tolerance_opt => "tolerance", "tolerance";
+}
+
+/// The position of a `[[fault]]`: an integer in its range (checked against the number of
+/// faults once they are read).
+fn r_fault_index_opt<'de, D: Deserializer<'de>>(d: D) -> Result<Option<usize>, D::Error> {
+    let v = in_range(d, "fault", "fault")?;
+    if v.fract() != 0.0 {
+        return Err(de::Error::custom(format!(
+            "fault must be an integer (the position of a [[fault]], 0 for the first), got {v}"
+        )));
+    }
+    Ok(Some(v as usize))
 }
 
 fn finite<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
@@ -580,6 +594,40 @@ pub enum ExpectKind {
     SpeedError,
     /// |u3| stays below `max` (A) after `after` seconds.
     IqBound,
+    /// Fault `fault` drives `node` to its safe state within `within` seconds of its start.
+    SafeState,
+    /// `node`'s E2E receiver counts `class` within `within_periods` control periods of fault
+    /// `fault`'s start.
+    Detected,
+    /// After fault `fault` ends, |w_ref − w| is back within `max` (rad/s) `within` seconds
+    /// later and stays there until the next fault starts or the run ends.
+    Recovers,
+    /// Fault `fault` trips no safe state: none from its start until its end plus the longer
+    /// receive timeout and two control periods.
+    RidesThrough,
+}
+
+impl ExpectKind {
+    /// Whether it checks the reaction to a fault (it names one with `fault`).
+    pub fn is_fault_reaction(self) -> bool {
+        matches!(
+            self,
+            ExpectKind::SafeState
+                | ExpectKind::Detected
+                | ExpectKind::Recovers
+                | ExpectKind::RidesThrough
+        )
+    }
+}
+
+/// A node, as an expectation names it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum NodeName {
+    /// The plant emulator.
+    Plant,
+    /// The controller.
+    Controller,
 }
 
 /// One `[[expect]]` entry.
@@ -616,6 +664,97 @@ pub struct Expect {
         skip_serializing_if = "Option::is_none"
     )]
     pub after: Option<f64>,
+    /// The fault a reaction expectation is about: its position among the `[[fault]]`s.
+    #[serde(
+        default,
+        deserialize_with = "r_fault_index_opt",
+        skip_serializing_if = "Option::is_none"
+    )]
+    pub fault: Option<usize>,
+    /// The node that must react (`safe_state`, `detected`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub node: Option<NodeName>,
+    /// The E2E class that must be counted (`detected`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub class: Option<crate::nodes::E2eClass>,
+    /// Reaction time allowed (s): from the fault's start (`safe_state`) or end (`recovers`).
+    #[serde(
+        default,
+        deserialize_with = "r_within_opt",
+        skip_serializing_if = "Option::is_none"
+    )]
+    pub within: Option<f64>,
+    /// Detection time allowed, in control periods from the fault's start (`detected`).
+    #[serde(
+        default,
+        deserialize_with = "r_within_periods_opt",
+        skip_serializing_if = "Option::is_none"
+    )]
+    pub within_periods: Option<f64>,
+}
+
+/// The fields of a fault expectation, against the scenario's faults: each kind has what it
+/// needs and nothing that belongs to another.
+fn check_reaction(e: &Expect, faults: &[Fault], duration: f64) -> Result<(), String> {
+    let kind = e.kind;
+    let name = serde_json::to_value(kind)
+        .ok()
+        .and_then(|v| v.as_str().map(String::from))
+        .unwrap_or_default();
+    let wants = |field: &str, present: bool, needed: bool| -> Result<(), String> {
+        match (present, needed) {
+            (false, true) => Err(format!("{name} needs `{field}`")),
+            (true, false) => Err(format!(
+                "`{field}` does not belong to {name}{}",
+                if kind.is_fault_reaction() {
+                    ""
+                } else {
+                    " (it belongs to the fault reactions: safe_state, detected, recovers, rides_through)"
+                }
+            )),
+            _ => Ok(()),
+        }
+    };
+    use ExpectKind::*;
+    wants("fault", e.fault.is_some(), kind.is_fault_reaction())?;
+    wants(
+        "node",
+        e.node.is_some(),
+        matches!(kind, SafeState | Detected),
+    )?;
+    wants("class", e.class.is_some(), kind == Detected)?;
+    wants(
+        "within",
+        e.within.is_some(),
+        matches!(kind, SafeState | Recovers),
+    )?;
+    wants(
+        "within_periods",
+        e.within_periods.is_some(),
+        kind == Detected,
+    )?;
+    let Some(i) = e.fault else { return Ok(()) };
+    let f = faults.get(i).ok_or_else(|| {
+        format!(
+            "fault = {i}, but the scenario has {} [[fault]] entr{} (0 is the first)",
+            faults.len(),
+            if faults.len() == 1 { "y" } else { "ies" }
+        )
+    })?;
+    let end = f.at + f.duration.unwrap_or(0.0);
+    if matches!(kind, Recovers | RidesThrough) && f.duration.is_none() {
+        return Err(format!(
+            "{name} needs a fault that ends; fault {i} ({:?}) has no duration",
+            f.kind
+        ));
+    }
+    if kind == Recovers && end + e.within.unwrap_or(0.0) >= duration {
+        return Err(format!(
+            "fault {i} ends at {end} s and recovery is allowed {} s: nothing of the run (duration {duration} s) is left to check",
+            crate::domain::fmt_value(e.within.unwrap_or(0.0))
+        ));
+    }
+    Ok(())
 }
 
 /// The run's `duration` (s), in its range.
@@ -1000,15 +1139,23 @@ impl Scenario {
             let e = e.into_inner();
             let is_jump = matches!(e.kind, ExpectKind::JumpUp | ExpectKind::JumpDown);
             let is_bound = matches!(e.kind, ExpectKind::SpeedError | ExpectKind::IqBound);
-            if is_bound && e.max.is_none() {
+            let takes_max = is_bound || e.kind == ExpectKind::Recovers;
+            if takes_max && e.max.is_none() {
                 return Err(err(span, "this expectation needs `max`".into()));
             }
-            if !is_bound && (e.max.is_some() || e.after.is_some()) {
+            if !takes_max && e.max.is_some() {
                 return Err(err(
                     span,
-                    "`max` and `after` belong to speed_error and iq_bound".into(),
+                    "`max` belongs to speed_error, iq_bound and recovers".into(),
                 ));
             }
+            if !is_bound && e.after.is_some() {
+                return Err(err(
+                    span,
+                    "`after` belongs to speed_error and iq_bound".into(),
+                ));
+            }
+            check_reaction(&e, &faults, duration).map_err(|m| err(span.clone(), m))?;
             if let Some(a) = e.after.filter(|&a| a >= duration) {
                 return Err(err(
                     span,

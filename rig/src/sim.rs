@@ -155,6 +155,9 @@ pub fn simulate(s: &Scenario, opts: &SimOptions, mut sink: impl FnMut(&TraceRow)
             }
             let _ = ctrl_port.send(&frame);
         }
+        while let Some((t, ev)) = ctrl.take_detection() {
+            events.push(Event { t, what: ev.what() });
+        }
         while let Some(f) = plant_port.poll() {
             plant.on_frame(&f, t);
         }
@@ -183,6 +186,9 @@ pub fn simulate(s: &Scenario, opts: &SimOptions, mut sink: impl FnMut(&TraceRow)
             break;
         }
         if let Some(ev) = plant.step(t) {
+            events.push(Event { t, what: ev.what() });
+        }
+        while let Some((t, ev)) = plant.take_detection() {
             events.push(Event { t, what: ev.what() });
         }
         steps += 1;

@@ -79,7 +79,7 @@ fn short_crc_corruption_is_counted_and_tolerated() {
         out.controller_rx
     );
     assert!(
-        out.events.is_empty(),
+        !out.events.iter().any(|e| e.what.contains("safe")),
         "10 ms is within the 20 ms timeout: {:?}",
         out.events
     );
@@ -120,7 +120,11 @@ fn bus_off_stops_both_nodes() {
 fn delayed_feedback_within_the_timeout_keeps_the_drive_running() {
     let s = scenario("[[fault]]\nkind = \"delay_frames\"\ntarget = \"feedback\"\nat = 2.0\nduration = 1.0\ndelay = 0.005\n");
     let (rows, out) = run(&s);
-    assert!(out.events.is_empty(), "{:?}", out.events);
+    assert!(
+        !out.events.iter().any(|e| e.what.contains("safe")),
+        "{:?}",
+        out.events
+    );
     assert_eq!(out.bus.delayed, 1000);
     let max_err = rows
         .iter()
@@ -131,4 +135,81 @@ fn delayed_feedback_within_the_timeout_keeps_the_drive_running() {
         max_err < 1.0,
         "5 ms of extra latency barely disturbs the speed: {max_err}"
     );
+}
+
+/// Fault reactions as expectations: the four kinds, each reported with its measured and
+/// accepted values, passing where the drive reacts as required and failing where it does not.
+#[test]
+fn fault_reactions_are_checked_with_measured_and_accepted_values() {
+    let s = scenario(
+        "[[fault]]\nkind = \"drop_frames\"\ntarget = \"command\"\nat = 1.0\nduration = 0.01\n\n\
+         [[fault]]\nkind = \"corrupt_crc\"\ntarget = \"feedback\"\nat = 1.5\nduration = 0.005\n\n\
+         [[fault]]\nkind = \"drop_frames\"\ntarget = \"command\"\nat = 2.0\nduration = 0.1\n\n\
+         [[expect]]\nkind = \"rides_through\"\nfault = 0\n\n\
+         [[expect]]\nkind = \"detected\"\nfault = 1\nnode = \"controller\"\nclass = \"wrong_crc\"\nwithin_periods = 2\n\n\
+         [[expect]]\nkind = \"recovers\"\nfault = 0\nmax = 0.5\nwithin = 0.3\n\n\
+         [[expect]]\nkind = \"safe_state\"\nfault = 2\nnode = \"plant\"\nwithin = 0.025\n\n\
+         [[expect]]\nkind = \"detected\"\nfault = 2\nnode = \"plant\"\nclass = \"timeout\"\nwithin_periods = 25\n\n\
+         [[expect]]\nkind = \"rides_through\"\nfault = 2\n\n\
+         [[expect]]\nkind = \"safe_state\"\nfault = 2\nnode = \"plant\"\nwithin = 0.015\n\n\
+         [[expect]]\nkind = \"safe_state\"\nfault = 0\nnode = \"controller\"\nwithin = 0.5\n\n\
+         [[expect]]\nkind = \"detected\"\nfault = 0\nnode = \"plant\"\nclass = \"wrong_crc\"\nwithin_periods = 5\n",
+    );
+    let mut eval = ifoc_rig::experiment::Evaluator::new(&s);
+    let out = simulate(&s, &SimOptions { decimation: 10 }, |r| eval.push(r));
+    eval.sim_events(&out.events);
+    let r = eval.finish("sim", serde_json::json!({}));
+    let pass: Vec<bool> = r.expectations.iter().map(|e| e.pass).collect();
+    assert_eq!(
+        pass,
+        [true, true, true, true, true, false, false, false, false],
+        "{:#?}",
+        r.expectations
+    );
+    // The measured values: the safe state 19 ms after the drop began (the last command came at
+    // 1.999 s, the timeout is 20 ms), detected within the same control period for the CRC.
+    let e = &r.expectations;
+    assert!((e[3].measured.unwrap() - 0.019).abs() < 1e-6, "{:?}", e[3]);
+    assert_eq!(e[3].accepted, Some([0.0, 0.025]));
+    assert!(e[1].measured.unwrap() < 1.0, "{:?}", e[1]);
+    assert!(
+        e[2].measured.unwrap() < 0.5 && e[2].detail.contains("samples"),
+        "{:?}",
+        e[2]
+    );
+    assert!(e[5].detail.contains("command timeout"), "{:?}", e[5]);
+    assert!(
+        e[7].detail.contains("no safe state of the Controller"),
+        "{:?}",
+        e[7]
+    );
+    assert!(e[8].detail.contains("never counted WrongCrc"), "{:?}", e[8]);
+    assert!(!r.passed);
+}
+
+#[test]
+fn fault_reactions_are_refused_where_they_do_not_fit() {
+    let base = "duration = 3.0\nkappa = 1.0\nspeed_ref = 100.0\nload = 1.0\n\n\
+                [[fault]]\nkind = \"drop_frames\"\ntarget = \"command\"\nat = 1.0\nduration = 0.1\n\n\
+                [[fault]]\nkind = \"kill_process\"\ntarget = \"controller\"\nat = 2.0\n\n[[expect]]\n";
+    for (expect, message) in [
+        ("kind = \"safe_state\"\nfault = 2\nnode = \"plant\"\nwithin = 0.1\n", "fault = 2, but the scenario has 2 [[fault]] entries"),
+        ("kind = \"safe_state\"\nfault = 0\nwithin = 0.1\n", "safe_state needs `node`"),
+        ("kind = \"safe_state\"\nfault = 0\nnode = \"plant\"\n", "safe_state needs `within`"),
+        ("kind = \"safe_state\"\nfault = 0\nnode = \"plant\"\nwithin = 0.1\nclass = \"timeout\"\n", "`class` does not belong to safe_state"),
+        ("kind = \"detected\"\nfault = 0\nnode = \"plant\"\nclass = \"timeout\"\n", "detected needs `within_periods`"),
+        ("kind = \"detected\"\nfault = 0\nnode = \"plant\"\nclass = \"late\"\nwithin_periods = 3\n", "unknown variant `late`"),
+        ("kind = \"safe_state\"\nfault = 0.5\nnode = \"plant\"\nwithin = 0.1\n", "fault must be an integer"),
+        ("kind = \"safe_state\"\nfault = -1\nnode = \"plant\"\nwithin = 0.1\n", "fault must be in"),
+        ("kind = \"recovers\"\nfault = 1\nmax = 1.0\nwithin = 0.1\n", "recovers needs a fault that ends"),
+        ("kind = \"recovers\"\nfault = 0\nmax = 1.0\nwithin = 5.0\n", "nothing of the run"),
+        ("kind = \"rides_through\"\nfault = 0\nwithin = 0.1\n", "`within` does not belong to rides_through"),
+        ("kind = \"no_jump\"\nfault = 0\n", "`fault` does not belong to no_jump (it belongs to the fault reactions"),
+        ("kind = \"safe_state\"\nfault = 0\nnode = \"gateway\"\nwithin = 0.1\n", "unknown variant `gateway`"),
+    ] {
+        let text = format!("{base}{expect}");
+        let e = Scenario::from_str_at(&text, Path::new("r.toml")).unwrap_err();
+        assert!(e.message.contains(message), "{expect:?}: {e}");
+        assert!(e.line >= 12, "located at the [[expect]]: {e}");
+    }
 }

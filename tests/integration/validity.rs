@@ -76,6 +76,11 @@ fn an_expectation_whose_window_holds_no_sample_fails() {
         load: None,
         max: Some(1e6),
         after: None,
+        fault: None,
+        node: None,
+        class: None,
+        within: None,
+        within_periods: None,
     };
     for after in [1e9, f64::NAN, s.duration + 1.0] {
         e.after = Some(after);

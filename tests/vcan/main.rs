@@ -15,6 +15,7 @@ use ifoc_tests::{python, repo_root, rig_bin, temp_dir};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
+mod faults;
 mod isolation;
 mod lifecycle;
 

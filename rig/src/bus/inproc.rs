@@ -1,41 +1,27 @@
 //! The in-process bus: a broadcast medium between endpoints of one process, on a clock the
 //! caller sets (simulated time). Faults of the scenario — dropped, delayed, corrupted or repeated
-//! frames, the bus going silent — are applied as frames are sent, by time window.
+//! frames, the bus going silent — are applied as frames are sent, by the one fault model of
+//! every mode ([`crate::faults::FaultModel`]).
 //!
 //! Like CAN, a frame one endpoint sends reaches every other endpoint, not the sender itself.
 
 use super::{BusEvent, Transport, TransportError};
-use crate::scenario::{Fault, FaultKind};
-use ifoc_protocol::{Codec, Frame, MessageKind};
-use serde::Serialize;
+use crate::faults::{FaultModel, Verdict};
+use crate::scenario::Fault;
+use ifoc_protocol::Frame;
 use std::cell::{Cell, RefCell};
 use std::collections::VecDeque;
 use std::rc::Rc;
 use std::time::Duration;
 
-/// What the bus did to the traffic.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
-pub struct BusCounters {
-    /// Frames offered to the bus.
-    pub sent: u64,
-    /// Frames dropped by a fault.
-    pub dropped: u64,
-    /// Frames altered by a fault (CRC corrupted, or replaced by the previous frame).
-    pub corrupted: u64,
-    /// Frames delayed by a fault.
-    pub delayed: u64,
-}
+pub use crate::faults::BusCounters;
 
 struct Core {
     now: f64,
-    faults: Vec<Fault>,
-    codec: Codec,
+    faults: FaultModel,
     queues: Vec<VecDeque<(f64, Frame)>>,
     /// Frames waiting in each queue, readable without borrowing the core (polled every step).
     pending: Vec<Rc<Cell<usize>>>,
-    /// The frame of each message sent before a `repeat_counter` window opened.
-    last: [Option<Frame>; 2],
-    counters: BusCounters,
 }
 
 /// The bus itself: set its clock, make endpoints, read its counters.
@@ -52,17 +38,15 @@ pub struct Endpoint {
 }
 
 impl InProcessBus {
-    /// A bus that applies `faults` (only their bus-level kinds; `kill_process` is not a bus fault).
+    /// A bus that applies `faults` (only their bus-level kinds; `kill_process` is not a bus
+    /// fault), through the one [`FaultModel`] every mode uses.
     pub fn new(faults: &[Fault]) -> Self {
         Self {
             core: Rc::new(RefCell::new(Core {
                 now: 0.0,
-                faults: faults.to_vec(),
-                codec: crate::nodes::codec().clone(),
+                faults: FaultModel::new(faults),
                 queues: Vec::new(),
                 pending: Vec::new(),
-                last: [None; 2],
-                counters: BusCounters::default(),
             })),
         }
     }
@@ -87,58 +71,16 @@ impl InProcessBus {
 
     /// The counters so far.
     pub fn counters(&self) -> BusCounters {
-        self.core.borrow().counters
+        self.core.borrow().faults.counters()
     }
 }
 
 impl Core {
     fn send_from(&mut self, from: usize, frame: &Frame) {
-        let now = self.now;
-        self.counters.sent += 1;
-        let (slot, target) = match self.codec.kind_of(frame.id) {
-            Some(MessageKind::CurrentCommand) => (Some(0), "command"),
-            Some(MessageKind::SpeedFeedback) => (Some(1), "feedback"),
-            _ => (None, "status"),
+        let (release, out) = match self.faults.apply(self.now, frame) {
+            Verdict::Drop => return,
+            Verdict::Deliver { at, frame } => (at, frame),
         };
-        let mut out = *frame;
-        let mut release = now;
-        let mut repeating = false;
-        for f in &self.faults {
-            if !(now >= f.at && now < f.at + f.duration.unwrap_or(0.0)) {
-                continue;
-            }
-            let hits = f.target.as_deref().is_none_or(|t| t == target);
-            match f.kind {
-                FaultKind::BusOff => {
-                    self.counters.dropped += 1;
-                    return;
-                }
-                FaultKind::DropFrames if hits => {
-                    self.counters.dropped += 1;
-                    return;
-                }
-                FaultKind::CorruptCrc if hits => {
-                    out.data[7] ^= 0x5A;
-                    self.counters.corrupted += 1;
-                }
-                FaultKind::RepeatCounter if hits => {
-                    // The frame from before the window again: valid CRC, the same alive counter.
-                    if let Some(prev) = slot.and_then(|s| self.last[s]) {
-                        out = prev;
-                        repeating = true;
-                        self.counters.corrupted += 1;
-                    }
-                }
-                FaultKind::DelayFrames if hits => {
-                    release = now + f.delay.unwrap_or(0.0);
-                    self.counters.delayed += 1;
-                }
-                _ => {}
-            }
-        }
-        if let (Some(s), false) = (slot, repeating) {
-            self.last[s] = Some(*frame);
-        }
         for (i, q) in self.queues.iter_mut().enumerate() {
             if i == from {
                 continue;
@@ -197,6 +139,7 @@ impl Transport for Endpoint {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::scenario::FaultKind;
 
     fn frame(id: u32, b: u8) -> Frame {
         Frame::new(id, [b; 8])

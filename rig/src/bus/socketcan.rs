@@ -57,6 +57,30 @@ impl SocketCanBus {
         Ok(())
     }
 
+    /// Waits until a frame can be read on `a` or on `b`, at most `timeout` (ns resolution):
+    /// which of the two are readable (both false on timeout). For a loop between two buses,
+    /// such as `rig gateway`.
+    pub fn wait_either(
+        a: &SocketCanBus,
+        b: &SocketCanBus,
+        timeout: Duration,
+    ) -> Result<(bool, bool), TransportError> {
+        use nix::poll::{ppoll, PollFd, PollFlags};
+        let mut fds = [
+            PollFd::new(a.fd(), PollFlags::POLLIN),
+            PollFd::new(b.fd(), PollFlags::POLLIN),
+        ];
+        let ts = nix::sys::time::TimeSpec::from_duration(timeout);
+        match ppoll(&mut fds, Some(ts), None) {
+            Ok(0) | Err(nix::errno::Errno::EINTR) => Ok((false, false)),
+            Ok(_) => {
+                let ready = |f: &PollFd| f.revents().is_some_and(|r| !r.is_empty());
+                Ok((ready(&fds[0]), ready(&fds[1])))
+            }
+            Err(e) => Err(io_err(&a.iface)(e)),
+        }
+    }
+
     /// Waits until a frame can be read, at most `timeout` (ns resolution); false on timeout.
     fn wait_readable(&self, timeout: Duration) -> Result<bool, nix::errno::Errno> {
         use nix::poll::{ppoll, PollFd, PollFlags};

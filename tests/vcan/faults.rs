@@ -1,0 +1,202 @@
+//! Bus faults over SocketCAN: `rig run` puts `rig gateway` between the plant (vcan0) and the
+//! controller (vcan1) and the faults happen there as they do in simulation — the same safe
+//! state at the same time, the same short fault ridden through — and the two sides' bus logs
+//! show what the gateway dropped. A gateway killed mid-run leaves both nodes in their safe
+//! states, the run marked incomplete, and nothing behind.
+
+use super::{no_node_process_left, rig_run, BUS};
+use ifoc_tests::{rig, rig_bin, temp_dir};
+use serde_json::Value;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+/// A steady drive with two command drops: 10 ms (under the 20 ms command timeout: ridden
+/// through) at 1 s, and 100 ms at 2 s (the plant must reach its safe state 20 ms in).
+fn drops(dir: &Path) -> PathBuf {
+    let p = dir.join("drops.toml");
+    std::fs::write(
+        &p,
+        "name = \"drops\"\nduration = 3.0\nkappa = 1.0\nspeed_ref = 100.0\nload = 1.0\n\n\
+         [drive]\nu2_0 = 4.0\nkp = 0.1\nki = 2.0\n\n\
+         [[fault]]\nkind = \"drop_frames\"\ntarget = \"command\"\nat = 1.0\nduration = 0.01\n\n\
+         [[fault]]\nkind = \"drop_frames\"\ntarget = \"command\"\nat = 2.0\nduration = 0.1\n",
+    )
+    .unwrap();
+    p
+}
+
+/// The times of the events whose text contains `what`.
+fn event_times(events: &Value, what: &str) -> Vec<f64> {
+    events
+        .as_array()
+        .unwrap_or_else(|| panic!("no events: {events}"))
+        .iter()
+        .filter(|e| e["what"].as_str().unwrap_or("").contains(what))
+        .map(|e| e["t"].as_f64().unwrap())
+        .collect()
+}
+
+fn no_gateway_left() {
+    let st = Command::new("pgrep")
+        .args(["-f", "rig gateway"])
+        .output()
+        .expect("pgrep");
+    assert!(
+        st.stdout.is_empty(),
+        "a gateway is still running: {}",
+        String::from_utf8_lossy(&st.stdout)
+    );
+}
+
+#[test]
+fn bus_faults_over_vcan_go_through_the_gateway_and_match_the_simulation() {
+    let dir = temp_dir("vcan-faults-drops");
+    let scenario = drops(&dir);
+    // The same scenario in-process.
+    let sim_out = dir.join("sim");
+    let o = rig(&[
+        "sim",
+        scenario.to_str().unwrap(),
+        "--out",
+        sim_out.to_str().unwrap(),
+    ]);
+    assert!(o.status.code().is_some(), "{o:?}");
+    let sim: Value =
+        serde_json::from_str(&std::fs::read_to_string(sim_out.join("report.json")).unwrap())
+            .unwrap();
+    let sim_safe = event_times(&sim["extra"]["sim"]["events"], "plant: command timeout");
+    assert_eq!(sim_safe.len(), 1, "{}", sim["extra"]["sim"]["events"]);
+    assert!((2.019..2.023).contains(&sim_safe[0]), "{sim_safe:?}");
+
+    let out = dir.join("run");
+    let (o, r) = rig_run(&scenario, &out, "0.1", &[]);
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    let gw = &r["extra"]["gateway"];
+    assert!(!gw.is_null(), "no gateway in the report: {stderr}");
+    assert_eq!(gw["plant_side"], BUS);
+    assert_eq!(gw["controller_side"]["interface"], "vcan1");
+    let summary = &gw["summary"];
+    assert_eq!(summary["started"], true, "{summary}");
+    // The plant went to its safe state once, at the time the simulation says (to within two
+    // control periods): the 10 ms drop was ridden through.
+    let run_safe = event_times(&r["extra"]["plant"]["events"], "plant: command timeout");
+    assert_eq!(run_safe.len(), 1, "{}", r["extra"]["plant"]["events"]);
+    assert!(
+        (run_safe[0] - sim_safe[0]).abs() <= 0.002,
+        "safe state over vcan at {} s, in simulation at {} s",
+        run_safe[0],
+        sim_safe[0]
+    );
+    // The two sides' monitors: every command the gateway dropped is on the controller's side
+    // and not on the plant's.
+    let n = |v: &Value| v["CurrentCommand"].as_u64().unwrap_or(0);
+    let controller_side = n(&gw["controller_side"]["by_message"]);
+    let plant_side = n(&r["extra"]["bus"]["by_message"]);
+    let dropped = summary["faults"]["dropped"].as_u64().unwrap();
+    assert_eq!(gw["controller_side"]["bus_log_dropped"], 0);
+    assert_eq!(r["extra"]["bus_log_dropped"], 0);
+    assert_eq!(
+        controller_side - plant_side,
+        dropped,
+        "controller side {controller_side}, plant side {plant_side}: {summary}"
+    );
+    // 10 + 100 commands at 1 kHz, give or take one at each window's edges.
+    assert!((108..=112).contains(&dropped), "{summary}");
+    for f in [
+        "bus.log",
+        "bus-controller.log",
+        "gateway.json",
+        "plant.json",
+        "controller.json",
+    ] {
+        assert!(out.join(f).exists(), "{f} missing");
+    }
+    // The run covered its duration: the report is valid (the expectations are the base's).
+    assert_eq!(r["validity"]["complete"], true, "{}", r["validity"]);
+    no_node_process_left();
+    no_gateway_left();
+}
+
+#[test]
+fn a_gateway_killed_mid_run_leaves_both_nodes_safe_and_nothing_behind() {
+    let dir = temp_dir("vcan-faults-kill-gateway");
+    let scenario = drops(&dir);
+    let out = dir.join("run");
+    let child = Command::new(rig_bin())
+        .args([
+            "run",
+            scenario.to_str().unwrap(),
+            "--bus",
+            BUS,
+            "--time-scale",
+            "0.1",
+            "--no-fallback",
+            "--out",
+            out.to_str().unwrap(),
+        ])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("rig run");
+    // Wait for the run to be under way (the controller sends commands only after the rig's
+    // Start, which reaches it through the gateway), then kill the gateway.
+    let mut listen = ifoc_rig::bus::socketcan::SocketCanBus::open("vcan1").expect("vcan1");
+    let command_id = ifoc_rig::nodes::codec().id(ifoc_protocol::MessageKind::CurrentCommand);
+    let until = Instant::now() + Duration::from_secs(120);
+    loop {
+        use ifoc_rig::bus::{BusEvent, Transport};
+        if let Some(BusEvent::Frame(f)) = listen.recv(Duration::from_millis(100)).unwrap() {
+            if f.id == command_id {
+                break;
+            }
+        }
+        assert!(Instant::now() < until, "the run never started");
+    }
+    drop(listen);
+    let pid = loop {
+        let o = Command::new("pgrep")
+            .args(["-f", "rig gateway"])
+            .output()
+            .unwrap();
+        if let Some(p) = String::from_utf8_lossy(&o.stdout).split_whitespace().next() {
+            break p.to_string();
+        }
+        assert!(Instant::now() < until, "no gateway started");
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    // 2 s of wall time: 0.2 s into the run, before the scenario's first fault.
+    std::thread::sleep(Duration::from_secs(2));
+    assert!(Command::new("kill")
+        .args(["-9", &pid])
+        .status()
+        .unwrap()
+        .success());
+    let o = child.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(4), "an unscheduled death: {stderr}");
+    let r: Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
+    let why = r["validity"].to_string();
+    assert!(why.contains("gateway died"), "{why}");
+    // Each node reached its safe state within its timeout of the gateway's death, and only
+    // once.
+    let plant = event_times(&r["extra"]["plant"]["events"], "plant: command timeout");
+    let ctl = event_times(&r["extra"]["controller"]["events"], "feedback timeout");
+    assert_eq!(plant.len(), 1, "{}", r["extra"]["plant"]);
+    assert_eq!(ctl.len(), 1, "{}", r["extra"]["controller"]);
+    assert!(
+        (plant[0] - ctl[0]).abs() < 0.05,
+        "plant {plant:?}, controller {ctl:?}"
+    );
+    // The recording is intact up to the end: the plant ran its whole duration.
+    let rows = ifoc_rig::trace::read_csv(&std::fs::read_to_string(out.join("trace.csv")).unwrap())
+        .unwrap();
+    assert!(
+        rows.last().unwrap().t > 2.9,
+        "trace ends at {}",
+        rows.last().unwrap().t
+    );
+    no_node_process_left();
+    no_gateway_left();
+}
