@@ -635,8 +635,44 @@ pub fn run(
     stop: &AtomicBool,
     tick: impl Fn() + Sync,
 ) -> anyhow::Result<CampaignReport> {
-    let t = std::time::Instant::now();
     let cases_dir = out.join("cases");
+    run_with(c, threads, out, stop, tick, |case| {
+        let report = run_case(&c.base, case, decimation);
+        write_case(&cases_dir, case, &report)?;
+        Ok(report)
+    })
+}
+
+/// Runs the cases over SocketCAN, one after another, each on fresh node processes (and a
+/// gateway where the case has bus faults) on a bus checked idle, each case's folder the full
+/// run folder of `rig run`. The results are written as [`run`] writes them.
+pub fn run_on_bus(
+    c: &Campaign,
+    opts: &crate::hilrun::RunOptions,
+    out: &Path,
+    stop: &AtomicBool,
+    tick: impl Fn() + Sync,
+) -> anyhow::Result<CampaignReport> {
+    let cases_dir = out.join("cases");
+    std::fs::create_dir_all(&cases_dir)?;
+    run_with(c, 1, out, stop, tick, |case| {
+        let s = apply(&c.base, case);
+        let mut o = opts.clone();
+        o.out = cases_dir.join(&case.folder);
+        crate::hilrun::run_and_report(&s, &o)
+    })
+}
+
+/// The campaign loop of every mode: `run_case` runs one case and writes its folder.
+fn run_with(
+    c: &Campaign,
+    threads: usize,
+    out: &Path,
+    stop: &AtomicBool,
+    tick: impl Fn() + Sync,
+    run_case: impl Fn(&Case) -> anyhow::Result<RunReport> + Sync,
+) -> anyhow::Result<CampaignReport> {
+    let t = std::time::Instant::now();
     let mut sink = results::Sink::create(out)?;
     let threads = threads.max(1);
     let (ran, error) = crate::parallel::for_each_ordered_until(
@@ -648,8 +684,7 @@ pub fn run(
         |i| {
             let t = std::time::Instant::now();
             let case = c.case(i);
-            let report = run_case(&c.base, &case, decimation);
-            write_case(&cases_dir, &case, &report)?;
+            let report = run_case(&case)?;
             Ok::<_, anyhow::Error>(CaseSummary::of(case, &report, t.elapsed().as_secs_f64()))
         },
         |_, summary| sink.push(&summary?),

@@ -254,6 +254,29 @@ struct CampaignArgs {
     /// meant).
     #[arg(long, default_value_t = domain::DEFAULT_MAX_CASES, value_parser = clap::value_parser!(u64).range(1..))]
     max_cases: u64,
+    /// Where the cases run: in-process (`sim`, in parallel) or on the node processes over
+    /// SocketCAN (`vcan`: one after another, each on fresh processes and a bus checked idle, a
+    /// gateway in where a case has bus faults).
+    #[arg(long, value_enum, default_value_t = CampaignMode::Sim)]
+    mode: CampaignMode,
+    /// `--mode vcan`: the CAN interface of the nodes (the plant's, with a gateway).
+    #[arg(long, default_value = "vcan0")]
+    bus: String,
+    /// `--mode vcan`: the controller's interface when a case has bus faults.
+    #[arg(long, default_value = "vcan1")]
+    controller_bus: String,
+    /// `--mode vcan`: simulated seconds per wall second.
+    #[arg(long, default_value_t = 1.0, value_parser = domain::parser("time_scale"))]
+    time_scale: f64,
+}
+
+/// Where a campaign's cases run.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+enum CampaignMode {
+    /// In-process, in parallel.
+    Sim,
+    /// On the node processes over SocketCAN, one case after another.
+    Vcan,
 }
 
 #[derive(Args)]
@@ -359,6 +382,16 @@ fn main() -> ExitCode {
             eprintln!("error: {e:#}");
             // A bus another run is using is missing from the environment, not bad input.
             if e.downcast_ref::<ifoc_rig::hilrun::BusBusy>().is_some() {
+                return ifoc_rig::exit::code(ifoc_rig::exit::ENVIRONMENT);
+            }
+            // So is a kernel without CAN, or an interface that does not exist.
+            if matches!(
+                e.downcast_ref::<ifoc_rig::bus::TransportError>(),
+                Some(
+                    ifoc_rig::bus::TransportError::NoCanSupport(_)
+                        | ifoc_rig::bus::TransportError::NoSuchInterface { .. }
+                )
+            ) {
                 return ifoc_rig::exit::code(ifoc_rig::exit::ENVIRONMENT);
             }
             ExitCode::from(2)
@@ -475,14 +508,29 @@ fn run(cli: Cli) -> Result<ExitCode> {
                     .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
                 )
             };
-            let r = ifoc_rig::campaign::run(
-                &c,
-                threads,
-                args.decimation,
-                staging.path(),
-                &stop,
-                || bar.inc(1),
-            )?;
+            let r = match args.mode {
+                CampaignMode::Sim => ifoc_rig::campaign::run(
+                    &c,
+                    threads,
+                    args.decimation,
+                    staging.path(),
+                    &stop,
+                    || bar.inc(1),
+                )?,
+                CampaignMode::Vcan => {
+                    // No silent fallback: a campaign asked to run on the bus runs there.
+                    ifoc_rig::bus::socketcan::SocketCanBus::open(&args.bus)?;
+                    let opts = ifoc_rig::hilrun::RunOptions {
+                        bus: args.bus.clone(),
+                        time_scale: args.time_scale,
+                        node_args: Vec::new(),
+                        out: PathBuf::new(),
+                        controller_bus: args.controller_bus.clone(),
+                        gateway_args: Vec::new(),
+                    };
+                    ifoc_rig::campaign::run_on_bus(&c, &opts, staging.path(), &stop, || bar.inc(1))?
+                }
+            };
             bar.finish_and_clear();
             staging.commit()?;
             ifoc_rig::out!("{}", r.digest)?;
