@@ -34,7 +34,7 @@
 
 use crate::domain;
 use crate::experiment::{ExpectOutcome, RunReport};
-use crate::scenario::{ExpectKind, Profile, Scenario, ScenarioError};
+use crate::scenario::{Expect, ExpectKind, Fault, Profile, Scenario, ScenarioError};
 use crate::sim::{simulate, SimOptions};
 use serde::{Deserialize, Serialize};
 use std::collections::{BTreeMap, HashMap};
@@ -80,6 +80,12 @@ struct RawCampaign {
 #[derive(Deserialize)]
 struct RawCase {
     name: Option<String>,
+    /// Faults that replace the base's (`[[case.fault]]`).
+    #[serde(default)]
+    fault: Option<Vec<Fault>>,
+    /// Expectations that replace the base's (`[[case.expect]]`).
+    #[serde(default)]
+    expect: Option<Vec<Expect>>,
     #[serde(flatten)]
     values: BTreeMap<String, f64>,
 }
@@ -95,6 +101,12 @@ pub struct Case {
     pub folder: String,
     /// Overrides, by key.
     pub values: BTreeMap<String, f64>,
+    /// Faults replacing the base's, if the case has its own (`[[case.fault]]`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub faults: Option<Vec<Fault>>,
+    /// Expectations replacing the base's, if the case has its own (`[[case.expect]]`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub expect: Option<Vec<Expect>>,
 }
 
 /// A validated campaign. Grid points are made on demand ([`Campaign::case`]), so a large grid
@@ -113,6 +125,8 @@ pub struct Campaign {
     grid_len: usize,
     /// The explicit cases, after the grid.
     explicit: Vec<Case>,
+    /// The cases to run, by index, when only some are (`--case`); all of them otherwise.
+    selection: Option<Vec<usize>>,
 }
 
 fn err(
@@ -257,6 +271,7 @@ impl Campaign {
             axes,
             grid_len,
             explicit: Vec::new(),
+            selection: None,
         };
         // Names and folders must be unique; each case must fit the domain's limits between
         // fields (run length, normalised load) once applied to the base. Grid points are
@@ -288,12 +303,43 @@ impl Campaign {
                 ));
             }
             let index = grid_len + j;
-            let case = Case {
+            let mut case = Case {
                 index,
                 folder: folder_name(&name),
                 name,
                 values: rc.values.clone(),
+                faults: None,
+                expect: None,
             };
+            // Its own faults and expectations, checked as a scenario's are, on the case's run
+            // (a `load_rate` may stretch it), each error located at the case.
+            if rc.fault.is_some() || rc.expect.is_some() {
+                let run = apply(&c.base, &case);
+                let faults: Vec<toml::Spanned<Fault>> = rc
+                    .fault
+                    .as_deref()
+                    .unwrap_or(&run.faults)
+                    .iter()
+                    .map(|f| toml::Spanned::new(span.clone(), f.clone()))
+                    .collect();
+                let expects: Vec<toml::Spanned<Expect>> = rc
+                    .expect
+                    .as_deref()
+                    .unwrap_or(&run.expect)
+                    .iter()
+                    .map(|e| toml::Spanned::new(span.clone(), e.clone()))
+                    .collect();
+                let loc =
+                    |_: std::ops::Range<usize>, m: String| at(span.clone(), format!("case: {m}"));
+                let (f, e) = crate::scenario::check_faults_and_expectations(
+                    faults,
+                    expects,
+                    run.duration,
+                    &loc,
+                )?;
+                case.faults = Some(f);
+                case.expect = Some(e);
+            }
             if let Some(&other) = names
                 .get(&case.name)
                 .or(c.grid_index_of(&case.name).as_ref())
@@ -339,7 +385,29 @@ impl Campaign {
 
     /// Number of cases.
     pub fn len(&self) -> usize {
-        self.grid_len + self.explicit.len()
+        self.selection
+            .as_ref()
+            .map_or(self.grid_len + self.explicit.len(), Vec::len)
+    }
+
+    /// Only the cases named `names`, in the order given (`rig campaign --case`); a name that
+    /// is no case of the campaign is an error naming it.
+    pub fn select(mut self, names: &[String]) -> Result<Self, String> {
+        let mut picked = Vec::with_capacity(names.len());
+        for n in names {
+            let i = self
+                .explicit
+                .iter()
+                .position(|c| &c.name == n)
+                .map(|j| self.grid_len + j)
+                .or_else(|| self.grid_index_of(n))
+                .ok_or_else(|| format!("campaign {:?} has no case named {n:?}", self.name))?;
+            if !picked.contains(&i) {
+                picked.push(i);
+            }
+        }
+        self.selection = Some(picked);
+        Ok(self)
     }
 
     /// Whether there is no case (never for a campaign read from a file).
@@ -350,6 +418,7 @@ impl Campaign {
     /// Case `i` (`i < len()`): grid points first, in mixed-radix order of the axes (the first
     /// axis varies fastest), then the explicit cases.
     pub fn case(&self, i: usize) -> Case {
+        let i = self.selection.as_ref().map_or(i, |sel| sel[i]);
         if i < self.grid_len {
             self.grid_case(i)
         } else {
@@ -375,6 +444,8 @@ impl Campaign {
             folder: grid_folder_name(&name, index),
             name,
             values,
+            faults: None,
+            expect: None,
         }
     }
 
@@ -500,6 +571,12 @@ pub fn apply(base: &Scenario, case: &Case) -> Scenario {
     }
     if let Some(&rate) = case.values.get("load_rate") {
         s = crate::sweep::at_rate(&s, rate);
+    }
+    if let Some(f) = &case.faults {
+        s.faults = f.clone();
+    }
+    if let Some(e) = &case.expect {
+        s.expect = e.clone();
     }
     s
 }

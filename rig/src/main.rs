@@ -268,6 +268,9 @@ struct CampaignArgs {
     /// `--mode vcan`: simulated seconds per wall second.
     #[arg(long, default_value_t = 1.0, value_parser = domain::parser("time_scale"))]
     time_scale: f64,
+    /// Run only the case of this name (repeat for more), in the order given.
+    #[arg(long = "case", value_name = "NAME")]
+    cases: Vec<String>,
 }
 
 /// Where a campaign's cases run.
@@ -474,6 +477,11 @@ fn run(cli: Cli) -> Result<ExitCode> {
         Command::Campaign(args) => {
             let c =
                 ifoc_rig::campaign::Campaign::from_file_limited(&args.campaign, args.max_cases)?;
+            let c = if args.cases.is_empty() {
+                c
+            } else {
+                c.select(&args.cases).map_err(anyhow::Error::msg)?
+            };
             let dir = args
                 .out
                 .unwrap_or_else(|| PathBuf::from("out/campaign").join(&c.name));

@@ -658,6 +658,12 @@ impl PlantNode {
             return false;
         }
         let after_timeout = self.command_rx.check_timeout(now);
+        // A timeout that has elapsed is a safe state whatever arrives now: the receiver takes
+        // any counter after a timeout, so without this a replayed or stale frame arriving in
+        // the step the timeout elapses would clear it before `step` could see it.
+        if after_timeout {
+            self.command_timeout();
+        }
         let status = self.command_rx.check(frame, now);
         self.detections.update(self.command_rx.stats(), now);
         match self.guard.judge(status, after_timeout, now) {
@@ -686,6 +692,16 @@ impl PlantNode {
         status.is_accepted()
     }
 
+    /// The command timeout has elapsed: the safe state (latched), reported by the next step.
+    fn command_timeout(&mut self) {
+        if self.state == NodeState::Running {
+            self.state = NodeState::SafeStop;
+            self.fault = FaultCode::CommandTimeout;
+            self.applied = MotorInputs::ZERO;
+            self.pending_event = Some(NodeEvent::PlantSafeState);
+        }
+    }
+
     /// What the guard on the command id counted.
     pub fn guard_stats(&self) -> &GuardStats {
         self.guard.stats()
@@ -709,13 +725,10 @@ impl PlantNode {
     /// plant enters its safe state (by timeout here, or by babbling in a frame since the last
     /// step).
     pub fn step(&mut self, now: f64) -> Option<NodeEvent> {
-        let mut event = self.pending_event.take();
-        if self.state == NodeState::Running && self.command_rx.check_timeout(now) {
-            self.state = NodeState::SafeStop;
-            self.fault = FaultCode::CommandTimeout;
-            self.applied = MotorInputs::ZERO;
-            event = Some(NodeEvent::PlantSafeState);
+        if self.command_rx.check_timeout(now) {
+            self.command_timeout();
         }
+        let event = self.pending_event.take();
         self.detections.update(self.command_rx.stats(), now);
         self.load_now = self.cfg.load.value_at(now, &mut self.load_cursor);
         if self.map_inputs != self.applied {
@@ -782,6 +795,8 @@ pub struct ControllerNode {
     saturated_frames: u64,
     feedback_echo: Option<u8>,
     detections: Detections,
+    /// A safe stop seen while a frame was checked, reported by the next tick.
+    pending_event: Option<NodeEvent>,
 }
 
 impl ControllerNode {
@@ -815,6 +830,7 @@ impl ControllerNode {
             saturated_frames: 0,
             feedback_echo: None,
             detections: Detections::new(),
+            pending_event: None,
             cfg,
         }
     }
@@ -838,6 +854,10 @@ impl ControllerNode {
         if frame.id != self.feedback_id {
             return;
         }
+        // As for the plant: an elapsed timeout is a safe stop before any frame is checked.
+        if self.feedback_rx.check_timeout(now) {
+            self.feedback_timeout();
+        }
         let accepted = self.feedback_rx.check(frame, now).is_accepted();
         self.detections.update(self.feedback_rx.stats(), now);
         if !accepted {
@@ -852,12 +872,10 @@ impl ControllerNode {
     /// One control period at `now`: the command frame to send, and an event when the controller
     /// enters safe stop.
     pub fn tick(&mut self, now: f64) -> (Frame, Option<NodeEvent>) {
-        let mut event = None;
-        if self.state == NodeState::Running && self.feedback_rx.check_timeout(now) {
-            self.state = NodeState::SafeStop;
-            self.fault = FaultCode::FeedbackTimeout;
-            event = Some(NodeEvent::ControllerSafeStop);
+        if self.feedback_rx.check_timeout(now) {
+            self.feedback_timeout();
         }
+        let event = self.pending_event.take();
         self.detections.update(self.feedback_rx.stats(), now);
         let cmd = if self.state == NodeState::Running {
             self.ifoc.set_c1_hat(self.cfg.c1_hat.value(now));
@@ -925,6 +943,15 @@ impl ControllerNode {
     /// The next E2E detection not yet taken (see [`E2eClass`]).
     pub fn take_detection(&mut self) -> Option<(f64, NodeEvent)> {
         self.detections.take(Node::Controller)
+    }
+
+    /// The feedback timeout has elapsed: safe stop (latched), reported by the next tick.
+    fn feedback_timeout(&mut self) {
+        if self.state == NodeState::Running {
+            self.state = NodeState::SafeStop;
+            self.fault = FaultCode::FeedbackTimeout;
+            self.pending_event = Some(NodeEvent::ControllerSafeStop);
+        }
     }
 
     /// Counts of received feedback frames by class.

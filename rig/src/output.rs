@@ -22,6 +22,11 @@ const RIG_FILES: &[&str] = &[
     "campaign.json",
     "junit.xml",
     "cases",
+    "results.jsonl",
+    "plant.json",
+    "controller.json",
+    "gateway.json",
+    "bus-controller.log",
 ];
 
 /// The empty file that marks a folder as written by the rig.

@@ -693,6 +693,117 @@ pub struct Expect {
     pub within_periods: Option<f64>,
 }
 
+/// Checks a list of `[[fault]]` and `[[expect]]` entries of a run of `duration` seconds (a
+/// scenario's, or a campaign case's that replace its base's), each error located by `err` at
+/// the entry's span.
+pub(crate) fn check_faults_and_expectations(
+    raw_faults: Vec<Spanned<Fault>>,
+    raw_expects: Vec<Spanned<Expect>>,
+    duration: f64,
+    err: &dyn Fn(Range<usize>, String) -> ScenarioError,
+) -> Result<(Vec<Fault>, Vec<Expect>), ScenarioError> {
+    let mut faults = Vec::new();
+    for f in raw_faults {
+        let span = f.span();
+        let f = f.into_inner();
+        if f.at > duration {
+            return Err(err(
+                span,
+                format!(
+                    "fault at {} s is after the end of the run ({duration} s)",
+                    f.at
+                ),
+            ));
+        }
+        let needs_duration = !matches!(f.kind, FaultKind::KillProcess);
+        match (needs_duration, f.duration) {
+            (true, None) => return Err(err(span, "this fault kind needs `duration` (s)".into())),
+            (_, Some(d)) if !(d.is_finite() && d > 0.0) => {
+                return Err(err(span, format!("fault duration must be > 0, got {d}")))
+            }
+            (false, Some(_)) => return Err(err(span, "kill_process takes no `duration`".into())),
+            _ => {}
+        }
+        let targets: &[&str] = match f.kind {
+            FaultKind::KillProcess => &["plant", "controller"],
+            FaultKind::BusOff => &[],
+            _ => &["command", "feedback", "status"],
+        };
+        match (&f.target, targets.is_empty()) {
+            (Some(t), true) => {
+                return Err(err(span, format!("bus_off takes no `target`, got {t:?}")))
+            }
+            (None, false) => {
+                return Err(err(
+                    span,
+                    format!("this fault kind needs `target`, one of {targets:?}"),
+                ))
+            }
+            (Some(t), false) if !targets.contains(&t.as_str()) => {
+                return Err(err(
+                    span,
+                    format!("unknown target {t:?}; expected one of {targets:?}"),
+                ))
+            }
+            _ => {}
+        }
+        match (f.kind, f.delay) {
+            (FaultKind::DelayFrames, None) => {
+                return Err(err(span, "delay_frames needs `delay` (s)".into()))
+            }
+            (FaultKind::DelayFrames, Some(d)) if !(d.is_finite() && d > 0.0) => {
+                return Err(err(span, format!("delay must be > 0, got {d}")))
+            }
+            (k, Some(_)) if k != FaultKind::DelayFrames => {
+                return Err(err(span, "only delay_frames takes `delay`".into()))
+            }
+            _ => {}
+        }
+        faults.push(f);
+    }
+    let mut expect = Vec::new();
+    for e in raw_expects {
+        let span = e.span();
+        let e = e.into_inner();
+        let is_jump = matches!(e.kind, ExpectKind::JumpUp | ExpectKind::JumpDown);
+        let is_bound = matches!(e.kind, ExpectKind::SpeedError | ExpectKind::IqBound);
+        let takes_max = is_bound || e.kind == ExpectKind::Recovers;
+        if takes_max && e.max.is_none() {
+            return Err(err(span, "this expectation needs `max`".into()));
+        }
+        if !takes_max && e.max.is_some() {
+            return Err(err(
+                span,
+                "`max` belongs to speed_error, iq_bound and recovers".into(),
+            ));
+        }
+        if !is_bound && e.after.is_some() {
+            return Err(err(
+                span,
+                "`after` belongs to speed_error and iq_bound".into(),
+            ));
+        }
+        check_reaction(&e, &faults, duration).map_err(|m| err(span.clone(), m))?;
+        if let Some(a) = e.after.filter(|&a| a >= duration) {
+            return Err(err(
+                span,
+                format!(
+                    "after = {} s is not before the end of the run ({duration} s): the window would be empty",
+                    crate::domain::fmt_value(a)
+                ),
+            ));
+        }
+        if !is_jump && (e.tolerance.is_some() || e.load.is_some()) {
+            return Err(err(
+                span,
+                "`tolerance` and `load` belong to jump_up and jump_down".into(),
+            ));
+        }
+        expect.push(e);
+    }
+    Ok((faults, expect))
+}
+
 /// The fields of a fault expectation, against the scenario's faults: each kind has what it
 /// needs and nothing that belongs to another.
 fn check_reaction(e: &Expect, faults: &[Fault], duration: f64) -> Result<(), String> {
@@ -1070,109 +1181,8 @@ impl Scenario {
                 ));
             }
         }
-        let mut faults = Vec::new();
-        for f in raw.fault {
-            let span = f.span();
-            let f = f.into_inner();
-            if f.at > duration {
-                return Err(err(
-                    span,
-                    format!(
-                        "fault at {} s is after the end of the run ({duration} s)",
-                        f.at
-                    ),
-                ));
-            }
-            let needs_duration = !matches!(f.kind, FaultKind::KillProcess);
-            match (needs_duration, f.duration) {
-                (true, None) => {
-                    return Err(err(span, "this fault kind needs `duration` (s)".into()))
-                }
-                (_, Some(d)) if !(d.is_finite() && d > 0.0) => {
-                    return Err(err(span, format!("fault duration must be > 0, got {d}")))
-                }
-                (false, Some(_)) => {
-                    return Err(err(span, "kill_process takes no `duration`".into()))
-                }
-                _ => {}
-            }
-            let targets: &[&str] = match f.kind {
-                FaultKind::KillProcess => &["plant", "controller"],
-                FaultKind::BusOff => &[],
-                _ => &["command", "feedback", "status"],
-            };
-            match (&f.target, targets.is_empty()) {
-                (Some(t), true) => {
-                    return Err(err(span, format!("bus_off takes no `target`, got {t:?}")))
-                }
-                (None, false) => {
-                    return Err(err(
-                        span,
-                        format!("this fault kind needs `target`, one of {targets:?}"),
-                    ))
-                }
-                (Some(t), false) if !targets.contains(&t.as_str()) => {
-                    return Err(err(
-                        span,
-                        format!("unknown target {t:?}; expected one of {targets:?}"),
-                    ))
-                }
-                _ => {}
-            }
-            match (f.kind, f.delay) {
-                (FaultKind::DelayFrames, None) => {
-                    return Err(err(span, "delay_frames needs `delay` (s)".into()))
-                }
-                (FaultKind::DelayFrames, Some(d)) if !(d.is_finite() && d > 0.0) => {
-                    return Err(err(span, format!("delay must be > 0, got {d}")))
-                }
-                (k, Some(_)) if k != FaultKind::DelayFrames => {
-                    return Err(err(span, "only delay_frames takes `delay`".into()))
-                }
-                _ => {}
-            }
-            faults.push(f);
-        }
-        let mut expect = Vec::new();
-        for e in raw.expect {
-            let span = e.span();
-            let e = e.into_inner();
-            let is_jump = matches!(e.kind, ExpectKind::JumpUp | ExpectKind::JumpDown);
-            let is_bound = matches!(e.kind, ExpectKind::SpeedError | ExpectKind::IqBound);
-            let takes_max = is_bound || e.kind == ExpectKind::Recovers;
-            if takes_max && e.max.is_none() {
-                return Err(err(span, "this expectation needs `max`".into()));
-            }
-            if !takes_max && e.max.is_some() {
-                return Err(err(
-                    span,
-                    "`max` belongs to speed_error, iq_bound and recovers".into(),
-                ));
-            }
-            if !is_bound && e.after.is_some() {
-                return Err(err(
-                    span,
-                    "`after` belongs to speed_error and iq_bound".into(),
-                ));
-            }
-            check_reaction(&e, &faults, duration).map_err(|m| err(span.clone(), m))?;
-            if let Some(a) = e.after.filter(|&a| a >= duration) {
-                return Err(err(
-                    span,
-                    format!(
-                        "after = {} s is not before the end of the run ({duration} s): the window would be empty",
-                        crate::domain::fmt_value(a)
-                    ),
-                ));
-            }
-            if !is_jump && (e.tolerance.is_some() || e.load.is_some()) {
-                return Err(err(
-                    span,
-                    "`tolerance` and `load` belong to jump_up and jump_down".into(),
-                ));
-            }
-            expect.push(e);
-        }
+        let (faults, expect) =
+            check_faults_and_expectations(raw.fault, raw.expect, duration, &err)?;
         let name = raw.name.unwrap_or_else(|| {
             path.file_stem()
                 .map_or_else(|| "scenario".into(), |s| s.to_string_lossy().into_owned())

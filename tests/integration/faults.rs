@@ -213,3 +213,84 @@ fn fault_reactions_are_refused_where_they_do_not_fit() {
         assert!(e.line >= 12, "located at the [[expect]]: {e}");
     }
 }
+
+/// A replayed frame arriving in the very step a receive timeout elapses must not clear it:
+/// the receiver takes any counter after a timeout, so the nodes latch their safe state on the
+/// timeout before they check the frame. Before, a 100 ms `repeat_counter` fault kept the
+/// controller out of its safe stop for good and the plant for 59 ms.
+#[test]
+fn a_replay_at_the_timeout_does_not_hide_it() {
+    for (target, what) in [
+        ("command", "plant: command timeout"),
+        ("feedback", "controller: feedback timeout"),
+    ] {
+        let s = scenario(&format!(
+            "[[fault]]\nkind = \"repeat_counter\"\ntarget = \"{target}\"\nat = 1.0\nduration = 0.1\n"
+        ));
+        let (_, out) = run(&s);
+        let t = event_time(&out, what).unwrap_or_else(|| panic!("{what}: {:?}", out.events));
+        assert!(
+            (1.0..=1.021).contains(&t),
+            "{what} at {t} s: {:?}",
+            out.events
+        );
+    }
+}
+
+/// The shipped fault campaign passes in full in simulation: every fault kind on every message
+/// it can target, short and long, each with its reaction.
+#[test]
+fn the_fault_campaign_passes_in_full_in_simulation() {
+    let dir = ifoc_tests::temp_dir("fault-campaign");
+    let file = ifoc_tests::repo_root().join("campaigns/faults.toml");
+    let o = ifoc_tests::rig(&[
+        "campaign",
+        file.to_str().unwrap(),
+        "--out",
+        dir.join("out").to_str().unwrap(),
+        "--quiet",
+    ]);
+    assert_eq!(
+        o.status.code(),
+        Some(0),
+        "{}",
+        String::from_utf8_lossy(&o.stdout)
+    );
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("out/campaign.json")).unwrap())
+            .unwrap();
+    let n_cases = std::fs::read_to_string(&file)
+        .unwrap()
+        .matches("[[case]]")
+        .count();
+    assert!(n_cases >= 20, "{n_cases}");
+    assert_eq!(v["cases"].as_u64(), Some(n_cases as u64));
+    assert_eq!(v["passed"], v["cases"]);
+    let kinds = [
+        "drop_frames",
+        "delay_frames",
+        "corrupt_crc",
+        "repeat_counter",
+        "bus_off",
+        "kill_process",
+    ];
+    for r in v["results"].as_array().unwrap() {
+        let reactions = r["expectations"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .filter(|e| {
+                ["safe_state", "detected", "recovers", "rides_through"]
+                    .contains(&e["kind"].as_str().unwrap())
+            })
+            .count();
+        assert!(reactions >= 1, "{r}");
+    }
+    let text = std::fs::read_to_string(&file).unwrap();
+    for k in kinds {
+        assert!(
+            text.contains(&format!("kind = \"{k}\"")),
+            "{k} is not in the campaign"
+        );
+    }
+}

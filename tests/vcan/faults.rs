@@ -20,7 +20,10 @@ fn drops(dir: &Path) -> PathBuf {
         "name = \"drops\"\nduration = 3.0\nkappa = 1.0\nspeed_ref = 100.0\nload = 1.0\n\n\
          [drive]\nu2_0 = 4.0\nkp = 0.1\nki = 2.0\n\n\
          [[fault]]\nkind = \"drop_frames\"\ntarget = \"command\"\nat = 1.0\nduration = 0.01\n\n\
-         [[fault]]\nkind = \"drop_frames\"\ntarget = \"command\"\nat = 2.0\nduration = 0.1\n",
+         [[fault]]\nkind = \"drop_frames\"\ntarget = \"command\"\nat = 2.0\nduration = 0.1\n\n\
+         [[expect]]\nkind = \"rides_through\"\nfault = 0\n\n\
+         [[expect]]\nkind = \"safe_state\"\nfault = 1\nnode = \"plant\"\nwithin = 0.025\n\n\
+         [[expect]]\nkind = \"detected\"\nfault = 1\nnode = \"plant\"\nclass = \"timeout\"\nwithin_periods = 25\n",
     )
     .unwrap();
     p
@@ -112,8 +115,32 @@ fn bus_faults_over_vcan_go_through_the_gateway_and_match_the_simulation() {
     ] {
         assert!(out.join(f).exists(), "{f} missing");
     }
-    // The run covered its duration: the report is valid (the expectations are the base's).
+    // The run covered its duration, and every fault reaction has the simulation's verdict,
+    // its measured reaction time within two control periods of the simulation's.
     assert_eq!(r["validity"]["complete"], true, "{}", r["validity"]);
+    let (run_e, sim_e) = (
+        r["expectations"].as_array().unwrap(),
+        sim["expectations"].as_array().unwrap(),
+    );
+    assert_eq!(run_e.len(), 3);
+    for (a, b) in run_e.iter().zip(sim_e) {
+        assert_eq!(a["pass"], b["pass"], "vcan {a}\nsim {b}");
+        assert_eq!(a["pass"], true, "{a}");
+    }
+    let safe = |e: &Value| e["measured"].as_f64().unwrap();
+    assert!(
+        (safe(&run_e[1]) - safe(&sim_e[1])).abs() <= 0.002,
+        "{}\n{}",
+        run_e[1],
+        sim_e[1]
+    );
+    assert!(
+        (safe(&run_e[2]) - safe(&sim_e[2])).abs() <= 2.0,
+        "{}\n{}",
+        run_e[2],
+        sim_e[2]
+    );
+    assert_eq!(r["passed"], true);
     no_node_process_left();
     no_gateway_left();
 }
@@ -197,6 +224,113 @@ fn a_gateway_killed_mid_run_leaves_both_nodes_safe_and_nothing_behind() {
         "trace ends at {}",
         rows.last().unwrap().t
     );
+    no_node_process_left();
+    no_gateway_left();
+}
+
+/// Eight cases of the shipped fault campaign over SocketCAN (fresh processes per case, the
+/// gateway in for the bus faults) against the same cases in simulation: every verdict agrees,
+/// and every measured reaction agrees to within two control periods.
+#[test]
+fn fault_campaign_cases_over_vcan_agree_with_the_simulation() {
+    let dir = temp_dir("vcan-fault-campaign");
+    let file = ifoc_tests::repo_root().join("campaigns/faults.toml");
+    let picked = [
+        "drop_command_100ms",
+        "drop_feedback_100ms",
+        "corrupt_crc_command_10ms",
+        "corrupt_crc_feedback_100ms",
+        "repeat_counter_command_100ms",
+        "delay_command_30ms",
+        "bus_off_10ms",
+        "kill_controller",
+    ];
+    let run = |mode: &str, out: &Path| {
+        let mut args = vec![
+            "campaign".to_string(),
+            file.to_str().unwrap().into(),
+            "--out".into(),
+            out.to_str().unwrap().into(),
+            "--quiet".into(),
+            "--mode".into(),
+            mode.into(),
+            "--time-scale".into(),
+            "0.1".into(),
+        ];
+        for c in picked {
+            args.extend(["--case".into(), c.into()]);
+        }
+        let args: Vec<&str> = args.iter().map(String::as_str).collect();
+        let o = rig(&args);
+        let v: Value = serde_json::from_str(
+            &std::fs::read_to_string(out.join("campaign.json"))
+                .unwrap_or_else(|e| panic!("{mode}: {e}: {}", String::from_utf8_lossy(&o.stderr))),
+        )
+        .unwrap();
+        (o, v)
+    };
+    let (_, sim) = run("sim", &dir.join("sim"));
+    let (o, bus) = run("vcan", &dir.join("vcan"));
+    assert_eq!(
+        bus["run"].as_u64(),
+        Some(picked.len() as u64),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert_eq!(sim["passed"].as_u64(), Some(picked.len() as u64), "{sim}");
+    let period = 1e-3;
+    for (a, b) in bus["results"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .zip(sim["results"].as_array().unwrap())
+    {
+        let name = a["case"]["name"].as_str().unwrap();
+        assert_eq!(name, b["case"]["name"].as_str().unwrap());
+        let read = |root: &str| -> Value {
+            let p = dir
+                .join(root)
+                .join("cases")
+                .join(a["case"]["folder"].as_str().unwrap())
+                .join("report.json");
+            serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap()
+        };
+        let (rb, rs) = (read("vcan"), read("sim"));
+        assert_eq!(rb["mode"], "bus");
+        for (eb, es) in rb["expectations"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .zip(rs["expectations"].as_array().unwrap())
+        {
+            assert_eq!(eb["pass"], es["pass"], "{name}: vcan {eb}\nsim {es}");
+            let (mb, ms) = (eb["measured"].as_f64(), es["measured"].as_f64());
+            match eb["kind"].as_str().unwrap() {
+                "safe_state" => {
+                    let (mb, ms) = (mb.unwrap(), ms.unwrap());
+                    assert!(
+                        (mb - ms).abs() <= 2.0 * period,
+                        "{name}: safe state after {mb} s over vcan, {ms} s in simulation"
+                    );
+                }
+                "detected" => {
+                    let (mb, ms) = (mb.unwrap(), ms.unwrap());
+                    assert!(
+                        (mb - ms).abs() <= 2.0,
+                        "{name}: detected after {mb} periods over vcan, {ms} in simulation"
+                    );
+                }
+                _ => {}
+            }
+        }
+        assert_eq!(a["passed"], b["passed"], "{name}: {a}\n{b}");
+        // The bus faults went through the gateway, the kill did not need one.
+        assert_eq!(
+            rb["extra"]["gateway"].is_null(),
+            name == "kill_controller",
+            "{name}"
+        );
+    }
     no_node_process_left();
     no_gateway_left();
 }
