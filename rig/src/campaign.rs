@@ -918,6 +918,8 @@ mod tests {
             name: "a|b <x> & \"y\" \u{7}".into(),
             folder: "x".into(),
             values: BTreeMap::new(),
+            faults: None,
+            expect: None,
         };
         let mut sink = results::Sink::create(&dir).unwrap();
         sink.push(&CaseSummary {
@@ -1117,6 +1119,35 @@ mod tests {
             "base = \"base.toml\"\n[grid]\nkappa = [3.5, 4.0]\n[[case]]\nname = \"kappa=4.5\"\nkappa = 1.0\n[[case]]\nname = \"kappa=4,x=1\"\nkappa = 1.0\n",
         );
         assert_eq!(Campaign::from_file(&p).unwrap().len(), 4);
+    }
+
+    #[test]
+    fn a_case_may_bring_its_own_faults_and_expectations_checked_as_a_scenario_s() {
+        let p = write_tmp(
+            "case-faults",
+            "base = \"base.toml\"\n[[case]]\nname = \"drop\"\nkappa = 1.0\n[[case.fault]]\nkind = \"drop_frames\"\ntarget = \"command\"\nat = 1.0\nduration = 0.1\n[[case.expect]]\nkind = \"safe_state\"\nfault = 0\nnode = \"plant\"\nwithin = 0.025\n\n[[case]]\nname = \"plain\"\nkappa = 4.0\n",
+        );
+        let c = Campaign::from_file(&p).unwrap();
+        let drop = apply(&c.base, &c.case(0));
+        assert_eq!(drop.faults.len(), 1);
+        assert_eq!(drop.expect.len(), 1, "the base's expectations are replaced");
+        assert_eq!(drop.expect[0].kind, ExpectKind::SafeState);
+        let plain = apply(&c.base, &c.case(1));
+        assert_eq!(
+            plain.expect, c.base.expect,
+            "a case without its own keeps the base's"
+        );
+        let e = Campaign::from_file(&write_tmp(
+            "case-faults-bad",
+            "base = \"base.toml\"\n\n[[case]]\nname = \"x\"\n[[case.expect]]\nkind = \"safe_state\"\nfault = 0\nnode = \"plant\"\nwithin = 0.1\n",
+        ))
+        .unwrap_err();
+        assert!(
+            e.message
+                .contains("case: fault = 0, but the scenario has 0 [[fault]] entries")
+                && e.line == 3,
+            "{e}"
+        );
     }
 
     #[test]
