@@ -3,9 +3,14 @@
 //! time, through the same [`FaultModel`] as the in-process bus, so a fault gives the same frames
 //! over SocketCAN as in simulation.
 //!
-//! Run time starts at the rig's `Start` for the gateway's run (a `RigControl` frame protected
-//! under the run identity, seen on the plant's side) and runs at the time scale, as the nodes'
-//! loops do; before it, frames pass unchanged (the nodes' `Ready` announcements). A frame the
+//! Run time is the plant's simulated time, the clock of the trace and of every expectation:
+//! each speed feedback of the run carries it (`PlantTime`, unwrapped past its 24-bit range),
+//! and between two feedback frames it advances at the time scale from the last one. Before
+//! the first feedback it counts from the rig's `Start` for the gateway's run (a `RigControl`
+//! frame protected under the run identity, seen on the plant's side); before the start,
+//! frames pass unchanged (the nodes' `Ready` announcements). So a plant whose loop falls
+//! behind the wall clock (a loaded machine) meets its faults at the same simulated instants as
+//! in simulation. A frame the
 //! model delays is held and sent when due; a dropped one is not sent; an altered one is sent as
 //! altered. Error frames are counted, not forwarded (a raw socket cannot send one).
 //!
@@ -122,10 +127,15 @@ pub fn run(
         max_held: 0,
         forward_us: serde_json::Value::Null,
     };
-    let run_time = |start: Option<i64>, now: i64| {
-        start.map_or(f64::NEG_INFINITY, |s| {
-            (now - s) as f64 * 1e-9 * opts.time_scale
-        })
+    let feedback_id = crate::nodes::codec().id(ifoc_protocol::MessageKind::SpeedFeedback);
+    // (plant time, when its feedback was read): the clock's anchor once feedback flows.
+    let mut anchor: Option<(f64, i64)> = None;
+    let mut unwrap = PlantClock::default();
+    let run_time = |start: Option<i64>, anchor: Option<(f64, i64)>, now: i64| match (start, anchor)
+    {
+        (None, _) => f64::NEG_INFINITY,
+        (Some(_), Some((t, at))) => t + (now - at) as f64 * 1e-9 * opts.time_scale,
+        (Some(s), None) => (now - s) as f64 * 1e-9 * opts.time_scale,
     };
     let send = |side: Side,
                 f: &Frame,
@@ -146,7 +156,7 @@ pub fn run(
         if stop.load(Ordering::SeqCst) || stop_at_ns.is_some_and(|s| now >= s) {
             break;
         }
-        let t = run_time(start_ns, now);
+        let t = run_time(start_ns, anchor, now);
         // Frames due go out first.
         while held.front().is_some_and(|(at, _, _)| *at <= t) {
             let (_, side, f) = held.pop_front().expect("a held frame");
@@ -196,7 +206,17 @@ pub fn run(
                     send(to, &f, &mut plant, &mut ctrl, &mut sum);
                     continue;
                 }
-                let t = run_time(start_ns, read_ns);
+                if from == Side::Plant
+                    && f.id == feedback_id
+                    && ifoc_protocol::crc_matches(&f, opts.run_id)
+                {
+                    if let Ok(ifoc_protocol::Message::SpeedFeedback(fb)) =
+                        crate::nodes::codec().decode(&f)
+                    {
+                        anchor = Some((unwrap.continuous(fb.plant_time), read_ns));
+                    }
+                }
+                let t = run_time(start_ns, anchor, read_ns);
                 match model.apply(t, &f) {
                     Verdict::Drop => {}
                     Verdict::Deliver { at, frame } if at <= t => {
@@ -215,10 +235,48 @@ pub fn run(
             }
         }
     }
-    sum.t_end = run_time(start_ns, now_ns()).max(0.0);
+    sum.t_end = run_time(start_ns, anchor, now_ns()).max(0.0);
     sum.faults = model.counters();
     sum.forward_us = hist.to_json();
     Ok(sum)
+}
+
+/// The plant's time from its 24-bit wire value: a step backwards by more than half the range
+/// is a wrap.
+#[derive(Debug, Default, Clone, Copy)]
+struct PlantClock {
+    last: f64,
+    wraps: f64,
+}
+
+/// The period of `PlantTime` on the wire (s): 2²⁴ × 0.1 ms.
+const PLANT_TIME_PERIOD: f64 = 1677.7216;
+
+impl PlantClock {
+    fn continuous(&mut self, wire: f64) -> f64 {
+        if wire < self.last - PLANT_TIME_PERIOD / 2.0 {
+            self.wraps += PLANT_TIME_PERIOD;
+        }
+        self.last = wire;
+        wire + self.wraps
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_plant_clock_unwraps_its_wire_value() {
+        let mut c = PlantClock::default();
+        assert_eq!(c.continuous(0.5), 0.5);
+        assert_eq!(c.continuous(1677.7), 1677.7);
+        assert!((c.continuous(0.0001) - 1677.7217).abs() < 1e-9);
+        assert!(
+            (c.continuous(0.0002) - 1677.7218).abs() < 1e-9,
+            "no second wrap"
+        );
+    }
 }
 
 /// Sets `stop` when standard input reaches its end (the rig closes it to end the gateway).

@@ -50,7 +50,17 @@
 //! [[expect]]                 # checks on the run, see ExpectKind
 //! kind = "jump_up"
 //! tolerance = 0.01
+//!
+//! [[expect]]                 # a fault reaction: the fault by position (0 is the first)
+//! kind = "safe_state"        # also detected, recovers, rides_through
+//! fault = 0
+//! node = "plant"             # plant | controller
+//! within = 0.025             # s after the fault's start
 //! ```
+//!
+//! Bus faults (every kind but `kill_process`) act the same in every mode: in-process through
+//! the in-process bus, over SocketCAN through `rig gateway` between the plant's and the
+//! controller's interfaces, both applying [`crate::faults::FaultModel`].
 //!
 //! A profile is piecewise: segments tile time from 0 to at least `duration` with no gap and no
 //! overlap; `hold` keeps the value, `ramp` moves linearly to `to` at `until`, `step` jumps to `to`
