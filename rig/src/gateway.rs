@@ -262,6 +262,18 @@ impl PlantClock {
     }
 }
 
+/// Sets `stop` when standard input reaches its end (the rig closes it to end the gateway).
+pub fn stop_on_stdin_eof() -> Arc<AtomicBool> {
+    let stop = Arc::new(AtomicBool::new(false));
+    let s = Arc::clone(&stop);
+    std::thread::spawn(move || {
+        let mut sink = Vec::new();
+        let _ = std::io::Read::read_to_end(&mut std::io::stdin(), &mut sink);
+        s.store(true, Ordering::SeqCst);
+    });
+    stop
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -277,16 +289,4 @@ mod tests {
             "no second wrap"
         );
     }
-}
-
-/// Sets `stop` when standard input reaches its end (the rig closes it to end the gateway).
-pub fn stop_on_stdin_eof() -> Arc<AtomicBool> {
-    let stop = Arc::new(AtomicBool::new(false));
-    let s = Arc::clone(&stop);
-    std::thread::spawn(move || {
-        let mut sink = Vec::new();
-        let _ = std::io::Read::read_to_end(&mut std::io::stdin(), &mut sink);
-        s.store(true, Ordering::SeqCst);
-    });
-    stop
 }
