@@ -86,7 +86,7 @@ fn bus_faults_over_vcan_go_through_the_gateway_and_match_the_simulation() {
     let run_safe = event_times(&r["extra"]["plant"]["events"], "plant: command timeout");
     assert_eq!(run_safe.len(), 1, "{}", r["extra"]["plant"]["events"]);
     assert!(
-        (run_safe[0] - sim_safe[0]).abs() <= 0.002,
+        (run_safe[0] - sim_safe[0]).abs() <= 0.002 + 1e-9,
         "safe state over vcan at {} s, in simulation at {} s",
         run_safe[0],
         sim_safe[0]
@@ -129,13 +129,13 @@ fn bus_faults_over_vcan_go_through_the_gateway_and_match_the_simulation() {
     }
     let safe = |e: &Value| e["measured"].as_f64().unwrap();
     assert!(
-        (safe(&run_e[1]) - safe(&sim_e[1])).abs() <= 0.002,
+        (safe(&run_e[1]) - safe(&sim_e[1])).abs() <= 0.002 + 1e-9,
         "{}\n{}",
         run_e[1],
         sim_e[1]
     );
     assert!(
-        (safe(&run_e[2]) - safe(&sim_e[2])).abs() <= 2.0,
+        (safe(&run_e[2]) - safe(&sim_e[2])).abs() <= 2.0 + 1e-6,
         "{}\n{}",
         run_e[2],
         sim_e[2]
@@ -230,7 +230,9 @@ fn a_gateway_killed_mid_run_leaves_both_nodes_safe_and_nothing_behind() {
 
 /// Eight cases of the shipped fault campaign over SocketCAN (fresh processes per case, the
 /// gateway in for the bus faults) against the same cases in simulation: every verdict agrees,
-/// and every measured reaction agrees to within two control periods.
+/// and every measured reaction agrees to within two control periods (the controller reacts on
+/// its own clock, which on a loaded machine may run up to a period or two behind the plant's,
+/// on which the gateway applies the faults; the 1e-9 only absorbs rounding).
 #[test]
 fn fault_campaign_cases_over_vcan_agree_with_the_simulation() {
     let dir = temp_dir("vcan-fault-campaign");
@@ -309,14 +311,14 @@ fn fault_campaign_cases_over_vcan_agree_with_the_simulation() {
                 "safe_state" => {
                     let (mb, ms) = (mb.unwrap(), ms.unwrap());
                     assert!(
-                        (mb - ms).abs() <= 2.0 * period,
+                        (mb - ms).abs() <= 2.0 * period + 1e-9,
                         "{name}: safe state after {mb} s over vcan, {ms} s in simulation"
                     );
                 }
                 "detected" => {
                     let (mb, ms) = (mb.unwrap(), ms.unwrap());
                     assert!(
-                        (mb - ms).abs() <= 2.0,
+                        (mb - ms).abs() <= 2.0 + 1e-6,
                         "{name}: detected after {mb} periods over vcan, {ms} in simulation"
                     );
                 }
