@@ -1,7 +1,7 @@
 //! Transports: how frames get from one node to another. One small interface, three
 //! implementations: the in-process bus of the simulation engine ([`inproc`]), Linux SocketCAN
-//! on a vcan or a real interface ([`socketcan`]), and — through the same trait — anything a
-//! later gateway puts in between.
+//! on a vcan or a real interface ([`socketcan`]); `rig gateway` ([`crate::gateway`]) forwards
+//! between two SocketCAN interfaces and applies the faults there.
 //!
 //! Frames are [`ifoc_protocol::Frame`]s (classic CAN, 11-bit ids, up to 8 bytes); a transport
 //! also reports error frames, which receivers count.
