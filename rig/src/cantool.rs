@@ -67,14 +67,21 @@ impl Default for Inspector {
 }
 
 impl Inspector {
-    /// One receiver per message, with a timeout of ten periods (or 1 s).
+    /// One receiver per message, with a timeout of ten periods (or 1 s), for the tools'
+    /// unbound run identity 0.
     pub fn new() -> Self {
+        Self::for_run(0)
+    }
+
+    /// The same for the frames of run `run` (the identity `rig run` reports as
+    /// `extra.run_id`): its frames are `Ok`, another run's `WrongRun`.
+    pub fn for_run(run: u32) -> Self {
         let c = codec();
         let receivers = MessageKind::ALL
             .iter()
             .map(|&k| {
                 let timeout = c.layout(k).period_s().map_or(1.0, |p| 10.0 * p);
-                (c.id(k), c.receiver(k, timeout))
+                (c.id(k), c.receiver(k, timeout).for_run(run))
             })
             .collect();
         Self {
@@ -189,6 +196,7 @@ pub fn listen(
     timeout: f64,
     json: bool,
     log: Option<&Path>,
+    run: u32,
 ) -> Result<()> {
     use std::io::Write;
     let timeout = crate::domain::duration_s("--timeout", timeout).map_err(anyhow::Error::msg)?;
@@ -203,7 +211,7 @@ pub fn listen(
         )),
         None => None,
     };
-    let mut insp = Inspector::new();
+    let mut insp = Inspector::for_run(run);
     let start = Instant::now();
     let mut n = 0;
     while count.is_none_or(|c| n < c) {
@@ -298,7 +306,14 @@ pub fn build_message(name: &str, values: &[String]) -> Result<Message> {
 }
 
 /// Sends `count` frames of one message on `bus`, `period` seconds apart.
-pub fn send(bus: &str, name: &str, values: &[String], count: u64, period: f64) -> Result<()> {
+pub fn send(
+    bus: &str,
+    name: &str,
+    values: &[String],
+    count: u64,
+    period: f64,
+    run: u32,
+) -> Result<()> {
     let period = crate::domain::duration_s("--period", period).map_err(anyhow::Error::msg)?;
     let m = build_message(name, values)?;
     let c = codec();
@@ -309,7 +324,7 @@ pub fn send(bus: &str, name: &str, values: &[String], count: u64, period: f64) -
             encoded.saturated
         );
     }
-    let mut sender = c.sender(m.kind());
+    let mut sender = c.sender(m.kind()).for_run(run);
     let mut port = SocketCanBus::open(bus)?;
     for i in 0..count {
         let mut f = encoded.frame;
@@ -327,13 +342,13 @@ pub fn send(bus: &str, name: &str, values: &[String], count: u64, period: f64) -
 /// Decodes a candump log, printing every frame; returns how many frames were not `Ok`. A last
 /// line cut off before its line end (the log of a writer that was killed) is not decoded: it is
 /// reported on stderr (and as a `{"cut_line": …}` object with `json`) and counts as not `Ok`.
-pub fn decode_log(path: &Path, json: bool) -> Result<u64> {
+pub fn decode_log(path: &Path, json: bool, run: u32) -> Result<u64> {
     let f = std::fs::File::open(path).with_context(|| format!("cannot open {}", path.display()))?;
     let log = read_log_tolerant(std::io::BufReader::new(f))
         .with_context(|| path.display().to_string())?;
     let frames = log.frames;
     let mut written = Ok(());
-    let (mut bad, stats) = decode_frames(&frames, json, |line| {
+    let (mut bad, stats) = decode_frames_of_run(&frames, json, run, |line| {
         if written.is_ok() {
             written = crate::outln!("{line}");
         }
@@ -362,12 +377,18 @@ pub fn decode_log(path: &Path, json: bool) -> Result<u64> {
 
 /// Classifies and decodes the frames of a log as `rig can decode` prints them, handing each
 /// frame's line to `line`; returns how many frames were not `Ok` and the final counts.
-pub fn decode_frames(
+pub fn decode_frames(frames: &[LoggedFrame], json: bool, line: impl FnMut(String)) -> (u64, Value) {
+    decode_frames_of_run(frames, json, 0, line)
+}
+
+/// As [`decode_frames`], for the frames of run `run`.
+pub fn decode_frames_of_run(
     frames: &[LoggedFrame],
     json: bool,
+    run: u32,
     mut line: impl FnMut(String),
 ) -> (u64, Value) {
-    let mut insp = Inspector::new();
+    let mut insp = Inspector::for_run(run);
     let t0 = frames.first().map_or(0, |f| f.t_us);
     let mut bad = 0;
     for lf in frames {

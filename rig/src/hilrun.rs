@@ -466,6 +466,8 @@ pub struct ProcessRun {
     pub bus: BusLog,
     /// Wall time of the run (s).
     pub wall_s: f64,
+    /// The run identity.
+    pub run_id: u32,
     /// The signal that interrupted the run (`SIGINT`, `SIGTERM`, `SIGHUP`), if one did.
     pub interrupted: Option<&'static str>,
     /// Why the run did not complete, one line each: a node that died without a `kill_process`
@@ -903,6 +905,7 @@ pub fn run_processes(
         })
     });
     Ok(ProcessRun {
+        run_id,
         plant,
         controller,
         gateway: gateway.then(|| {
@@ -1057,6 +1060,8 @@ pub fn run_and_report(s: &Scenario, opts: &RunOptions) -> Result<crate::experime
         // adds its send and receive.
         "can_round_trip_us": pr.round_trip.hist.to_json(),
         "lockstep": opts.node_args.iter().any(|a| a == "--lockstep"),
+        // The run identity every frame of the run is protected under (for `rig can … --run-id`).
+        "run_id": pr.run_id,
         "rig_policy": pr.rig_policy.0,
         "rig_started_under": pr.rig_policy.1,
         "wall_s": pr.wall_s,

@@ -207,6 +207,10 @@ enum CanAction {
         /// Also record the raw frames to this candump log (replayable with canplayer).
         #[arg(long)]
         log: Option<PathBuf>,
+        /// The run identity the frames are protected under: a live `rig run`'s (its report's
+        /// `extra.run_id`), or 0, the tools' own.
+        #[arg(long, default_value_t = 0)]
+        run_id: u32,
     },
     /// Encode one message (values in SI units, by DBC signal name), protect it and send it.
     Send {
@@ -223,6 +227,10 @@ enum CanAction {
         /// Time between frames (s).
         #[arg(long, default_value_t = 0.001, value_parser = domain::parser("period"))]
         period: f64,
+        /// The run identity the frames are protected under: a live `rig run`'s (its report's
+        /// `extra.run_id`), or 0, the tools' own.
+        #[arg(long, default_value_t = 0)]
+        run_id: u32,
     },
     /// Decode a candump log (`candump -l`) with the rig's codec and E2E checks.
     Decode {
@@ -231,6 +239,10 @@ enum CanAction {
         /// One JSON object per line instead of text.
         #[arg(long)]
         json: bool,
+        /// The run identity the frames are protected under: a live `rig run`'s (its report's
+        /// `extra.run_id`), or 0, the tools' own.
+        #[arg(long, default_value_t = 0)]
+        run_id: u32,
     },
 }
 
@@ -695,8 +707,9 @@ fn run(cli: Cli) -> Result<ExitCode> {
                 timeout,
                 json,
                 log,
+                run_id,
             } => {
-                ifoc_rig::cantool::listen(&bus, count, timeout, json, log.as_deref())?;
+                ifoc_rig::cantool::listen(&bus, count, timeout, json, log.as_deref(), run_id)?;
                 Ok(ExitCode::SUCCESS)
             }
             CanAction::Send {
@@ -705,12 +718,13 @@ fn run(cli: Cli) -> Result<ExitCode> {
                 values,
                 count,
                 period,
+                run_id,
             } => {
-                ifoc_rig::cantool::send(&bus, &message, &values, count, period)?;
+                ifoc_rig::cantool::send(&bus, &message, &values, count, period, run_id)?;
                 Ok(ExitCode::SUCCESS)
             }
-            CanAction::Decode { log, json } => {
-                let bad = ifoc_rig::cantool::decode_log(&log, json)?;
+            CanAction::Decode { log, json, run_id } => {
+                let bad = ifoc_rig::cantool::decode_log(&log, json, run_id)?;
                 Ok(if bad == 0 {
                     ExitCode::SUCCESS
                 } else {

@@ -231,3 +231,47 @@ fn campaign_cli_writes_junit_and_fails_when_a_case_fails() {
     assert_eq!(summary["passed"], 1);
     assert!(dir.join("out/cases/k4/report.json").exists());
 }
+
+/// `rig can decode --run-id N` checks the frames of run N: the frames of a live run (its report's
+/// `extra.run_id`) are `Ok` under its identity and fail under the tools' own (0).
+#[test]
+fn can_decode_checks_the_frames_of_the_run_it_is_given() {
+    use ifoc_protocol::{CurrentCommand, Message, MessageKind};
+    let dir = temp_dir("can-decode-run-id");
+    let c = ifoc_rig::nodes::codec();
+    let mut sender = c.sender(MessageKind::CurrentCommand).for_run(77);
+    let mut log = String::new();
+    for i in 0..5u32 {
+        let mut f = c
+            .encode(&Message::CurrentCommand(CurrentCommand {
+                slip: 1.0,
+                id: 4.0,
+                iq: 0.5,
+            }))
+            .frame;
+        sender.stamp(&mut f).unwrap();
+        let hex: String = f.payload().iter().map(|b| format!("{b:02X}")).collect();
+        log.push_str(&format!(
+            "({}.{:06}) vcan0 {:03X}#{hex}\n",
+            1000,
+            i * 1000,
+            f.id
+        ));
+    }
+    let p = dir.join("run77.log");
+    std::fs::write(&p, log).unwrap();
+    let ok = rig(&["can", "decode", p.to_str().unwrap(), "--run-id", "77"]);
+    assert_eq!(
+        ok.status.code(),
+        Some(0),
+        "{}",
+        String::from_utf8_lossy(&ok.stdout)
+    );
+    let other = rig(&["can", "decode", p.to_str().unwrap()]);
+    assert_eq!(other.status.code(), Some(1));
+    let text = String::from_utf8_lossy(&other.stdout);
+    assert!(
+        text.contains("WrongRun") || text.contains("WrongCrc"),
+        "{text}"
+    );
+}
