@@ -249,8 +249,7 @@ struct PlantClock {
     wraps: f64,
 }
 
-/// The period of `PlantTime` on the wire (s): 2²⁴ × 0.1 ms.
-const PLANT_TIME_PERIOD: f64 = 1677.7216;
+use crate::nodes::PLANT_TIME_PERIOD;
 
 impl PlantClock {
     fn continuous(&mut self, wire: f64) -> f64 {

@@ -531,8 +531,9 @@ pub fn run_controller(
             return Ok(false);
         }
         let (frame, ev) = node.tick(t);
+        // Its events go on the plant's clock, the run's (see `ControllerNode::clock_offset`).
         if let Some(ev) = ev {
-            out.events.push((t, ev.what()));
+            out.events.push((t - node.clock_offset(), ev.what()));
         }
         // Lockstep: the answer is awaited until the next deadline; the socket's timeout is set
         // before the write, so only the write and the read lie in the measured round trip.
@@ -571,7 +572,7 @@ pub fn run_controller(
             bus.send(&status.frame(st, fault, node.rx_stats(), out.overruns))?;
         }
         while let Some((t, ev)) = node.take_detection() {
-            out.events.push((t, ev.what()));
+            out.events.push((t - node.clock_offset(), ev.what()));
         }
         publish(&node, t, out.overruns);
         Ok(true)

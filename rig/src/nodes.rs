@@ -247,6 +247,9 @@ pub fn resolve(s: &Scenario) -> Resolved {
     }
 }
 
+/// The period of the feedback's `PlantTime` on the wire (s): 2²⁴ × 0.1 ms.
+pub const PLANT_TIME_PERIOD: f64 = 1677.7216;
+
 /// Something a node reports when its state changes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum NodeEvent {
@@ -797,6 +800,8 @@ pub struct ControllerNode {
     detections: Detections,
     /// A safe stop seen while a frame was checked, reported by the next tick.
     pending_event: Option<NodeEvent>,
+    /// See [`ControllerNode::clock_offset`].
+    clock_offset: f64,
 }
 
 impl ControllerNode {
@@ -831,6 +836,7 @@ impl ControllerNode {
             feedback_echo: None,
             detections: Detections::new(),
             pending_event: None,
+            clock_offset: 0.0,
             cfg,
         }
     }
@@ -866,7 +872,19 @@ impl ControllerNode {
         if let Ok(Message::SpeedFeedback(f)) = self.codec.decode(frame) {
             self.speed = f.speed;
             self.feedback_echo = Some(f.cmd_echo);
+            // How far this clock is ahead of the plant's (the wire's 24-bit time wraps).
+            let d = now - f.plant_time;
+            self.clock_offset = d - PLANT_TIME_PERIOD * (d / PLANT_TIME_PERIOD).round();
         }
+    }
+
+    /// How far this controller's clock was ahead of the plant's at the last accepted feedback
+    /// (its time minus the feedback's `PlantTime`, which includes the frame's transport time):
+    /// over the bus, where each node keeps its own clock, this puts the controller's events on
+    /// the plant's clock, the run's. In simulation both share one clock and it is the
+    /// quantization of `PlantTime` only.
+    pub fn clock_offset(&self) -> f64 {
+        self.clock_offset
     }
 
     /// One control period at `now`: the command frame to send, and an event when the controller
@@ -1039,6 +1057,29 @@ mod tests {
             r.controller.schedule.steps,
             (s.duration * s.rates.control_hz).round() as u64
         );
+    }
+
+    #[test]
+    fn the_controller_measures_how_far_its_clock_is_ahead_of_the_plant_s() {
+        let s = scenario();
+        let r = resolve(&s);
+        let mut plant = PlantNode::new(r.plant.config, 0.0);
+        let mut ctl = ControllerNode::new(r.controller.config, 0.0);
+        let h = 1.0 / s.rates.plant_hz;
+        for _ in 0..20 {
+            plant.step(plant.motor().time);
+        }
+        // The plant is at 2 ms; the controller takes its feedback at 2.7 ms of its own clock.
+        let fb = plant.feedback();
+        ctl.on_frame(&fb, 20.0 * h + 0.0007);
+        assert!(
+            (ctl.clock_offset() - 0.0007).abs() < 1e-9,
+            "{}",
+            ctl.clock_offset()
+        );
+        // Across the wrap of the wire's 24-bit time the offset stays small.
+        let d = 1677.7216 + 0.0007;
+        assert!((d - PLANT_TIME_PERIOD * (d / PLANT_TIME_PERIOD).round() - 0.0007).abs() < 1e-9);
     }
 
     #[test]
