@@ -431,7 +431,8 @@ fn rig_vcan_reports_an_existing_interface() {
         .args(["can", "listen", "--bus", "vcan9", "--count", "1"])
         .output()
         .unwrap();
-    assert_eq!(out.status.code(), Some(2));
+    // A missing interface is the environment's lack, not bad input (`rig/src/exit.rs`).
+    assert_eq!(out.status.code(), Some(3));
     assert!(
         String::from_utf8_lossy(&out.stderr).contains("no CAN interface named \"vcan9\""),
         "{}",
