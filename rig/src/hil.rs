@@ -158,6 +158,8 @@ struct LoopOutcome {
     hist: LatencyHistogram,
     overruns: u64,
     events: Vec<(f64, &'static str)>,
+    /// Events beyond [`MAX_EVENTS`], not listed.
+    events_dropped: u64,
     period_ns: i64,
     stopped: bool,
     /// Command-to-feedback round trips (lockstep controller only).
@@ -166,7 +168,19 @@ struct LoopOutcome {
     answer: Option<LatencyHistogram>,
 }
 
+/// Events a node's summary lists at most; the rest are counted (a flood of random frames can
+/// cause a detection per accepted frame).
+const MAX_EVENTS: usize = 256;
+
 impl LoopOutcome {
+    fn event(&mut self, t: f64, what: &'static str) {
+        if self.events.len() < MAX_EVENTS {
+            self.events.push((t, what));
+        } else {
+            self.events_dropped += 1;
+        }
+    }
+
     fn new(period_ns: i64) -> Self {
         Self {
             steps: 0,
@@ -174,6 +188,7 @@ impl LoopOutcome {
             hist: LatencyHistogram::default(),
             overruns: 0,
             events: Vec::with_capacity(8),
+            events_dropped: 0,
             period_ns,
             stopped: false,
             round_trip: None,
@@ -255,6 +270,7 @@ fn finish(
             "wrong_run": rx.wrong_run,
         },
         "events": out.events.iter().map(|(t, w)| json!({"t": t, "what": w})).collect::<Vec<_>>(),
+        "events_dropped": out.events_dropped,
         "stopped_by_rig": out.stopped,
         "policy": crate::rt::thread_policy(),
     });
@@ -443,12 +459,12 @@ pub fn run_plant(
                 status_due |= k.is_multiple_of(status_every);
                 if k < n_steps {
                     if let Some(ev) = node.step(t) {
-                        out.events.push((t, ev.what()));
+                        out.event(t, ev.what());
                         status_due = true;
                     }
                 }
                 while let Some((t, ev)) = node.take_detection() {
-                    out.events.push((t, ev.what()));
+                    out.event(t, ev.what());
                 }
                 k += 1;
             }
@@ -484,13 +500,13 @@ pub fn run_plant(
             // The last sample is the state at the end: no step after it.
             if k < n_steps {
                 if let Some(ev) = node.step(t) {
-                    out.events.push((t, ev.what()));
+                    out.event(t, ev.what());
                     let (st, fault) = node.status();
                     bus.send(&status.frame(st, fault, node.rx_stats(), out.overruns))?;
                 }
             }
             while let Some((t, ev)) = node.take_detection() {
-                out.events.push((t, ev.what()));
+                out.event(t, ev.what());
             }
             Ok(true)
         })?;
@@ -533,7 +549,7 @@ pub fn run_controller(
         let (frame, ev) = node.tick(t);
         // Its events go on the plant's clock, the run's (see `ControllerNode::clock_offset`).
         if let Some(ev) = ev {
-            out.events.push((t - node.clock_offset(), ev.what()));
+            out.event(t - node.clock_offset(), ev.what());
         }
         // Lockstep: the answer is awaited until the next deadline; the socket's timeout is set
         // before the write, so only the write and the read lie in the measured round trip.
@@ -572,7 +588,7 @@ pub fn run_controller(
             bus.send(&status.frame(st, fault, node.rx_stats(), out.overruns))?;
         }
         while let Some((t, ev)) = node.take_detection() {
-            out.events.push((t - node.clock_offset(), ev.what()));
+            out.event(t - node.clock_offset(), ev.what());
         }
         publish(&node, t, out.overruns);
         Ok(true)
