@@ -4,7 +4,7 @@
 //! show what the gateway dropped. A gateway killed mid-run leaves both nodes in their safe
 //! states, the run marked incomplete, and nothing behind.
 
-use super::{no_node_process_left, rig_run, BUS};
+use super::{no_node_process_left, no_process_left, rig_run, BUS};
 use ifoc_tests::{rig, rig_bin, temp_dir};
 use serde_json::Value;
 use std::path::{Path, PathBuf};
@@ -41,15 +41,7 @@ fn event_times(events: &Value, what: &str) -> Vec<f64> {
 }
 
 fn no_gateway_left() {
-    let st = Command::new("pgrep")
-        .args(["-f", "rig gateway"])
-        .output()
-        .expect("pgrep");
-    assert!(
-        st.stdout.is_empty(),
-        "a gateway is still running: {}",
-        String::from_utf8_lossy(&st.stdout)
-    );
+    no_process_left(&["-f", "rig gateway"], "gateway");
 }
 
 #[test]

@@ -638,17 +638,19 @@ fn rig_run_under(
     (o, serde_json::from_str(&report).unwrap())
 }
 
+/// Fails if a process matching `pgrep ARGS` (the process `what`) is still running.
+fn no_process_left(args: &[&str], what: &str) {
+    let st = Command::new("pgrep").args(args).output().expect("pgrep");
+    assert!(
+        st.stdout.is_empty(),
+        "a {what} process is still running: {}",
+        String::from_utf8_lossy(&st.stdout)
+    );
+}
+
 fn no_node_process_left() {
     for name in ["plant", "controller"] {
-        let st = Command::new("pgrep")
-            .args(["-x", name])
-            .output()
-            .expect("pgrep");
-        assert!(
-            st.stdout.is_empty(),
-            "a {name} process is still running: {}",
-            String::from_utf8_lossy(&st.stdout)
-        );
+        no_process_left(&["-x", name], name);
     }
 }
 
