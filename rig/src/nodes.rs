@@ -801,7 +801,7 @@ pub struct ControllerNode {
     /// A safe stop seen while a frame was checked, reported by the next tick.
     pending_event: Option<NodeEvent>,
     /// See [`ControllerNode::clock_offset`].
-    clock_offset: f64,
+    clock_offset: Option<f64>,
 }
 
 impl ControllerNode {
@@ -836,7 +836,7 @@ impl ControllerNode {
             feedback_echo: None,
             detections: Detections::new(),
             pending_event: None,
-            clock_offset: 0.0,
+            clock_offset: None,
             cfg,
         }
     }
@@ -872,19 +872,24 @@ impl ControllerNode {
         if let Ok(Message::SpeedFeedback(f)) = self.codec.decode(frame) {
             self.speed = f.speed;
             self.feedback_echo = Some(f.cmd_echo);
-            // How far this clock is ahead of the plant's (the wire's 24-bit time wraps).
+            // How far this clock is ahead of the plant's (the wire's 24-bit time wraps), plus
+            // this frame's transport time: the least over the run is the best estimate.
             let d = now - f.plant_time;
-            self.clock_offset = d - PLANT_TIME_PERIOD * (d / PLANT_TIME_PERIOD).round();
+            let d = d - PLANT_TIME_PERIOD * (d / PLANT_TIME_PERIOD).round();
+            self.clock_offset = Some(self.clock_offset.map_or(d, |o: f64| o.min(d)));
         }
     }
 
-    /// How far this controller's clock was ahead of the plant's at the last accepted feedback
-    /// (its time minus the feedback's `PlantTime`, which includes the frame's transport time):
-    /// over the bus, where each node keeps its own clock, this puts the controller's events on
-    /// the plant's clock, the run's. In simulation both share one clock and it is the
-    /// quantization of `PlantTime` only.
+    /// How far this controller's clock is ahead of the plant's: the least, over the accepted
+    /// feedback so far, of its time at reception minus the frame's `PlantTime` (each such
+    /// difference adds the frame's transport time and the wait for the next tick, so the least
+    /// comes nearest to the true offset, and an event shifted by it never lands before the
+    /// plant time of the frame that caused it). Over the bus, where each node keeps its own
+    /// clock, this puts the controller's events on the plant's clock, the run's. In simulation
+    /// both share one clock and it is the quantization of `PlantTime` only. Zero before the
+    /// first feedback.
     pub fn clock_offset(&self) -> f64 {
-        self.clock_offset
+        self.clock_offset.unwrap_or(0.0)
     }
 
     /// One control period at `now`: the command frame to send, and an event when the controller
@@ -1077,6 +1082,18 @@ mod tests {
             "{}",
             ctl.clock_offset()
         );
+        // A later frame that took longer (or waited for a tick) does not move it; a quicker one
+        // does.
+        for _ in 0..10 {
+            plant.step(plant.motor().time);
+        }
+        ctl.on_frame(&plant.feedback(), 30.0 * h + 0.0009);
+        assert!((ctl.clock_offset() - 0.0007).abs() < 1e-9);
+        for _ in 0..10 {
+            plant.step(plant.motor().time);
+        }
+        ctl.on_frame(&plant.feedback(), 40.0 * h + 0.0005);
+        assert!((ctl.clock_offset() - 0.0005).abs() < 1e-9);
         // Across the wrap of the wire's 24-bit time the offset stays small.
         let d = 1677.7216 + 0.0007;
         assert!((d - PLANT_TIME_PERIOD * (d / PLANT_TIME_PERIOD).round() - 0.0007).abs() < 1e-9);
