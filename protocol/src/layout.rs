@@ -345,6 +345,27 @@ impl SignalLayout {
         raw as f64 * self.factor + self.offset
     }
 
+    /// The physical value of this signal in `frame` (its payload read as little-endian).
+    pub fn read(&self, frame: &crate::Frame) -> f64 {
+        self.physical(self.extract(u64::from_le_bytes(frame.data)))
+    }
+
+    /// Writes the physical value `value` of this signal into `frame`, rounded to its step and
+    /// clamped to its range as the encoder does; returns whether it had to be clamped (or was
+    /// NaN). The other signals, the alive counter and the CRC are left as they are.
+    pub fn write(&self, frame: &mut crate::Frame, value: f64) -> bool {
+        let (raw, saturated) = self.quantize(value);
+        let mut payload = u64::from_le_bytes(frame.data);
+        self.insert(&mut payload, raw);
+        frame.data = payload.to_le_bytes();
+        saturated
+    }
+
+    /// Whether this is the message's alive counter or its CRC (the E2E protection).
+    pub fn is_e2e(&self) -> bool {
+        matches!(self.role, Role::Counter | Role::Crc)
+    }
+
     fn mask(&self) -> u64 {
         (1u64 << self.bits) - 1
     }

@@ -851,3 +851,33 @@ fn enum_signals_carry_their_value_maps() {
         }
     }
 }
+
+#[test]
+fn a_signal_reads_and_writes_by_name_as_the_codec_encodes_it() {
+    let c = codec();
+    let fb = SpeedFeedback {
+        speed: 123.456,
+        plant_time: 1.5,
+        cmd_echo: 3,
+    };
+    let mut f = c.encode(&Message::SpeedFeedback(fb)).frame;
+    let layout = c.layout(MessageKind::SpeedFeedback);
+    let speed = layout.signal("Speed").unwrap();
+    assert!((speed.read(&f) - 123.456).abs() < 1e-9);
+    assert!(!speed.write(&mut f, -42.0015));
+    // Rounded to its step as the encoder rounds, the other signals untouched.
+    match c.decode(&f).unwrap() {
+        Message::SpeedFeedback(got) => {
+            let want = c.encode(&Message::SpeedFeedback(SpeedFeedback {
+                speed: -42.0015,
+                ..fb
+            }));
+            assert_eq!(got.speed, speed.read(&want.frame));
+            assert_eq!((got.plant_time, got.cmd_echo), (fb.plant_time, fb.cmd_echo));
+        }
+        m => panic!("{m:?}"),
+    }
+    assert!(speed.write(&mut f, 1e9), "clamped at its range");
+    assert_eq!(speed.read(&f), speed.max());
+    assert!(layout.counter().is_e2e() && layout.crc().is_e2e() && !speed.is_e2e());
+}

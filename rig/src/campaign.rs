@@ -335,6 +335,7 @@ impl Campaign {
                     faults,
                     expects,
                     run.duration,
+                    run.bus.bitrate,
                     &loc,
                 )?;
                 case.faults = Some(f);

@@ -12,7 +12,12 @@
 //! behind the wall clock (a loaded machine) meets its faults at the same simulated instants as
 //! in simulation. A frame the
 //! model delays is held and sent when due; a dropped one is not sent; an altered one is sent as
-//! altered. Error frames are counted, not forwarded (a raw socket cannot send one).
+//! altered; what a fault injects (a babbling node's frames, error frames) goes to both sides.
+//! With a bitrate every frame then crosses the wire model ([`crate::wire::Wire`]) on the run's
+//! clock, and is sent when the model delivers it: its stuffed length's time after it won the
+//! bus by arbitration. Error frames seen on either side are counted, not forwarded. Error-frame
+//! faults are refused on a real interface, whose driver transmits no error frame a program
+//! writes.
 //!
 //! The process prints `ready` on stdout once both sockets are open, and its JSON summary when
 //! its standard input closes (the rig closes it after the nodes have stopped) or at the rig's
@@ -20,9 +25,10 @@
 
 use crate::bus::socketcan::SocketCanBus;
 use crate::bus::{BusEvent, Transport};
-use crate::faults::{BusCounters, FaultModel, Verdict};
+use crate::faults::{BusCounters, FaultModel, Injection, Verdict, ERROR_FRAME_CLASS};
 use crate::rt::{now_ns, LatencyHistogram};
 use crate::scenario::Fault;
+use crate::wire::{Wire, WireItem};
 use anyhow::Result;
 use ifoc_protocol::{Frame, RigCommand};
 use serde::{Deserialize, Serialize};
@@ -31,12 +37,15 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
 
-/// What the gateway is given: the scenario's bus faults.
+/// What the gateway is given: the scenario's bus faults and its bus.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct GatewaySetup {
     /// The bus faults (`kill_process` is not one and is not given).
     pub faults: Vec<Fault>,
+    /// The wire model's bitrate (bit/s); none: frames pass at once.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub bitrate: Option<u32>,
 }
 
 impl GatewaySetup {
@@ -49,7 +58,13 @@ impl GatewaySetup {
                 .filter(|f| crate::faults::is_bus_fault(f))
                 .cloned()
                 .collect(),
+            bitrate: s.bus.bitrate,
         }
+    }
+
+    /// Whether a scenario needs the gateway: a bus fault or a bitrate.
+    pub fn needed(s: &crate::scenario::Scenario) -> bool {
+        s.bus.bitrate.is_some() || s.faults.iter().any(crate::faults::is_bus_fault)
     }
 }
 
@@ -68,12 +83,10 @@ pub struct GatewayOptions {
     pub stop_grace: Duration,
 }
 
-/// One direction.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Side {
-    Plant,
-    Controller,
-}
+/// Where a frame came from (the wire model's sender index): a node's side, or a fault.
+const FROM_PLANT: usize = 0;
+const FROM_CONTROLLER: usize = 1;
+const FROM_FAULT: usize = 2;
 
 /// What the gateway did, printed as JSON at its end.
 #[derive(Debug, Clone, Serialize)]
@@ -90,7 +103,7 @@ pub struct GatewaySummary {
     pub faults: BusCounters,
     /// Frames passed before the start, unchanged.
     pub before_start: u64,
-    /// Error frames seen (not forwarded).
+    /// Error frames seen on either side (not forwarded: the faults' own go to both sides).
     pub error_frames: u64,
     /// Frames that could not be sent (the interface refused them).
     pub send_errors: u64,
@@ -98,6 +111,30 @@ pub struct GatewaySummary {
     pub max_held: usize,
     /// From reading a frame to sending it, for frames sent at once (µs percentiles).
     pub forward_us: serde_json::Value,
+    /// The wire model's figures, with a bitrate: per-frame delay from offer to delivery on the
+    /// run's clock, bus load.
+    pub wire: Option<crate::wire::WireSummary>,
+    /// Sending a frame the wire model delivered, against its delivery time (µs of run time:
+    /// how late the gateway's wake-ups were), with a bitrate.
+    pub wire_late_us: serde_json::Value,
+}
+
+/// Why a gateway refuses its setup before it forwards anything.
+pub fn refusal(setup: &GatewaySetup, opts: &GatewayOptions) -> Option<String> {
+    let error_frames = setup
+        .faults
+        .iter()
+        .any(|f| f.kind == crate::scenario::FaultKind::ErrorFrames);
+    if error_frames {
+        for iface in [&opts.plant_side, &opts.controller_side] {
+            if !crate::bus::socketcan::is_virtual(iface) {
+                return Some(format!(
+                    "error_frames needs a medium that carries an error frame written by a program: {iface} is a real CAN interface, whose driver sends no such thing; run the scenario over vcan, or without error_frames"
+                ));
+            }
+        }
+    }
+    None
 }
 
 /// Runs the gateway until `stop` is set (or the rig's `Stop` plus the grace time).
@@ -106,15 +143,25 @@ pub fn run(
     opts: &GatewayOptions,
     stop: &AtomicBool,
 ) -> Result<GatewaySummary> {
+    if let Some(why) = refusal(setup, opts) {
+        anyhow::bail!(why);
+    }
     let mut plant = SocketCanBus::open(&opts.plant_side)?;
     let mut ctrl = SocketCanBus::open(&opts.controller_side)?;
     println!("ready");
-    let mut model = FaultModel::new(&setup.faults);
-    // (release time in run seconds, destination, frame), in release order.
-    let mut held: VecDeque<(f64, Side, Frame)> = VecDeque::new();
+    let mut model = FaultModel::new(&setup.faults, opts.run_id);
+    let mut wire = setup.bitrate.map(|b| {
+        let mut w = Wire::new(b);
+        w.set_queue_limit(FROM_FAULT, crate::bus::inproc::BABBLER_QUEUE);
+        w
+    });
+    // Frames a fault delays, until they go on the wire (or out): (run time, sender, frame), in
+    // time order.
+    let mut held: VecDeque<(f64, usize, Frame)> = VecDeque::with_capacity(256);
     let mut start_ns: Option<i64> = None;
     let mut stop_at_ns: Option<i64> = None;
     let mut hist = LatencyHistogram::default();
+    let mut late = LatencyHistogram::default();
     let mut sum = GatewaySummary {
         started: false,
         t_end: 0.0,
@@ -126,6 +173,8 @@ pub fn run(
         send_errors: 0,
         max_held: 0,
         forward_us: serde_json::Value::Null,
+        wire: None,
+        wire_late_us: serde_json::Value::Null,
     };
     let feedback_id = crate::nodes::codec().id(ifoc_protocol::MessageKind::SpeedFeedback);
     // (plant time, when its feedback was read): the clock's anchor once feedback flows.
@@ -137,18 +186,49 @@ pub fn run(
         (Some(_), Some((t, at))) => t + (now - at) as f64 * 1e-9 * opts.time_scale,
         (Some(s), None) => (now - s) as f64 * 1e-9 * opts.time_scale,
     };
-    let send = |side: Side,
-                f: &Frame,
-                plant: &mut SocketCanBus,
-                ctrl: &mut SocketCanBus,
-                sum: &mut GatewaySummary| {
-        let (bus, n) = match side {
-            Side::Plant => (plant, &mut sum.to_plant),
-            Side::Controller => (ctrl, &mut sum.to_controller),
+    // Sends what came from `from` to the other side (what a fault made, to both).
+    let out = |from: usize,
+               ev: BusEvent,
+               plant: &mut SocketCanBus,
+               ctrl: &mut SocketCanBus,
+               sum: &mut GatewaySummary| {
+        let sides: &[usize] = match from {
+            FROM_PLANT => &[FROM_CONTROLLER],
+            FROM_CONTROLLER => &[FROM_PLANT],
+            _ => &[FROM_PLANT, FROM_CONTROLLER],
         };
-        match bus.send(f) {
-            Ok(()) => *n += 1,
-            Err(_) => sum.send_errors += 1,
+        for &side in sides {
+            let (bus, n) = match side {
+                FROM_PLANT => (&mut *plant, &mut sum.to_plant),
+                _ => (&mut *ctrl, &mut sum.to_controller),
+            };
+            let r = match ev {
+                BusEvent::Frame(f) => bus.send(&f),
+                BusEvent::ErrorFrame(class) => bus.send_error_frame(class),
+            };
+            match r {
+                Ok(()) => *n += 1,
+                Err(_) => sum.send_errors += 1,
+            }
+        }
+    };
+    // Sends what the wire delivers by run time `until` (the clock reads `t`), recording how
+    // late each went out.
+    let deliver = |wire: &mut Option<Wire>,
+                   until: f64,
+                   t: f64,
+                   plant: &mut SocketCanBus,
+                   ctrl: &mut SocketCanBus,
+                   sum: &mut GatewaySummary,
+                   late: &mut LatencyHistogram| {
+        let Some(w) = wire.as_mut() else { return };
+        while let Some(d) = w.pop_due(until) {
+            let ev = match d.what {
+                WireItem::Frame(f) => BusEvent::Frame(f),
+                WireItem::ErrorFrame => BusEvent::ErrorFrame(ERROR_FRAME_CLASS),
+            };
+            out(d.from, ev, plant, ctrl, sum);
+            late.record(((t - d.at) / opts.time_scale * 1e9) as i64);
         }
     };
     loop {
@@ -157,26 +237,60 @@ pub fn run(
             break;
         }
         let t = run_time(start_ns, anchor, now);
-        // Frames due go out first.
-        while held.front().is_some_and(|(at, _, _)| *at <= t) {
-            let (_, side, f) = held.pop_front().expect("a held frame");
-            send(side, &f, &mut plant, &mut ctrl, &mut sum);
-        }
-        let wait = match held.front() {
-            Some((at, _, _)) => {
-                Duration::from_secs_f64(((at - t) / opts.time_scale).clamp(0.0, 0.005))
+        // What is due goes out first: the faults' injections and the delayed frames, onto the
+        // wire (or out), in time order; then what the wire delivers.
+        loop {
+            let inj = model.next_injection().filter(|&ti| ti <= t);
+            let due = held.front().map(|(at, _, _)| *at).filter(|&at| at <= t);
+            let (at, from, ev) = match (inj, due) {
+                (Some(ti), d) if d.is_none_or(|d| ti <= d) => {
+                    let Some((at, what)) = model.take_injection(t) else {
+                        break;
+                    };
+                    let ev = match what {
+                        Injection::Frame(f) => BusEvent::Frame(f),
+                        Injection::ErrorFrame => BusEvent::ErrorFrame(ERROR_FRAME_CLASS),
+                    };
+                    (at, FROM_FAULT, ev)
+                }
+                (_, Some(_)) => {
+                    let (at, from, f) = held.pop_front().expect("a held frame");
+                    (at, from, BusEvent::Frame(f))
+                }
+                _ => break,
+            };
+            // The wire first moves on to the offer's time (so a babbler's next frame meets the
+            // bus as it is then).
+            deliver(&mut wire, at, t, &mut plant, &mut ctrl, &mut sum, &mut late);
+            match (wire.as_mut(), ev) {
+                (Some(w), BusEvent::Frame(f)) => w.offer(at, from, f),
+                (Some(w), BusEvent::ErrorFrame(_)) => w.offer_error_frame(at),
+                (None, ev) => out(from, ev, &mut plant, &mut ctrl, &mut sum),
             }
-            None => Duration::from_millis(5),
+        }
+        deliver(&mut wire, t, t, &mut plant, &mut ctrl, &mut sum, &mut late);
+        let next = [
+            held.front().map(|(at, _, _)| *at),
+            model.next_injection(),
+            wire.as_mut().and_then(|w| w.next_due()),
+        ]
+        .into_iter()
+        .flatten()
+        .fold(f64::INFINITY, f64::min);
+        let wait = if next.is_finite() && t.is_finite() {
+            Duration::from_secs_f64(((next - t) / opts.time_scale).clamp(0.0, 0.005))
+        } else {
+            Duration::from_millis(5)
         };
         let (from_plant, from_ctrl) = SocketCanBus::wait_either(&plant, &ctrl, wait)?;
-        for (readable, from) in [(from_plant, Side::Plant), (from_ctrl, Side::Controller)] {
+        for (readable, from) in [(from_plant, FROM_PLANT), (from_ctrl, FROM_CONTROLLER)] {
             if !readable {
                 continue;
             }
             loop {
                 let ev = match from {
-                    Side::Plant => plant.recv(Duration::ZERO)?,
-                    Side::Controller => ctrl.recv(Duration::ZERO)?,
+                    FROM_PLANT => plant.recv(Duration::ZERO)?,
+                    _ => ctrl.recv(Duration::ZERO)?,
                 };
                 let Some(ev) = ev else { break };
                 let read_ns = now_ns();
@@ -187,12 +301,8 @@ pub fn run(
                         continue;
                     }
                 };
-                let to = match from {
-                    Side::Plant => Side::Controller,
-                    Side::Controller => Side::Plant,
-                };
                 match crate::hil::rig_command(&f, opts.run_id) {
-                    Some(RigCommand::Start) if start_ns.is_none() && from == Side::Plant => {
+                    Some(RigCommand::Start) if start_ns.is_none() && from == FROM_PLANT => {
                         start_ns = Some(read_ns);
                         sum.started = true;
                     }
@@ -203,10 +313,10 @@ pub fn run(
                 }
                 if start_ns.is_none() {
                     sum.before_start += 1;
-                    send(to, &f, &mut plant, &mut ctrl, &mut sum);
+                    out(from, BusEvent::Frame(f), &mut plant, &mut ctrl, &mut sum);
                     continue;
                 }
-                if from == Side::Plant
+                if from == FROM_PLANT
                     && f.id == feedback_id
                     && ifoc_protocol::crc_matches(&f, opts.run_id)
                 {
@@ -219,16 +329,28 @@ pub fn run(
                 let t = run_time(start_ns, anchor, read_ns);
                 match model.apply(t, &f) {
                     Verdict::Drop => {}
-                    Verdict::Deliver { at, frame } if at <= t => {
-                        send(to, &frame, &mut plant, &mut ctrl, &mut sum);
-                        hist.record(now_ns() - read_ns);
-                    }
+                    Verdict::Deliver { at, frame } if at <= t => match wire.as_mut() {
+                        Some(w) => {
+                            // Nothing is due before `t` here: the loop above sent it.
+                            w.offer(t, from, frame);
+                        }
+                        None => {
+                            out(
+                                from,
+                                BusEvent::Frame(frame),
+                                &mut plant,
+                                &mut ctrl,
+                                &mut sum,
+                            );
+                            hist.record(now_ns() - read_ns);
+                        }
+                    },
                     Verdict::Deliver { at, frame } => {
                         let pos = held
                             .iter()
                             .rposition(|(a, _, _)| *a <= at)
                             .map_or(0, |p| p + 1);
-                        held.insert(pos, (at, to, frame));
+                        held.insert(pos, (at, from, frame));
                         sum.max_held = sum.max_held.max(held.len());
                     }
                 }
@@ -238,6 +360,10 @@ pub fn run(
     sum.t_end = run_time(start_ns, anchor, now_ns()).max(0.0);
     sum.faults = model.counters();
     sum.forward_us = hist.to_json();
+    if let Some(w) = wire.as_ref() {
+        sum.wire = Some(w.stats_ref().summary(sum.t_end));
+        sum.wire_late_us = late.to_json();
+    }
     Ok(sum)
 }
 

@@ -229,14 +229,14 @@ struct RoundTrips {
 
 /// Reads every frame already queued. Returns true when the rig's `Stop` for this run was among
 /// them (the frames after it are left unread); hands every other frame to `on_frame`.
-fn drain(bus: &mut SocketCanBus, run_id: u32, mut on_frame: impl FnMut(&Frame)) -> Result<bool> {
+fn drain(bus: &mut SocketCanBus, run_id: u32, mut on_event: impl FnMut(&BusEvent)) -> Result<bool> {
     while let Some(ev) = bus.recv(Duration::ZERO)? {
         if let BusEvent::Frame(f) = ev {
             if rig_command(&f, run_id) == Some(RigCommand::Stop) {
                 return Ok(true);
             }
-            on_frame(&f);
         }
+        on_event(&ev);
     }
     Ok(false)
 }
@@ -440,7 +440,10 @@ pub fn run_plant(
                         continue;
                     }
                 }
-                Some(_) => continue,
+                Some(BusEvent::ErrorFrame(_)) => {
+                    node.on_error_frame(t);
+                    continue;
+                }
                 None => {}
             }
             if pending {
@@ -484,9 +487,7 @@ pub fn run_plant(
         let mut timer = PeriodicTimer::new(period, now_ns());
         k = periodic(&mut timer, &mut out, n_steps, |k, _, out| {
             let t = k as f64 * h;
-            if drain(&mut bus, args.run_id, |f| {
-                node.on_frame(f, t);
-            })? {
+            if drain(&mut bus, args.run_id, |ev| node.on_event(ev, t))? {
                 return Ok(false);
             }
             if k.is_multiple_of(feedback_every) {
@@ -543,7 +544,7 @@ pub fn run_controller(
     let feedback_id = codec().id(MessageKind::SpeedFeedback);
     let k = periodic(&mut timer, &mut out, n_steps, |k, next_due_ns, out| {
         let t = k as f64 * period_sim;
-        if drain(&mut bus, args.run_id, |f| node.on_frame(f, t))? {
+        if drain(&mut bus, args.run_id, |ev| node.on_event(ev, t))? {
             return Ok(false);
         }
         let (frame, ev) = node.tick(t);
@@ -575,7 +576,7 @@ pub fn run_controller(
                             answered = true;
                         }
                     }
-                    Some(_) => {}
+                    Some(BusEvent::ErrorFrame(_)) => node.on_error_frame(t),
                     None => break,
                 }
             }

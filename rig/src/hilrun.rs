@@ -41,9 +41,10 @@ pub struct RunOptions {
     pub gateway_args: Vec<String>,
 }
 
-/// Whether a run of `s` puts `rig gateway` between the nodes: when it has bus faults.
+/// Whether a run of `s` puts `rig gateway` between the nodes: when it has bus faults or a
+/// bitrate (the wire model).
 pub fn needs_gateway(s: &Scenario) -> bool {
-    s.faults.iter().any(crate::faults::is_bus_fault)
+    crate::gateway::GatewaySetup::needed(s)
 }
 
 /// Kills the children it holds when dropped.
@@ -534,7 +535,7 @@ pub fn run_processes(
     if gateway {
         if opts.controller_bus == opts.bus {
             bail!(
-                "the scenario has bus faults, which `rig run` applies in `rig gateway` between two interfaces: the controller's (--controller-bus) must differ from the plant's ({})",
+                "the scenario has bus faults or a bitrate, which `rig run` applies in `rig gateway` between two interfaces: the controller's (--controller-bus) must differ from the plant's ({})",
                 opts.bus
             );
         }

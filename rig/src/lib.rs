@@ -29,3 +29,4 @@ pub mod sweep;
 pub mod telemetry;
 pub mod theory;
 pub mod trace;
+pub mod wire;

@@ -17,6 +17,7 @@
 //! ([`run_identity_of_seed`]), so a seed always gives the same run; `rig run` draws a random one
 //! per run and hands it to both processes.
 
+use crate::bus::BusEvent;
 use crate::scenario::{Profile, ProfileCursor, Scenario};
 use crate::theory::{equilibrium_currents, ClosedLoop};
 use ifoc_controller::{DriveSettings, Ifoc};
@@ -319,7 +320,7 @@ fn node_index(n: Node) -> usize {
 }
 
 /// The texts of [`NodeEvent::Detected`], by node and class.
-const DETECTED: [[&str; 6]; 2] = [
+const DETECTED: [[&str; 7]; 2] = [
     [
         "plant: E2E detected wrong_crc",
         "plant: E2E detected repeated_counter",
@@ -327,6 +328,7 @@ const DETECTED: [[&str; 6]; 2] = [
         "plant: E2E detected wrong_length",
         "plant: E2E detected timeout",
         "plant: E2E detected wrong_run",
+        "plant: E2E detected error_frame",
     ],
     [
         "controller: E2E detected wrong_crc",
@@ -335,6 +337,7 @@ const DETECTED: [[&str; 6]; 2] = [
         "controller: E2E detected wrong_length",
         "controller: E2E detected timeout",
         "controller: E2E detected wrong_run",
+        "controller: E2E detected error_frame",
     ],
 ];
 
@@ -354,17 +357,20 @@ pub enum E2eClass {
     Timeout,
     /// A frame of another run (its CRC matches another run identity's).
     WrongRun,
+    /// An error frame on the bus (counted by every receiver that gets it).
+    ErrorFrame,
 }
 
 impl E2eClass {
     /// All of them, in the order of [`DETECTED`].
-    pub const ALL: [E2eClass; 6] = [
+    pub const ALL: [E2eClass; 7] = [
         E2eClass::WrongCrc,
         E2eClass::RepeatedCounter,
         E2eClass::LostFrames,
         E2eClass::WrongLength,
         E2eClass::Timeout,
         E2eClass::WrongRun,
+        E2eClass::ErrorFrame,
     ];
 
     fn count(self, s: &RxStats) -> u64 {
@@ -375,6 +381,7 @@ impl E2eClass {
             E2eClass::WrongLength => s.wrong_length,
             E2eClass::Timeout => s.timeouts,
             E2eClass::WrongRun => s.wrong_run,
+            E2eClass::ErrorFrame => s.error_frames,
         }
     }
 }
@@ -384,19 +391,19 @@ impl E2eClass {
 /// frame for a while is one detection, and a run's events stay few. Fixed size, no allocation.
 #[derive(Debug, Clone, Copy)]
 struct Detections {
-    seen: [u64; 6],
+    seen: [u64; 7],
     accepted: u64,
-    armed: [bool; 6],
-    pending: [Option<f64>; 6],
+    armed: [bool; 7],
+    pending: [Option<f64>; 7],
 }
 
 impl Detections {
     fn new() -> Self {
         Detections {
-            seen: [0; 6],
+            seen: [0; 7],
             accepted: 0,
-            armed: [true; 6],
-            pending: [None; 6],
+            armed: [true; 7],
+            pending: [None; 7],
         }
     }
 
@@ -415,7 +422,7 @@ impl Detections {
         let accepted = s.ok + s.lost;
         if accepted > self.accepted {
             self.accepted = accepted;
-            self.armed = [true; 6];
+            self.armed = [true; 7];
         }
     }
 
@@ -653,6 +660,24 @@ impl PlantNode {
         }
     }
 
+    /// Takes an error frame the bus reported: counted by the command receiver (and reported as
+    /// a detection), nothing else; a bus full of them starves the commands, which the timeout
+    /// catches.
+    pub fn on_error_frame(&mut self, now: f64) {
+        self.command_rx.report_error_frame();
+        self.detections.update(self.command_rx.stats(), now);
+    }
+
+    /// Takes what the bus delivered: a frame or an error frame.
+    pub fn on_event(&mut self, ev: &BusEvent, now: f64) {
+        match ev {
+            BusEvent::Frame(f) => {
+                self.on_frame(f, now);
+            }
+            BusEvent::ErrorFrame(_) => self.on_error_frame(now),
+        }
+    }
+
     /// Takes a received frame. Only current commands concern the plant; each goes through the
     /// E2E check and the [`CommandGuard`], and is applied only if both pass it. Returns whether
     /// the E2E check accepted the frame (applied or held).
@@ -852,6 +877,21 @@ impl ControllerNode {
             u1: c.u1,
             u2: c.u2,
             u3: c.u3,
+        }
+    }
+
+    /// Takes an error frame the bus reported: counted by the feedback receiver (and reported as
+    /// a detection), nothing else.
+    pub fn on_error_frame(&mut self, now: f64) {
+        self.feedback_rx.report_error_frame();
+        self.detections.update(self.feedback_rx.stats(), now);
+    }
+
+    /// Takes what the bus delivered: a frame or an error frame.
+    pub fn on_event(&mut self, ev: &BusEvent, now: f64) {
+        match ev {
+            BusEvent::Frame(f) => self.on_frame(f, now),
+            BusEvent::ErrorFrame(_) => self.on_error_frame(now),
         }
     }
 
@@ -1156,7 +1196,7 @@ mod tests {
         let (h, period) = (pcfg.step, ccfg.period);
         let mut plant = PlantNode::new(pcfg, 0.0);
         let mut ctl = ControllerNode::new(ccfg, 0.0);
-        let bus = InProcessBus::new(&[]);
+        let bus = InProcessBus::new(&[], 0, None);
         let (mut plant_port, mut ctl_port, mut babbler) =
             (bus.endpoint(), bus.endpoint(), bus.endpoint());
         let mut sent: Vec<CurrentCommand> = Vec::new();
@@ -1167,8 +1207,8 @@ mod tests {
                 bus.set_time(t);
                 if j == 0 {
                     plant_port.send(&plant.feedback()).unwrap();
-                    while let Some(f) = ctl_port.poll() {
-                        ctl.on_frame(&f, t);
+                    while let Some(ev) = ctl_port.poll() {
+                        ctl.on_event(&ev, t);
                     }
                     let (cmd, _) = ctl.tick(t);
                     if let Ok(Message::CurrentCommand(c)) = codec().decode(&cmd) {
@@ -1177,9 +1217,9 @@ mod tests {
                     ctl_port.send(&cmd).unwrap();
                 }
                 babble(k, j, &mut babbler);
-                while let Some(f) = plant_port.poll() {
+                while let Some(ev) = plant_port.poll() {
                     let before = plant.guard_stats().applied;
-                    plant.on_frame(&f, t);
+                    plant.on_event(&ev, t);
                     if plant.guard_stats().applied > before {
                         // What was applied is one of the commands the controller sent.
                         let u = *plant.applied();

@@ -544,7 +544,7 @@ impl Profile {
     }
 }
 
-/// Kinds of fault the rig can inject, as scenario data.
+/// Kinds of fault the rig can inject, as scenario data (what each does: [`crate::faults`]).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum FaultKind {
@@ -560,6 +560,69 @@ pub enum FaultKind {
     BusOff,
     /// The process `target` ("plant" or "controller") is killed at `at`.
     KillProcess,
+    /// A babbling node floods the bus at `id` (or `target`'s id) with `rate` frames/s.
+    Babbling,
+    /// `target`'s payload stays what it was before the fault, with a fresh counter and CRC.
+    Frozen,
+    /// The signal `target` reads `offset` more.
+    SignalOffset,
+    /// The signal `target` reads `gain` times its value.
+    SignalGain,
+    /// The signal `target` reads `value`.
+    SignalStuck,
+    /// Each frame of `target` is lost with probability `probability` (reproducible by `seed`).
+    RandomLoss,
+    /// Each frame of `target` is late by up to `jitter` seconds (reproducible by `seed`).
+    Jitter,
+    /// Frames of `target` carry `len` bytes.
+    WrongLength,
+    /// `rate` error frames per second on the bus.
+    ErrorFrames,
+}
+
+impl FaultKind {
+    /// The name in scenario files.
+    pub fn name(self) -> &'static str {
+        match self {
+            FaultKind::DropFrames => "drop_frames",
+            FaultKind::DelayFrames => "delay_frames",
+            FaultKind::CorruptCrc => "corrupt_crc",
+            FaultKind::RepeatCounter => "repeat_counter",
+            FaultKind::BusOff => "bus_off",
+            FaultKind::KillProcess => "kill_process",
+            FaultKind::Babbling => "babbling",
+            FaultKind::Frozen => "frozen",
+            FaultKind::SignalOffset => "signal_offset",
+            FaultKind::SignalGain => "signal_gain",
+            FaultKind::SignalStuck => "signal_stuck",
+            FaultKind::RandomLoss => "random_loss",
+            FaultKind::Jitter => "jitter",
+            FaultKind::WrongLength => "wrong_length",
+            FaultKind::ErrorFrames => "error_frames",
+        }
+    }
+
+    /// What its `target` names.
+    fn target_kind(self) -> TargetKind {
+        match self {
+            FaultKind::KillProcess => TargetKind::Process,
+            FaultKind::BusOff | FaultKind::ErrorFrames => TargetKind::None,
+            FaultKind::SignalOffset | FaultKind::SignalGain | FaultKind::SignalStuck => {
+                TargetKind::Signal
+            }
+            FaultKind::Babbling => TargetKind::MessageOrId,
+            _ => TargetKind::Message,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum TargetKind {
+    None,
+    Process,
+    Message,
+    MessageOrId,
+    Signal,
 }
 
 /// One `[[fault]]` entry.
@@ -568,7 +631,8 @@ pub enum FaultKind {
 pub struct Fault {
     /// What happens.
     pub kind: FaultKind,
-    /// Message ("command", "feedback", "status") or process ("plant", "controller").
+    /// A message or signal by DBC name (see [`crate::faults`]), or a process ("plant",
+    /// "controller").
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub target: Option<String>,
     /// When it starts (s).
@@ -588,7 +652,90 @@ pub struct Fault {
         skip_serializing_if = "Option::is_none"
     )]
     pub delay: Option<f64>,
+    /// The identifier a `babbling` node floods at (11-bit).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub id: Option<u32>,
+    /// Frames (`babbling`) or error frames (`error_frames`) per second.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rate: Option<f64>,
+    /// What `signal_offset` adds (the signal's unit).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub offset: Option<f64>,
+    /// What `signal_gain` multiplies by.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub gain: Option<f64>,
+    /// What `signal_stuck` holds the signal at (the signal's unit).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub value: Option<f64>,
+    /// The loss probability of `random_loss`, in (0, 1].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub probability: Option<f64>,
+    /// The largest extra latency of `jitter` (s).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub jitter: Option<f64>,
+    /// The seed of `random_loss` and `jitter` (0 by default).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub seed: Option<u64>,
+    /// The length `wrong_length` gives the frames (bytes, 0–8).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub len: Option<u8>,
 }
+
+impl Fault {
+    /// A fault of `kind` on `target` from `at` for `duration`, with no other field.
+    pub fn new(kind: FaultKind, target: Option<&str>, at: f64, duration: Option<f64>) -> Self {
+        Fault {
+            kind,
+            target: target.map(String::from),
+            at,
+            duration,
+            delay: None,
+            id: None,
+            rate: None,
+            offset: None,
+            gain: None,
+            value: None,
+            probability: None,
+            jitter: None,
+            seed: None,
+            len: None,
+        }
+    }
+
+    /// The fields it has beyond kind, target, at and duration, by name.
+    fn parameters(&self) -> [(&'static str, bool); 9] {
+        [
+            ("delay", self.delay.is_some()),
+            ("id", self.id.is_some()),
+            ("rate", self.rate.is_some()),
+            ("offset", self.offset.is_some()),
+            ("gain", self.gain.is_some()),
+            ("value", self.value.is_some()),
+            ("probability", self.probability.is_some()),
+            ("jitter", self.jitter.is_some()),
+            ("seed", self.seed.is_some()),
+        ]
+    }
+}
+
+/// The parameters each fault kind takes (`len` is checked apart), required or optional.
+fn parameters_of(kind: FaultKind) -> (&'static [&'static str], &'static [&'static str]) {
+    match kind {
+        FaultKind::DelayFrames => (&["delay"], &[]),
+        FaultKind::Babbling => (&["rate"], &["id"]),
+        FaultKind::ErrorFrames => (&["rate"], &[]),
+        FaultKind::SignalOffset => (&["offset"], &[]),
+        FaultKind::SignalGain => (&["gain"], &[]),
+        FaultKind::SignalStuck => (&["value"], &[]),
+        FaultKind::RandomLoss => (&["probability"], &["seed"]),
+        FaultKind::Jitter => (&["jitter"], &["seed"]),
+        _ => (&[], &[]),
+    }
+}
+
+/// The most frames or error frames per second a fault may inject (ten times what a 1 Mbit/s
+/// bus can carry).
+pub const MAX_INJECTION_RATE: f64 = 200_000.0;
 
 /// Kinds of check on a run.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -710,65 +857,14 @@ pub(crate) fn check_faults_and_expectations(
     raw_faults: Vec<Spanned<Fault>>,
     raw_expects: Vec<Spanned<Expect>>,
     duration: f64,
+    bitrate: Option<u32>,
     err: &dyn Fn(Range<usize>, String) -> ScenarioError,
 ) -> Result<(Vec<Fault>, Vec<Expect>), ScenarioError> {
     let mut faults = Vec::new();
     for f in raw_faults {
         let span = f.span();
         let f = f.into_inner();
-        if f.at > duration {
-            return Err(err(
-                span,
-                format!(
-                    "fault at {} s is after the end of the run ({duration} s)",
-                    f.at
-                ),
-            ));
-        }
-        let needs_duration = !matches!(f.kind, FaultKind::KillProcess);
-        match (needs_duration, f.duration) {
-            (true, None) => return Err(err(span, "this fault kind needs `duration` (s)".into())),
-            (_, Some(d)) if !(d.is_finite() && d > 0.0) => {
-                return Err(err(span, format!("fault duration must be > 0, got {d}")))
-            }
-            (false, Some(_)) => return Err(err(span, "kill_process takes no `duration`".into())),
-            _ => {}
-        }
-        let targets: &[&str] = match f.kind {
-            FaultKind::KillProcess => &["plant", "controller"],
-            FaultKind::BusOff => &[],
-            _ => &["command", "feedback", "status"],
-        };
-        match (&f.target, targets.is_empty()) {
-            (Some(t), true) => {
-                return Err(err(span, format!("bus_off takes no `target`, got {t:?}")))
-            }
-            (None, false) => {
-                return Err(err(
-                    span,
-                    format!("this fault kind needs `target`, one of {targets:?}"),
-                ))
-            }
-            (Some(t), false) if !targets.contains(&t.as_str()) => {
-                return Err(err(
-                    span,
-                    format!("unknown target {t:?}; expected one of {targets:?}"),
-                ))
-            }
-            _ => {}
-        }
-        match (f.kind, f.delay) {
-            (FaultKind::DelayFrames, None) => {
-                return Err(err(span, "delay_frames needs `delay` (s)".into()))
-            }
-            (FaultKind::DelayFrames, Some(d)) if !(d.is_finite() && d > 0.0) => {
-                return Err(err(span, format!("delay must be > 0, got {d}")))
-            }
-            (k, Some(_)) if k != FaultKind::DelayFrames => {
-                return Err(err(span, "only delay_frames takes `delay`".into()))
-            }
-            _ => {}
-        }
+        check_fault(&f, duration, bitrate).map_err(|m| err(span, m))?;
         faults.push(f);
     }
     let mut expect = Vec::new();
@@ -812,6 +908,151 @@ pub(crate) fn check_faults_and_expectations(
         expect.push(e);
     }
     Ok((faults, expect))
+}
+
+/// One fault against a run of `duration` seconds on a bus of `bitrate` (none: no wire model).
+fn check_fault(f: &Fault, duration: f64, bitrate: Option<u32>) -> Result<(), String> {
+    let kind = f.kind.name();
+    if f.at >= duration {
+        return Err(format!(
+            "{kind} at {} s is not before the end of the run ({duration} s)",
+            f.at
+        ));
+    }
+    match (f.kind == FaultKind::KillProcess, f.duration) {
+        (false, None) => return Err(format!("{kind} needs `duration` (s)")),
+        (_, Some(d)) if !(d.is_finite() && d > 0.0) => {
+            return Err(format!("fault duration must be > 0, got {d}"))
+        }
+        (true, Some(_)) => return Err("kill_process takes no `duration`".into()),
+        (false, Some(d)) if f.at + d > duration + 1e-9 => {
+            return Err(format!(
+                "{kind} from {} s for {d} s ends at {} s, after the end of the run ({duration} s): its window would be cut; make duration at most {} s",
+                f.at,
+                f.at + d,
+                crate::domain::fmt_value(duration - f.at)
+            ))
+        }
+        _ => {}
+    }
+    // The target.
+    match (f.kind.target_kind(), f.target.as_deref()) {
+        (TargetKind::None, Some(t)) => return Err(format!("{kind} takes no `target`, got {t:?}")),
+        (TargetKind::None, None) => {}
+        (TargetKind::Process, t) => {
+            let targets = ["plant", "controller"];
+            match t {
+                Some(t) if targets.contains(&t) => {}
+                Some(t) => {
+                    return Err(format!(
+                        "unknown process {t:?}; kill_process targets one of {targets:?}"
+                    ))
+                }
+                None => return Err(format!("kill_process needs `target`, one of {targets:?}")),
+            }
+        }
+        (TargetKind::MessageOrId, t) => match (t, f.id) {
+            (Some(_), Some(_)) => {
+                return Err("babbling takes `id` or `target` (a message, whose id it floods at), not both".into())
+            }
+            (None, None) => {
+                return Err("babbling needs `id` (the identifier it floods at) or `target` (a message)".into())
+            }
+            (None, Some(id)) if id > 0x7FF => {
+                return Err(format!("id {id:#x} is not an 11-bit identifier (0 to 0x7FF)"))
+            }
+            (None, Some(_)) => {}
+            (Some(t), None) => match crate::faults::parse_target(t)? {
+                crate::faults::Target::Messages([Some(_), None]) => {}
+                _ => return Err(format!("babbling floods at one message's id; {t:?} is not one message")),
+            },
+        },
+        (TargetKind::Message, None) | (TargetKind::Signal, None) => {
+            return Err(format!(
+                "{kind} needs `target`: {}",
+                if f.kind.target_kind() == TargetKind::Signal {
+                    "a signal, as Message.Signal (e.g. SpeedFeedback.Speed)"
+                } else {
+                    "a message (CurrentCommand, SpeedFeedback, ControllerStatus, PlantStatus; or command, feedback, status)"
+                }
+            ))
+        }
+        (TargetKind::Message, Some(t)) => {
+            if let crate::faults::Target::Signal(k, g) = crate::faults::parse_target(t)? {
+                return Err(format!(
+                    "{kind} acts on whole frames: name the message ({}), not its signal {}",
+                    k.name(),
+                    g.name()
+                ));
+            }
+        }
+        (TargetKind::Signal, Some(t)) => match crate::faults::parse_target(t)? {
+            crate::faults::Target::Signal(k, g) if g.is_e2e() => {
+                return Err(format!(
+                    "{}.{} is the message's E2E protection, which {kind} re-encodes: use repeat_counter or corrupt_crc for it",
+                    k.name(),
+                    g.name()
+                ))
+            }
+            crate::faults::Target::Signal(..) => {}
+            _ => {
+                return Err(format!(
+                    "{kind} acts on one signal: name it as Message.Signal (e.g. SpeedFeedback.Speed), not a message"
+                ))
+            }
+        },
+    }
+    // The parameters.
+    let (required, optional) = parameters_of(f.kind);
+    for (name, present) in f.parameters() {
+        if present && !required.contains(&name) && !optional.contains(&name) {
+            return Err(format!("{kind} takes no `{name}`"));
+        }
+        if !present && required.contains(&name) {
+            return Err(format!("{kind} needs `{name}`"));
+        }
+    }
+    let positive = |name: &str, v: Option<f64>| match v {
+        Some(v) if !(v.is_finite() && v > 0.0) => Err(format!("{name} must be > 0, got {v}")),
+        _ => Ok(()),
+    };
+    let finite = |name: &str, v: Option<f64>| match v {
+        Some(v) if !v.is_finite() => Err(format!("{name} must be a finite number, got {v}")),
+        _ => Ok(()),
+    };
+    positive("delay", f.delay)?;
+    positive("jitter", f.jitter)?;
+    positive("rate", f.rate)?;
+    finite("offset", f.offset)?;
+    finite("gain", f.gain)?;
+    finite("value", f.value)?;
+    if let Some(r) = f.rate.filter(|&r| r > MAX_INJECTION_RATE) {
+        return Err(format!(
+            "rate {r} /s is beyond {MAX_INJECTION_RATE} /s, ten times what a 1 Mbit/s bus carries"
+        ));
+    }
+    if let Some(p) = f.probability {
+        if !(p > 0.0 && p <= 1.0) {
+            return Err(format!("probability must be in (0, 1], got {p}"));
+        }
+    }
+    match (f.kind, f.len) {
+        (FaultKind::WrongLength, None) => return Err("wrong_length needs `len` (bytes)".into()),
+        (FaultKind::WrongLength, Some(l)) if l > 8 => {
+            return Err(format!("len {l} is beyond a classic frame's 8 bytes"))
+        }
+        (FaultKind::WrongLength, Some(8)) => return Err(
+            "len = 8 is every message's own length: a wrong_length fault needs another (0 to 7)"
+                .into(),
+        ),
+        (FaultKind::WrongLength, _) => {}
+        (_, Some(_)) => return Err(format!("{kind} takes no `len`")),
+        _ => {}
+    }
+    if f.kind == FaultKind::Babbling && bitrate.is_none() {
+        return Err("babbling needs a bus with a bitrate (`[bus] bitrate = 500000`): without the wire model a flood takes no bus time and wins no arbitration".into());
+    }
+    Ok(())
 }
 
 /// The fields of a fault expectation, against the scenario's faults: each kind has what it
@@ -912,10 +1153,26 @@ struct RawScenario {
     #[serde(default)]
     initial: Option<InitialState>,
     #[serde(default)]
+    bus: Option<Spanned<Bus>>,
+    #[serde(default)]
     fault: Vec<Spanned<Fault>>,
     #[serde(default)]
     expect: Vec<Spanned<Expect>>,
 }
+
+/// The `[bus]` section: the wire between the nodes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Bus {
+    /// The bitrate (bit/s) of the wire model ([`crate::wire`]): each frame takes its stuffed
+    /// length's time, frames wait for the bus and win it by arbitration. None: frames pass at
+    /// once (no wire model).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub bitrate: Option<u32>,
+}
+
+/// The bitrates the wire model takes (bit/s).
+pub const BITRATES: std::ops::RangeInclusive<u32> = 10_000..=1_000_000;
 
 /// A validated scenario.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -944,6 +1201,8 @@ pub struct Scenario {
     pub safety: Safety,
     /// Initial state; `None` means the operating point at the loads of t = 0.
     pub initial: Option<InitialState>,
+    /// The wire between the nodes.
+    pub bus: Bus,
     /// Faults to inject.
     pub faults: Vec<Fault>,
     /// Checks on the run.
@@ -1191,8 +1450,26 @@ impl Scenario {
                 ));
             }
         }
+        let bus = match raw.bus {
+            None => Bus::default(),
+            Some(b) => {
+                let span = b.span();
+                let b = b.into_inner();
+                if let Some(r) = b.bitrate.filter(|r| !BITRATES.contains(r)) {
+                    return Err(err(
+                        span,
+                        format!(
+                            "bus.bitrate = {r} bit/s is outside {} to {} bit/s (classic CAN: 125000, 250000, 500000, 1000000 are usual)",
+                            BITRATES.start(),
+                            BITRATES.end()
+                        ),
+                    ));
+                }
+                b
+            }
+        };
         let (faults, expect) =
-            check_faults_and_expectations(raw.fault, raw.expect, duration, &err)?;
+            check_faults_and_expectations(raw.fault, raw.expect, duration, bus.bitrate, &err)?;
         let name = raw.name.unwrap_or_else(|| {
             path.file_stem()
                 .map_or_else(|| "scenario".into(), |s| s.to_string_lossy().into_owned())
@@ -1210,6 +1487,7 @@ impl Scenario {
             rates: rates.map_or_else(Rates::default, |(r, _)| r),
             safety,
             initial: raw.initial,
+            bus,
             faults,
             expect,
         })
@@ -1316,6 +1594,108 @@ tolerance = 0.01
         assert_eq!(e.line, 18);
         let e = err_of(&GOOD.replace("target = \"command\"", "target = \"engine\""));
         assert!(e.message.contains("unknown target"), "{e}");
+    }
+
+    #[test]
+    fn every_fault_kind_checks_its_target_window_and_parameters() {
+        // The [[fault]] of GOOD starts at line 17; each replacement keeps it there.
+        let with = |body: &str| {
+            GOOD.replace(
+                "kind = \"drop_frames\"\ntarget = \"command\"\nat = 5.0\nduration = 0.1",
+                body,
+            )
+        };
+        let ok = |body: &str| {
+            parse(&with(body)).unwrap_or_else(|e| panic!("{body}: {e}"));
+        };
+        let bad = |body: &str, says: &str| {
+            let e = err_of(&with(body));
+            assert!(e.message.contains(says), "{body}: {e}");
+            assert_eq!(e.line, 17, "{body}: {e}");
+        };
+        let bus = "\n[bus]\nbitrate = 500000\n";
+        ok("kind = \"frozen\"\ntarget = \"SpeedFeedback\"\nat = 1\nduration = 1");
+        ok("kind = \"signal_offset\"\ntarget = \"SpeedFeedback.Speed\"\nat = 1\nduration = 1\noffset = 2.5");
+        ok("kind = \"signal_gain\"\ntarget = \"Speed\"\nat = 1\nduration = 1\ngain = 0.9");
+        ok("kind = \"signal_stuck\"\ntarget = \"CurrentCommand.Iq\"\nat = 1\nduration = 1\nvalue = 0");
+        ok("kind = \"random_loss\"\ntarget = \"feedback\"\nat = 1\nduration = 1\nprobability = 0.2\nseed = 4");
+        ok("kind = \"jitter\"\ntarget = \"command\"\nat = 1\nduration = 1\njitter = 0.001");
+        ok("kind = \"wrong_length\"\ntarget = \"command\"\nat = 1\nduration = 1\nlen = 6");
+        ok("kind = \"error_frames\"\nat = 1\nduration = 1\nrate = 500");
+        let babble = "kind = \"babbling\"\nid = 0\nat = 1\nduration = 1\nrate = 5000";
+        parse(&format!("{}{bus}", with(babble))).unwrap();
+        bad(babble, "needs a bus with a bitrate");
+        bad(
+            "kind = \"frozen\"\ntarget = \"SpeedFeedback.Speed\"\nat = 1\nduration = 1",
+            "acts on whole frames",
+        );
+        bad("kind = \"signal_offset\"\ntarget = \"SpeedFeedback\"\nat = 1\nduration = 1\noffset = 1", "acts on one signal");
+        bad("kind = \"signal_offset\"\ntarget = \"SpeedFeedback.Sped\"\nat = 1\nduration = 1\noffset = 1", "has no signal \"Sped\"");
+        bad("kind = \"signal_offset\"\ntarget = \"SpeedFeedback.FbCrc\"\nat = 1\nduration = 1\noffset = 1", "E2E protection");
+        bad(
+            "kind = \"signal_offset\"\ntarget = \"Speed\"\nat = 1\nduration = 1",
+            "needs `offset`",
+        );
+        bad(
+            "kind = \"signal_offset\"\ntarget = \"Speed\"\nat = 1\nduration = 1\noffset = nan",
+            "finite",
+        );
+        bad("kind = \"signal_gain\"\ntarget = \"Speed\"\nat = 1\nduration = 1\ngain = 2\noffset = 1", "takes no `offset`");
+        bad("kind = \"random_loss\"\ntarget = \"feedback\"\nat = 1\nduration = 1\nprobability = 1.5", "probability must be in (0, 1]");
+        bad(
+            "kind = \"jitter\"\ntarget = \"feedback\"\nat = 1\nduration = 1\njitter = -1",
+            "jitter must be > 0",
+        );
+        bad(
+            "kind = \"wrong_length\"\ntarget = \"feedback\"\nat = 1\nduration = 1\nlen = 8",
+            "another (0 to 7)",
+        );
+        bad(
+            "kind = \"wrong_length\"\ntarget = \"feedback\"\nat = 1\nduration = 1",
+            "needs `len`",
+        );
+        bad(
+            "kind = \"drop_frames\"\ntarget = \"command\"\nat = 1\nduration = 1\nlen = 3",
+            "takes no `len`",
+        );
+        bad(
+            "kind = \"babbling\"\nid = 4096\nat = 1\nduration = 1\nrate = 10",
+            "11-bit",
+        );
+        bad(
+            "kind = \"babbling\"\nid = 1\ntarget = \"command\"\nat = 1\nduration = 1\nrate = 10",
+            "not both",
+        );
+        bad(
+            "kind = \"error_frames\"\ntarget = \"command\"\nat = 1\nduration = 1\nrate = 10",
+            "takes no `target`",
+        );
+        bad(
+            "kind = \"error_frames\"\nat = 1\nduration = 1\nrate = 1e9",
+            "beyond",
+        );
+        bad(
+            "kind = \"drop_frames\"\ntarget = \"RigControl\"\nat = 1\nduration = 1",
+            "rig's own",
+        );
+        bad(
+            "kind = \"drop_frames\"\ntarget = \"Speed\"\nat = 1\nduration = 1",
+            "name the message (SpeedFeedback)",
+        );
+        bad(
+            "kind = \"drop_frames\"\ntarget = \"command\"\nat = 9.5\nduration = 1",
+            "after the end of the run",
+        );
+        bad(
+            "kind = \"drop_frames\"\ntarget = \"command\"\nat = 10\nduration = 1",
+            "not before the end of the run",
+        );
+        bad(
+            "kind = \"kill_process\"\ntarget = \"gateway\"\nat = 1",
+            "unknown process",
+        );
+        let e = err_of(&format!("{GOOD}\n[bus]\nbitrate = 2000000\n"));
+        assert!(e.message.contains("bus.bitrate = 2000000"), "{e}");
     }
 
     #[test]

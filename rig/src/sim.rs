@@ -49,6 +49,8 @@ pub struct SimOutcome {
     pub events: Vec<Event>,
     /// Bus counters.
     pub bus: BusCounters,
+    /// The wire model's figures (delays, bus load over the run), with a `[bus] bitrate`.
+    pub wire: Option<crate::wire::WireSummary>,
     /// Command frames received by the plant, by class: `[ok, wrong_crc, repeated, lost_frames,
     /// wrong_length, timeouts, wrong_run]`.
     pub plant_rx: [u64; 7],
@@ -75,6 +77,7 @@ fn rx_counts(s: &ifoc_protocol::RxStats) -> [u64; 7] {
 pub fn simulate(s: &Scenario, opts: &SimOptions, mut sink: impl FnMut(&TraceRow)) -> SimOutcome {
     let resolved = crate::nodes::resolve(s);
     let (pcfg, ccfg) = (resolved.plant.config, resolved.controller.config);
+    let pcfg_run = pcfg.run;
     let schedule = resolved.plant.schedule;
     let h = pcfg.step;
     let control_every = schedule.control_every;
@@ -93,7 +96,7 @@ pub fn simulate(s: &Scenario, opts: &SimOptions, mut sink: impl FnMut(&TraceRow)
 
     let mut plant = PlantNode::new(pcfg, 0.0);
     let mut ctrl = ControllerNode::new(ccfg, 0.0);
-    let bus = InProcessBus::new(&s.faults);
+    let bus = InProcessBus::new(&s.faults, pcfg_run, s.bus.bitrate);
     let mut plant_port = bus.endpoint();
     let mut ctrl_port = bus.endpoint();
     let mut events = Vec::new();
@@ -143,9 +146,9 @@ pub fn simulate(s: &Scenario, opts: &SimOptions, mut sink: impl FnMut(&TraceRow)
             // The in-process transport cannot fail for a frame the codec built.
             let _ = plant_port.send(&plant.feedback());
         }
-        while let Some(f) = ctrl_port.poll() {
+        while let Some(ev) = ctrl_port.poll() {
             if controller_alive {
-                ctrl.on_frame(&f, t);
+                ctrl.on_event(&ev, t);
             }
         }
         if controller_alive && control_now {
@@ -158,8 +161,8 @@ pub fn simulate(s: &Scenario, opts: &SimOptions, mut sink: impl FnMut(&TraceRow)
         while let Some((t, ev)) = ctrl.take_detection() {
             events.push(Event { t, what: ev.what() });
         }
-        while let Some(f) = plant_port.poll() {
-            plant.on_frame(&f, t);
+        while let Some(ev) = plant_port.poll() {
+            plant.on_event(&ev, t);
         }
         if trace_now {
             let x = plant.motor().state;
@@ -198,6 +201,7 @@ pub fn simulate(s: &Scenario, opts: &SimOptions, mut sink: impl FnMut(&TraceRow)
         t_end: t,
         events,
         bus: bus.counters(),
+        wire: bus.wire_stats().map(|w| w.summary(t)),
         plant_rx: rx_counts(plant.rx_stats()),
         controller_rx: rx_counts(ctrl.rx_stats()),
         saturated_commands: ctrl.saturated_frames(),

@@ -129,13 +129,12 @@ fn a_trace_that_stops_early_is_incomplete_and_exits_4() {
 #[test]
 fn a_plant_kill_the_scenario_schedules_ends_the_coverage_it_asks_for() {
     let mut s = load("fig3_tuned_ramp.toml");
-    s.faults.push(ifoc_rig::scenario::Fault {
-        kind: ifoc_rig::scenario::FaultKind::KillProcess,
-        target: Some("plant".into()),
-        at: 20.0,
-        duration: None,
-        delay: None,
-    });
+    s.faults.push(ifoc_rig::scenario::Fault::new(
+        ifoc_rig::scenario::FaultKind::KillProcess,
+        Some("plant"),
+        20.0,
+        None,
+    ));
     let r = evaluate(&s, "sim", &rows_of(&s), serde_json::Value::Null);
     assert!(r.validity.complete, "{:?}", r.validity);
     // Without the fault, the same cut trace is incomplete.

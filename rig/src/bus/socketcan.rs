@@ -298,6 +298,44 @@ pub fn to_socketcan(f: &Frame) -> Option<CanFrame> {
     CanFrame::new(id, f.payload())
 }
 
+impl SocketCanBus {
+    /// Writes an error frame of class `class` (`CAN_ERR_*`) with a bit-stuffing protocol error
+    /// (`CAN_ERR_PROT_STUFF` in byte 2), as can-utils' `canerrsim` does. A virtual CAN carries
+    /// it to every socket that accepts error frames; a real interface's driver transmits no
+    /// such thing, so the rig refuses error-frame faults there (see `rig gateway`).
+    pub fn send_error_frame(&mut self, class: u32) -> Result<(), TransportError> {
+        let mut data = [0u8; 8];
+        data[2] = 0x04;
+        let e = socketcan::CanErrorFrame::new_error(class & CAN_ERR_MASK, &data).map_err(|e| {
+            TransportError::Io {
+                iface: self.iface.clone(),
+                source: std::io::Error::other(format!("error frame: {e}")),
+            }
+        })?;
+        let f = CanFrame::Error(e);
+        match &self.socket {
+            Sock::Classic(s) => s.write_frame(&f),
+            Sock::Fd(s) => s.write_frame(&CanAnyFrame::from(f)),
+        }
+        .map_err(|source| TransportError::Io {
+            iface: self.iface.clone(),
+            source,
+        })
+    }
+
+    /// Whether the interface is virtual (vcan, vxcan: no device behind it in sysfs).
+    pub fn is_virtual(&self) -> bool {
+        is_virtual(&self.iface)
+    }
+}
+
+/// Whether `iface` is a virtual CAN interface: sysfs shows no device behind it (a vcan or
+/// vxcan; a real controller, USB or PCI or SPI, has one).
+pub fn is_virtual(iface: &str) -> bool {
+    let net = std::path::Path::new("/sys/class/net").join(iface);
+    net.exists() && !net.join("device").exists()
+}
+
 impl Transport for SocketCanBus {
     fn send(&mut self, frame: &Frame) -> Result<(), TransportError> {
         let f = to_socketcan(frame).ok_or(TransportError::BadFrame {
