@@ -41,11 +41,21 @@
 //! w = 100.0                  # rad/s
 //! iq = 0.0                   # A (sets the PI integral)
 //!
-//! [[fault]]                  # fault injection, see FaultKind
+//! [bus]                      # optional: the wire model (none: frames pass at once)
+//! bitrate = 500000           # bit/s, 10 000 to 1 000 000
+//!
+//! [[fault]]                  # fault injection, see FaultKind and crate::faults
 //! kind = "drop_frames"
-//! target = "command"
+//! target = "command"         # a DBC message, or Message.Signal for the signal kinds
 //! at = 12.0
 //! duration = 0.05
+//!
+//! [[fault]]
+//! kind = "signal_offset"     # a speed-sensor offset, re-encoded with a valid CRC
+//! target = "SpeedFeedback.Speed"
+//! offset = 5.0
+//! at = 14.0
+//! duration = 0.5
 //!
 //! [[expect]]                 # checks on the run, see ExpectKind
 //! kind = "jump_up"
@@ -60,7 +70,8 @@
 //!
 //! Bus faults (every kind but `kill_process`) act the same in every mode: in-process through
 //! the in-process bus, over SocketCAN through `rig gateway` between the plant's and the
-//! controller's interfaces, both applying [`crate::faults::FaultModel`].
+//! controller's interfaces, both applying [`crate::faults::FaultModel`] and, with a bitrate,
+//! the wire model [`crate::wire::Wire`]. A fault's window must lie inside the run.
 //!
 //! A profile is piecewise: segments tile time from 0 to at least `duration` with no gap and no
 //! overlap; `hold` keeps the value, `ramp` moves linearly to `to` at `until`, `step` jumps to `to`

@@ -220,8 +220,10 @@ fn a_gateway_killed_mid_run_leaves_both_nodes_safe_and_nothing_behind() {
     no_gateway_left();
 }
 
-/// Eight cases of the shipped fault campaign over SocketCAN (fresh processes per case, the
-/// gateway in for the bus faults) against the same cases in simulation: every verdict agrees,
+/// Fourteen cases of the shipped fault campaign over SocketCAN (fresh processes per case, the
+/// gateway in with its 500 kbit/s wire model and the bus faults: a babbling node, a
+/// manipulated signal, error frames, random loss among them) against the same cases in
+/// simulation: every verdict agrees,
 /// and every measured reaction agrees to within two control periods (the controller reacts on
 /// its own clock, which on a loaded machine may run up to a period or two behind the plant's,
 /// on which the gateway applies the faults; the 1e-9 only absorbs rounding).
@@ -238,6 +240,12 @@ fn fault_campaign_cases_over_vcan_agree_with_the_simulation() {
         "delay_command_30ms",
         "bus_off_10ms",
         "kill_controller",
+        "babbling_id0_100ms",
+        "speed_offset_300ms",
+        "error_frames_100ms",
+        "random_loss_feedback_30pct",
+        "wrong_length_feedback_100ms",
+        "frozen_feedback_100ms",
     ];
     let run = |mode: &str, out: &Path| {
         let mut args = vec![
@@ -318,11 +326,13 @@ fn fault_campaign_cases_over_vcan_agree_with_the_simulation() {
             }
         }
         assert_eq!(a["passed"], b["passed"], "{name}: {a}\n{b}");
-        // The bus faults went through the gateway, the kill did not need one.
-        assert_eq!(
-            rb["extra"]["gateway"].is_null(),
-            name == "kill_controller",
-            "{name}"
+        // Every case went through the gateway (the base has a bitrate), whose wire model
+        // carried the frames.
+        let gw = &rb["extra"]["gateway"];
+        assert!(!gw.is_null(), "{name}: no gateway");
+        assert!(
+            gw.to_string().contains("\"wire\":{") && gw.to_string().contains("\"load\""),
+            "{name}: no wire figures in {gw}"
         );
     }
     no_node_process_left();
