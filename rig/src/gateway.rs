@@ -15,7 +15,11 @@
 //! altered; what a fault injects (a babbling node's frames, error frames) goes to both sides.
 //! With a bitrate every frame then crosses the wire model ([`crate::wire::Wire`]) on the run's
 //! clock, and is sent when the model delivers it: its stuffed length's time after it won the
-//! bus by arbitration. Error frames seen on either side are counted, not forwarded. Error-frame
+//! bus by arbitration. A frame meets the models at its arrival (the kernel's receive stamp);
+//! a frame the wire has committed goes out up to the gateway's measured wake-up latency
+//! (`wire_lead_us`, at most 1 ms) before its delivery time, so that on average it leaves on
+//! time, while arbitration is still decided at the true time. Error frames seen on either side
+//! are counted, not forwarded. Error-frame
 //! faults are refused on a real interface, whose driver transmits no error frame a program
 //! writes.
 //!
@@ -109,14 +113,20 @@ pub struct GatewaySummary {
     pub send_errors: u64,
     /// Most frames held for a delay at once.
     pub max_held: usize,
-    /// From reading a frame to sending it, for frames sent at once (µs percentiles).
+    /// From a frame's arrival (the kernel's receive stamp) to its send, for frames sent at
+    /// once, without a bitrate (µs percentiles).
     pub forward_us: serde_json::Value,
     /// The wire model's figures, with a bitrate: per-frame delay from offer to delivery on the
     /// run's clock, bus load.
     pub wire: Option<crate::wire::WireSummary>,
-    /// Sending a frame the wire model delivered, against its delivery time (µs of run time:
-    /// how late the gateway's wake-ups were), with a bitrate.
+    /// Frames the wire model delivered that the gateway sent after their delivery time, by how
+    /// much (wall µs), with a bitrate.
     pub wire_late_us: serde_json::Value,
+    /// Those it sent before their delivery time (committed frames go out up to the lead
+    /// early), by how much (wall µs).
+    pub wire_early_us: serde_json::Value,
+    /// The lead at the end (wall µs): the gateway's wake-up latency as it measured it.
+    pub wire_lead_us: f64,
 }
 
 /// Why a gateway refuses its setup before it forwards anything.
@@ -148,20 +158,20 @@ pub fn run(
     }
     let mut plant = SocketCanBus::open(&opts.plant_side)?;
     let mut ctrl = SocketCanBus::open(&opts.controller_side)?;
+    // Kernel receive stamps: a frame meets the fault model and the wire at the time it
+    // arrived, not when the gateway got round to reading it.
+    plant.enable_logging(1 << 20)?;
+    ctrl.enable_logging(1 << 20)?;
     println!("ready");
     let mut model = FaultModel::new(&setup.faults, opts.run_id);
-    let mut wire = setup.bitrate.map(|b| {
-        let mut w = Wire::new(b);
-        w.set_queue_limit(FROM_FAULT, crate::bus::inproc::BABBLER_QUEUE);
-        w
-    });
+    let mut wire = setup.bitrate.map(|b| crate::wire::node_wire(b, FROM_FAULT));
     // Frames a fault delays, until they go on the wire (or out): (run time, sender, frame), in
     // time order.
     let mut held: VecDeque<(f64, usize, Frame)> = VecDeque::with_capacity(256);
     let mut start_ns: Option<i64> = None;
     let mut stop_at_ns: Option<i64> = None;
     let mut hist = LatencyHistogram::default();
-    let mut late = LatencyHistogram::default();
+    let mut late = (LatencyHistogram::default(), LatencyHistogram::default());
     let mut sum = GatewaySummary {
         started: false,
         t_end: 0.0,
@@ -175,6 +185,8 @@ pub fn run(
         forward_us: serde_json::Value::Null,
         wire: None,
         wire_late_us: serde_json::Value::Null,
+        wire_early_us: serde_json::Value::Null,
+        wire_lead_us: 0.0,
     };
     let feedback_id = crate::nodes::codec().id(ifoc_protocol::MessageKind::SpeedFeedback);
     // (plant time, when its feedback was read): the clock's anchor once feedback flows.
@@ -214,31 +226,49 @@ pub fn run(
     };
     // Sends what the wire delivers by run time `until` (the clock reads `t`), recording how
     // late each went out.
+    // The gateway's wake-up latency (wall s): committed frames go out this much before their
+    // delivery time, so that on average they leave when the model says (arbitration is still
+    // decided at the true time: only what is already on the model's bus goes early).
+    let lead = std::cell::Cell::new(0.0_f64);
+    // Sends what the wire delivers by run time `until` and what it has committed for delivery
+    // within the lead of the clock's `t`, recording how late (or early) each went out.
     let deliver = |wire: &mut Option<Wire>,
                    until: f64,
                    t: f64,
                    plant: &mut SocketCanBus,
                    ctrl: &mut SocketCanBus,
                    sum: &mut GatewaySummary,
-                   late: &mut LatencyHistogram| {
+                   late: &mut (LatencyHistogram, LatencyHistogram)| {
         let Some(w) = wire.as_mut() else { return };
-        while let Some(d) = w.pop_due(until) {
+        let ahead = t + lead.get() * opts.time_scale;
+        while let Some(d) = w.pop_due(until).or_else(|| w.pop_committed(ahead)) {
             let ev = match d.what {
                 WireItem::Frame(f) => BusEvent::Frame(f),
                 WireItem::ErrorFrame => BusEvent::ErrorFrame(ERROR_FRAME_CLASS),
             };
             out(d.from, ev, plant, ctrl, sum);
-            late.record(((t - d.at) / opts.time_scale * 1e9) as i64);
+            let off_ns = ((t - d.at) / opts.time_scale * 1e9) as i64;
+            if off_ns >= 0 {
+                late.0.record(off_ns);
+            } else {
+                late.1.record(-off_ns);
+            }
         }
     };
-    loop {
-        let now = now_ns();
-        if stop.load(Ordering::SeqCst) || stop_at_ns.is_some_and(|s| now >= s) {
-            break;
-        }
-        let t = run_time(start_ns, anchor, now);
-        // What is due goes out first: the faults' injections and the delayed frames, onto the
-        // wire (or out), in time order; then what the wire delivers.
+    // Everything due by run time `t`: the faults' injections and the delayed frames go onto the
+    // wire (or out) in time order, the wire moved on to each one's time before it is offered
+    // (so a babbler's next frame meets the bus as it is then); then what the wire delivers by
+    // `t` goes out. Called at every wake-up and before each frame read is offered, so what the
+    // wire sees is in time order however late the gateway woke.
+    #[allow(clippy::too_many_arguments)]
+    let pump = |t: f64,
+                model: &mut FaultModel,
+                held: &mut VecDeque<(f64, usize, Frame)>,
+                wire: &mut Option<Wire>,
+                plant: &mut SocketCanBus,
+                ctrl: &mut SocketCanBus,
+                sum: &mut GatewaySummary,
+                late: &mut (LatencyHistogram, LatencyHistogram)| {
         loop {
             let inj = model.next_injection().filter(|&ti| ti <= t);
             let due = held.front().map(|(at, _, _)| *at).filter(|&at| at <= t);
@@ -259,20 +289,32 @@ pub fn run(
                 }
                 _ => break,
             };
-            // The wire first moves on to the offer's time (so a babbler's next frame meets the
-            // bus as it is then).
-            deliver(&mut wire, at, t, &mut plant, &mut ctrl, &mut sum, &mut late);
+            deliver(wire, at, t, plant, ctrl, sum, late);
             match (wire.as_mut(), ev) {
                 (Some(w), BusEvent::Frame(f)) => w.offer(at, from, f),
                 (Some(w), BusEvent::ErrorFrame(_)) => w.offer_error_frame(at),
-                (None, ev) => out(from, ev, &mut plant, &mut ctrl, &mut sum),
+                (None, ev) => out(from, ev, plant, ctrl, sum),
             }
         }
-        deliver(&mut wire, t, t, &mut plant, &mut ctrl, &mut sum, &mut late);
+        deliver(wire, t, t, plant, ctrl, sum, late);
+    };
+    loop {
+        let now = now_ns();
+        if stop.load(Ordering::SeqCst) || stop_at_ns.is_some_and(|s| now >= s) {
+            break;
+        }
+        let t = run_time(start_ns, anchor, now);
+        pump(
+            t, &mut model, &mut held, &mut wire, &mut plant, &mut ctrl, &mut sum, &mut late,
+        );
+        // Awake for the next delayed frame, injection and transmission start, and a lead
+        // before the next delivery.
+        let (start, delivery) = wire.as_ref().map_or((None, None), |w| w.next_instants());
         let next = [
             held.front().map(|(at, _, _)| *at),
             model.next_injection(),
-            wire.as_mut().and_then(|w| w.next_due()),
+            start,
+            delivery.map(|d| d - lead.get() * opts.time_scale),
         ]
         .into_iter()
         .flatten()
@@ -282,18 +324,28 @@ pub fn run(
         } else {
             Duration::from_millis(5)
         };
+        let wake_target = now_ns() + wait.as_nanos() as i64;
         let (from_plant, from_ctrl) = SocketCanBus::wait_either(&plant, &ctrl, wait)?;
+        if !from_plant && !from_ctrl && wire.is_some() && wait < Duration::from_millis(5) {
+            // A timed wake-up: how late it came, into the lead (at most 1 ms).
+            let lateness = (now_ns() - wake_target).max(0) as f64 * 1e-9;
+            lead.set((lead.get() + 0.05 * (lateness - lead.get())).clamp(0.0, 1e-3));
+        }
         for (readable, from) in [(from_plant, FROM_PLANT), (from_ctrl, FROM_CONTROLLER)] {
             if !readable {
                 continue;
             }
             loop {
-                let ev = match from {
-                    FROM_PLANT => plant.recv(Duration::ZERO)?,
-                    _ => ctrl.recv(Duration::ZERO)?,
+                let got = match from {
+                    FROM_PLANT => plant.try_recv_stamped()?,
+                    _ => ctrl.try_recv_stamped()?,
                 };
-                let Some(ev) = ev else { break };
-                let read_ns = now_ns();
+                let Some(got) = got else { break };
+                let ev = got.event;
+                // The kernel's stamp (CLOCK_REALTIME) on the monotonic clock, never later than
+                // now.
+                let now = now_ns();
+                let read_ns = (got.t_ns - (crate::rt::realtime_ns() - now)).min(now);
                 let f = match ev {
                     BusEvent::Frame(f) => f,
                     BusEvent::ErrorFrame(_) => {
@@ -327,13 +379,13 @@ pub fn run(
                     }
                 }
                 let t = run_time(start_ns, anchor, read_ns);
+                pump(
+                    t, &mut model, &mut held, &mut wire, &mut plant, &mut ctrl, &mut sum, &mut late,
+                );
                 match model.apply(t, &f) {
                     Verdict::Drop => {}
                     Verdict::Deliver { at, frame } if at <= t => match wire.as_mut() {
-                        Some(w) => {
-                            // Nothing is due before `t` here: the loop above sent it.
-                            w.offer(t, from, frame);
-                        }
+                        Some(w) => w.offer(t, from, frame),
                         None => {
                             out(
                                 from,
@@ -362,7 +414,9 @@ pub fn run(
     sum.forward_us = hist.to_json();
     if let Some(w) = wire.as_ref() {
         sum.wire = Some(w.stats_ref().summary(sum.t_end));
-        sum.wire_late_us = late.to_json();
+        sum.wire_late_us = late.0.to_json();
+        sum.wire_early_us = late.1.to_json();
+        sum.wire_lead_us = lead.get() * 1e6;
     }
     Ok(sum)
 }

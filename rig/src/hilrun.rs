@@ -1091,9 +1091,21 @@ pub fn run_and_report(s: &Scenario, opts: &RunOptions) -> Result<crate::experime
     for why in &pr.incomplete {
         report.mark_incomplete(why.clone());
     }
-    // A babbling source on the command id is no part of the scenario: the plant went to its
-    // safe state, and the run did not complete as the experiment it describes.
-    if let Some(t) = report.extra["plant"]["command_guard"]["babbling_at"].as_f64() {
+    // A babbling source on the command id that no fault of the scenario explains (foreign
+    // traffic): the plant went to its safe state, and the run did not complete as the
+    // experiment it describes. One the scenario's bus faults cause (a babbling fault, a burst
+    // of held-back frames after one) is the reaction under test, judged as in simulation.
+    let explained = |t: f64| {
+        let slack = s.safety.command_timeout.max(0.05) + 10.0 / s.rates.control_hz;
+        s.faults
+            .iter()
+            .filter(|f| crate::faults::is_bus_fault(f))
+            .any(|f| t >= f.at && t <= f.at + f.duration.unwrap_or(0.0) + slack)
+    };
+    if let Some(t) = report.extra["plant"]["command_guard"]["babbling_at"]
+        .as_f64()
+        .filter(|&t| !explained(t))
+    {
         report.mark_incomplete(format!(
             "the plant detected a babbling source on the command id at t = {t:.4} s (simulated) and went to its safe state"
         ));

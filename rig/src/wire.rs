@@ -389,6 +389,24 @@ pub struct Wire {
     stats: WireStats,
 }
 
+/// What a node's transmit queue holds by default in the rig's buses ([`node_wire`]): Linux's
+/// default `txqueuelen` for a CAN interface. A frame sent to a full queue is lost, as the
+/// write fails with `ENOBUFS` on a real interface.
+pub const NODE_QUEUE: usize = 10;
+
+/// What a fault's babbling node holds waiting for the bus: its controller's transmit buffer.
+/// Its flood holds the bus while it babbles, not for the backlog of what it offered faster than
+/// the bus carries (see [`Wire::set_queue_limit`]).
+pub const BABBLER_QUEUE: usize = 1;
+
+/// The wire of the rig's buses (the in-process bus, `rig gateway`): every sender's queue holds
+/// [`NODE_QUEUE`] frames, the faults' sender `fault_sender` (a babbling node) [`BABBLER_QUEUE`].
+pub fn node_wire(bitrate: u32, fault_sender: usize) -> Wire {
+    let mut w = Wire::new(bitrate).with_queue_limit(NODE_QUEUE);
+    w.set_queue_limit(fault_sender, BABBLER_QUEUE);
+    w
+}
+
 /// The senders [`Wire::new`] preallocates for.
 const DEFAULT_SENDERS: usize = 8;
 /// The frames per sender [`Wire::new`] preallocates for.
@@ -528,6 +546,20 @@ impl Wire {
         }
     }
 
+    /// The next delivery already committed whose time is at or before `until` (s), without
+    /// committing anything: for a real-time caller that sends a little ahead of the delivery
+    /// time to make up for its own wake-up latency, while arbitration stays decided at the
+    /// true time ([`Wire::pop_due`]).
+    pub fn pop_committed(&mut self, until: f64) -> Option<Delivery> {
+        if self.inflight.front().is_some_and(|d| d.at <= until) {
+            let delivery = self.inflight.pop_front()?;
+            self.stats.record(&delivery);
+            Some(delivery)
+        } else {
+            None
+        }
+    }
+
     /// The time (s) of the next delivery already committed, or of the next one that would be
     /// if nothing else is offered (for a real-time caller to sleep until); `None` when nothing
     /// is waiting.
@@ -541,6 +573,16 @@ impl Wire {
             Next::Sender(i) => frame_bits(&self.senders[i].frames.front()?.frame),
         };
         Some(start + f64::from(bits - IFS_BITS) * self.bit_time)
+    }
+
+    /// When the next transmission not yet committed would start if nothing else is offered
+    /// (s), and when the next committed one is delivered: the two instants a real-time caller
+    /// must be awake at (to commit it by [`Wire::pop_due`], and to send it).
+    pub fn next_instants(&self) -> (Option<f64>, Option<f64>) {
+        (
+            self.next_transmission().map(|(start, _)| start),
+            self.inflight.front().map(|d| d.at),
+        )
     }
 
     /// Frames and error frames offered and not yet committed to the bus.
@@ -797,6 +839,7 @@ impl WireStats {
         let us = |s: Option<f64>| s.map(|s| s * 1e6);
         WireSummary {
             frames: self.frames,
+            dropped: self.dropped,
             error_frames: self.error_frames,
             load: self.load(span_s),
             span_s,
@@ -813,6 +856,9 @@ impl WireStats {
 pub struct WireSummary {
     /// Data frames delivered.
     pub frames: u64,
+    /// Data frames lost because their sender's transmit queue was full.
+    #[serde(default)]
+    pub dropped: u64,
     /// Error frames delivered.
     pub error_frames: u64,
     /// Busy time over [`WireSummary::span_s`] (0 for an empty span).
@@ -1032,6 +1078,26 @@ mod tests {
         assert!(check_bitrate(1_000_001).is_err());
         assert!(check_bitrate(0).unwrap_err().contains("outside"));
         assert_eq!(Wire::new(0).bitrate(), 1);
+    }
+
+    #[test]
+    fn pop_committed_sends_early_only_what_is_already_on_the_bus() {
+        let mut w = Wire::new(500_000);
+        let f = Frame::new(0x100, [0; 8]);
+        let due = f64::from(frame_bits(&f) - IFS_BITS) * w.bit_time();
+        w.offer(0.0, 0, f);
+        assert_eq!(
+            w.pop_committed(1.0),
+            None,
+            "nothing committed before pop_due"
+        );
+        assert_eq!(w.pop_due(0.0), None, "committed at 0, not yet delivered");
+        let d = w.pop_committed(due).expect("committed and due by then");
+        assert!((d.at - due).abs() < 1e-12);
+        // A frame offered later is not committed by pop_committed, however far it looks.
+        w.offer(1.0, 1, f);
+        assert_eq!(w.pop_committed(10.0), None);
+        assert!(w.pop_due(1.0 + due).is_some());
     }
 
     #[test]

@@ -220,9 +220,9 @@ fn a_gateway_killed_mid_run_leaves_both_nodes_safe_and_nothing_behind() {
     no_gateway_left();
 }
 
-/// Fourteen cases of the shipped fault campaign over SocketCAN (fresh processes per case, the
+/// Fifteen cases of the shipped fault campaign over SocketCAN (fresh processes per case, the
 /// gateway in with its 500 kbit/s wire model and the bus faults: a babbling node, a
-/// manipulated signal, error frames, random loss among them) against the same cases in
+/// manipulated signal, error frames, random loss, forged commands among them) against the same cases in
 /// simulation: every verdict agrees,
 /// and every measured reaction agrees to within two control periods (the controller reacts on
 /// its own clock, which on a loaded machine may run up to a period or two behind the plant's,
@@ -246,6 +246,7 @@ fn fault_campaign_cases_over_vcan_agree_with_the_simulation() {
         "random_loss_feedback_30pct",
         "wrong_length_feedback_100ms",
         "frozen_feedback_100ms",
+        "babbling_on_command_id_100ms",
     ];
     let run = |mode: &str, out: &Path| {
         let mut args = vec![

@@ -11,6 +11,7 @@ use super::{BusEvent, Transport, TransportError};
 use crate::faults::{FaultModel, Injection, Verdict, ERROR_FRAME_CLASS};
 use crate::scenario::Fault;
 use crate::wire::{Wire, WireItem};
+
 use ifoc_protocol::Frame;
 use std::cell::{Cell, RefCell};
 use std::collections::VecDeque;
@@ -22,11 +23,6 @@ pub use crate::faults::BusCounters;
 /// The sender index of what the faults put on the bus (a babbling node, error frames): it
 /// reaches every endpoint.
 const NOBODY: usize = usize::MAX;
-
-/// Frames a babbling node holds waiting for the bus: its controller's transmit buffer. Its
-/// flood holds the bus while it babbles, not for the backlog of what it offered faster than
-/// the bus carries (see [`Wire::set_queue_limit`]).
-pub const BABBLER_QUEUE: usize = 1;
 
 struct Core {
     now: f64,
@@ -62,11 +58,7 @@ impl InProcessBus {
             core: Rc::new(RefCell::new(Core {
                 now: 0.0,
                 faults: FaultModel::new(faults, run),
-                wire: bitrate.map(|b| {
-                    let mut w = Wire::new(b);
-                    w.set_queue_limit(NOBODY, BABBLER_QUEUE);
-                    w
-                }),
+                wire: bitrate.map(|b| crate::wire::node_wire(b, NOBODY)),
                 late: VecDeque::with_capacity(64),
                 queues: Vec::new(),
                 pending: Vec::new(),
