@@ -294,3 +294,109 @@ fn the_fault_campaign_passes_in_full_in_simulation() {
         );
     }
 }
+
+/// The wire model decides who gets the bus: a flood at id 0 faster than 500 kbit/s carries
+/// starves the drive (both nodes time out), the same flood at 0x7FF loses every arbitration
+/// and the drive rides through; each frame's delay is its stuffed length's time or more.
+#[test]
+fn a_babbling_node_starves_every_higher_id_and_loses_to_every_lower_one() {
+    let flood = |id: u32| {
+        scenario(&format!(
+            "[bus]\nbitrate = 500000\n\n[[fault]]\nkind = \"babbling\"\nid = {id}\nrate = 5000.0\nat = 2.0\nduration = 0.1\n"
+        ))
+    };
+    let (_, low) = run(&flood(0));
+    let plant = event_time(&low, "plant: command timeout, safe state (currents zero)");
+    let ctrl = event_time(&low, "controller: feedback timeout, safe stop");
+    assert!(
+        plant.is_some_and(|t| t > 2.0 && t < 2.03),
+        "{:?}",
+        low.events
+    );
+    assert!(
+        ctrl.is_some_and(|t| t > 2.0 && t < 2.03),
+        "{:?}",
+        low.events
+    );
+    let (_, high) = run(&flood(0x7FF));
+    assert!(
+        !high.events.iter().any(|e| e.what.contains("safe")),
+        "{:?}",
+        high.events
+    );
+    let (wl, wh) = (low.wire.unwrap(), high.wire.unwrap());
+    // An 8-byte frame takes at least 47 + 64 bits (no stuffing), 222 µs at 500 kbit/s.
+    assert!(
+        wh.p50_us.unwrap() >= 222.0 - 3.0 * 2.0 && wh.max_us.unwrap() < 1000.0,
+        "{wh:?}"
+    );
+    assert!(
+        wl.max_us.unwrap() > 90_000.0,
+        "starved for the flood: {wl:?}"
+    );
+    assert_eq!(low.bus.injected, high.bus.injected);
+    assert!(wl.load > wh.load * 0.9 && wl.load < 1.0, "{wl:?} {wh:?}");
+}
+
+/// A speed-sensor offset the E2E protection cannot see: the controller regulates the speed it
+/// is told, so the true speed settles `offset` below the reference while it lasts.
+#[test]
+fn a_speed_offset_moves_the_true_speed_and_no_check_sees_it() {
+    let s = scenario(
+        "[[fault]]\nkind = \"signal_offset\"\ntarget = \"SpeedFeedback.Speed\"\noffset = 5.0\nat = 2.0\nduration = 3.0\n",
+    );
+    let (rows, out) = run(&s);
+    let at = |t: f64| rows.iter().find(|r| r.t >= t).unwrap();
+    assert!((at(1.9).w - 100.0).abs() < 0.05, "{}", at(1.9).w);
+    assert!(
+        (at(4.9).w - 95.0).abs() < 0.2,
+        "true speed {} while told +5",
+        at(4.9).w
+    );
+    assert!((at(7.9).w - 100.0).abs() < 0.2, "back after: {}", at(7.9).w);
+    assert_eq!(
+        out.controller_rx[1..].iter().sum::<u64>(),
+        0,
+        "{:?}",
+        out.controller_rx
+    );
+    assert!(out.events.is_empty(), "{:?}", out.events);
+    assert_eq!(out.bus.altered, 3000);
+}
+
+/// Random loss is reproducible from its seed and changes with it.
+#[test]
+fn random_loss_is_the_same_for_the_same_seed() {
+    let lossy = |seed: u64| {
+        scenario(&format!(
+            "[[fault]]\nkind = \"random_loss\"\ntarget = \"feedback\"\nprobability = 0.2\nseed = {seed}\nat = 1.0\nduration = 2.0\n"
+        ))
+    };
+    let (_, a) = run(&lossy(5));
+    let (_, b) = run(&lossy(5));
+    let (_, c) = run(&lossy(6));
+    assert_eq!(a.controller_rx, b.controller_rx);
+    assert_ne!(a.controller_rx, c.controller_rx);
+    let lost = a.bus.dropped as f64 / 2000.0;
+    assert!((lost - 0.2).abs() < 0.03, "{lost}");
+}
+
+#[test]
+fn an_unknown_case_name_is_refused_before_anything_runs() {
+    let out = ifoc_tests::temp_dir("unknown-case");
+    let o = ifoc_tests::rig(&[
+        "campaign",
+        ifoc_tests::repo_root()
+            .join("campaigns/faults.toml")
+            .to_str()
+            .unwrap(),
+        "--case",
+        "no_such_case",
+        "--out",
+        out.join("c").to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(2), "{o:?}");
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("no_such_case"), "{err}");
+    assert!(!out.join("c").exists(), "nothing written");
+}
