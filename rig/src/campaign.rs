@@ -681,7 +681,10 @@ pub fn run_case(base: &Scenario, case: &Case, decimation: u32) -> RunReport {
     let mut eval = crate::experiment::Evaluator::new(&s);
     let outcome = simulate(&s, &SimOptions { decimation }, |r| eval.push(r));
     eval.sim_events(&outcome.events);
-    eval.finish("sim", serde_json::json!({ "sim": outcome }))
+    eval.finish(
+        crate::experiment::RunMode::Sim,
+        serde_json::json!({ "sim": outcome }),
+    )
 }
 
 /// Writes a case's folder: its `report.json` and `summary.md`.

@@ -472,8 +472,12 @@ mod tests {
             let out = crate::sim::simulate(&s, &crate::sim::SimOptions { decimation: 10 }, |r| {
                 rows.push(*r)
             });
-            let r =
-                crate::experiment::evaluate(&s, "sim", &rows, serde_json::json!({ "sim": out }));
+            let r = crate::experiment::evaluate(
+                &s,
+                crate::experiment::RunMode::Sim,
+                &rows,
+                serde_json::json!({ "sim": out }),
+            );
             assert!(
                 r.validity.complete && r.validity.diverged.is_none(),
                 "{:?} {:?} w_ref {} κ {} load {}: {:?}",

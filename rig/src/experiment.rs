@@ -9,7 +9,7 @@ use crate::nodes::NodeEvent;
 use crate::scenario::{ExpectKind, FaultKind, Scenario};
 use crate::theory::{fold_loads, ClosedLoop};
 use crate::trace::TraceRow;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 /// Bumped when a field of `report.json` changes meaning or is removed.
 pub const REPORT_SCHEMA_VERSION: u32 = 1;
@@ -129,13 +129,32 @@ impl Validity {
     }
 }
 
+/// Which mode produced a run's trace.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RunMode {
+    /// The in-process simulation (`rig sim`, campaigns in-process).
+    Sim,
+    /// The node processes over a CAN bus (`rig run`, vcan or a real interface).
+    Bus,
+}
+
+impl std::fmt::Display for RunMode {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            RunMode::Sim => "sim",
+            RunMode::Bus => "bus",
+        })
+    }
+}
+
 /// A run's report: `report.json`.
 #[derive(Debug, Clone, Serialize)]
 pub struct RunReport {
     /// [`REPORT_SCHEMA_VERSION`].
     pub schema_version: u32,
-    /// Which mode produced the trace: `sim`, `vcan` or `bus`.
-    pub mode: String,
+    /// Which mode produced the trace: `sim` or `bus`.
+    pub mode: RunMode,
     /// The scenario as run.
     pub scenario: Scenario,
     /// Predicted folds at the scenario's κ at t = 0 (none for κ ≤ 3).
@@ -579,7 +598,7 @@ impl<'a> Evaluator<'a> {
     }
 
     /// The report of the trace taken, produced in `mode`, with mode-specific figures `extra`.
-    pub fn finish(self, mode: &str, extra: serde_json::Value) -> RunReport {
+    pub fn finish(self, mode: RunMode, extra: serde_json::Value) -> RunReport {
         let s = self.s;
         let validity = self.validity();
         let rows = self.rows;
@@ -660,7 +679,7 @@ impl<'a> Evaluator<'a> {
             .collect();
         RunReport {
             schema_version: REPORT_SCHEMA_VERSION,
-            mode: mode.into(),
+            mode,
             prediction: predicted_folds(s, s.kappa.initial, s.speed_ref.initial),
             passed: validity.ok() && expectations.iter().all(|e| e.pass),
             validity,
@@ -698,7 +717,7 @@ impl RunReport {
 /// Evaluates a whole trace of scenario `s` produced in `mode` (an [`Evaluator`] fed every row).
 pub fn evaluate(
     s: &Scenario,
-    mode: &str,
+    mode: RunMode,
     rows: &[TraceRow],
     extra: serde_json::Value,
 ) -> RunReport {
@@ -714,7 +733,7 @@ pub fn evaluate(
 /// outcome).
 pub fn evaluate_with_events(
     s: &Scenario,
-    mode: &str,
+    mode: RunMode,
     rows: &[TraceRow],
     event_lists: &[&serde_json::Value],
     extra: serde_json::Value,

@@ -31,7 +31,7 @@ use ifoc_protocol::{
     saturating_u8, E2eSender, FaultCode, Frame, Message, MessageKind, Node, NodeState, NodeStatus,
     RigCommand, RxStats,
 };
-use serde_json::json;
+use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
@@ -241,8 +241,126 @@ fn drain(bus: &mut SocketCanBus, run_id: u32, mut on_event: impl FnMut(&BusEvent
     Ok(false)
 }
 
+/// Percentiles of a latency histogram (µs), as a node reports them.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Latency {
+    /// Samples.
+    pub count: u64,
+    /// Median (µs), none when empty.
+    pub p50: Option<f64>,
+    /// 99th percentile (µs).
+    pub p99: Option<f64>,
+    /// Largest (µs).
+    pub max: f64,
+}
+
+impl Latency {
+    /// The percentiles of `h`.
+    pub fn of(h: &LatencyHistogram) -> Self {
+        Latency {
+            count: h.count(),
+            p50: h.quantile_us(0.5),
+            p99: h.quantile_us(0.99),
+            max: h.max_ns() as f64 / 1000.0,
+        }
+    }
+}
+
+/// A node's receive counters by E2E class.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RxCounts {
+    /// Accepted in sequence.
+    pub ok: u64,
+    /// Wrong CRC.
+    pub wrong_crc: u64,
+    /// Repeated alive counter.
+    pub repeated_counter: u64,
+    /// Accepted after a gap.
+    pub lost: u64,
+    /// Frames the gaps missed.
+    pub missed: u64,
+    /// Wrong length.
+    pub wrong_length: u64,
+    /// Transitions into timeout.
+    pub timeouts: u64,
+    /// Frames of another run.
+    pub wrong_run: u64,
+    /// Error frames.
+    #[serde(default)]
+    pub error_frames: u64,
+}
+
+impl From<&RxStats> for RxCounts {
+    fn from(rx: &RxStats) -> Self {
+        RxCounts {
+            ok: rx.ok,
+            wrong_crc: rx.wrong_crc,
+            repeated_counter: rx.repeated_counter,
+            lost: rx.lost,
+            missed: rx.missed,
+            wrong_length: rx.wrong_length,
+            timeouts: rx.timeouts,
+            wrong_run: rx.wrong_run,
+            error_frames: rx.error_frames,
+        }
+    }
+}
+
+/// One event a node reports, on the plant's clock.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NodeEventEntry {
+    /// When (s, simulated).
+    pub t: f64,
+    /// What ([`crate::nodes::NodeEvent::what`]).
+    pub what: String,
+}
+
+/// What a node process prints as its last line and the rig reads back: the same type on both
+/// sides of the pipe.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NodeSummary {
+    /// "plant" or "controller".
+    pub node: String,
+    /// Steps (plant) or control periods (controller) run.
+    pub steps: u64,
+    /// Simulated time reached (s).
+    pub t_end: f64,
+    /// The loop's period in wall time (µs).
+    pub period_wall_us: f64,
+    /// Wake-up latency of the loop.
+    pub wakeup_latency_us: Latency,
+    /// Periods that overran their deadline.
+    pub overruns: u64,
+    /// Receive counters.
+    pub rx: RxCounts,
+    /// Safe states and E2E detections, at most [`MAX_EVENTS`].
+    pub events: Vec<NodeEventEntry>,
+    /// Events beyond those listed.
+    pub events_dropped: u64,
+    /// Whether the rig's `Stop` ended it.
+    pub stopped_by_rig: bool,
+    /// Its loop's scheduling (e.g. `SCHED_FIFO 80`).
+    pub policy: String,
+    /// Lockstep plant: command received to answer sent.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub answer_us: Option<Latency>,
+    /// Lockstep controller: command to the feedback that echoes it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub round_trip_us: Option<Latency>,
+    /// Lockstep controller: periods whose answer came after the next deadline.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub round_trip_late: Option<u64>,
+    /// The plant's guard on the command id.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub command_guard: Option<crate::nodes::GuardStats>,
+}
+
 /// The node's last status frame (a node that ran to the end reports `Ready` again) and its
-/// closing JSON summary.
+/// closing summary.
 fn finish(
     bus: &mut SocketCanBus,
     status: &mut StatusTx,
@@ -250,38 +368,37 @@ fn finish(
     (st, fault): (NodeState, FaultCode),
     rx: &RxStats,
     out: LoopOutcome,
-) -> serde_json::Value {
+) -> NodeSummary {
     let st = if st == NodeState::Running {
         NodeState::Ready
     } else {
         st
     };
     let _ = bus.send(&status.frame(st, fault, rx, out.overruns));
-    let mut v = json!({
-        "node": node,
-        "steps": out.steps,
-        "t_end": out.t_end,
-        "period_wall_us": out.period_ns as f64 / 1000.0,
-        "wakeup_latency_us": out.hist.to_json(),
-        "overruns": out.overruns,
-        "rx": {
-            "ok": rx.ok, "wrong_crc": rx.wrong_crc, "repeated_counter": rx.repeated_counter,
-            "lost": rx.lost, "missed": rx.missed, "wrong_length": rx.wrong_length, "timeouts": rx.timeouts,
-            "wrong_run": rx.wrong_run,
-        },
-        "events": out.events.iter().map(|(t, w)| json!({"t": t, "what": w})).collect::<Vec<_>>(),
-        "events_dropped": out.events_dropped,
-        "stopped_by_rig": out.stopped,
-        "policy": crate::rt::thread_policy(),
-    });
-    if let Some(a) = out.answer {
-        v["answer_us"] = a.to_json();
+    NodeSummary {
+        node: node.into(),
+        steps: out.steps,
+        t_end: out.t_end,
+        period_wall_us: out.period_ns as f64 / 1000.0,
+        wakeup_latency_us: Latency::of(&out.hist),
+        overruns: out.overruns,
+        rx: rx.into(),
+        events: out
+            .events
+            .iter()
+            .map(|(t, w)| NodeEventEntry {
+                t: *t,
+                what: (*w).into(),
+            })
+            .collect(),
+        events_dropped: out.events_dropped,
+        stopped_by_rig: out.stopped,
+        policy: crate::rt::thread_policy(),
+        answer_us: out.answer.as_ref().map(Latency::of),
+        round_trip_us: out.round_trip.as_ref().map(|rt| Latency::of(&rt.hist)),
+        round_trip_late: out.round_trip.as_ref().map(|rt| rt.late),
+        command_guard: None,
     }
-    if let Some(rt) = out.round_trip {
-        v["round_trip_us"] = rt.hist.to_json();
-        v["round_trip_late"] = json!(rt.late);
-    }
-    v
 }
 
 /// The plant's telemetry sample at `t`, before the step from `t` (the publisher sets `seq`):
@@ -382,7 +499,7 @@ pub fn read_setup<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T> {
 pub fn run_plant(
     args: &NodeArgs,
     mut publish: impl FnMut(&mut PlantSample),
-) -> Result<serde_json::Value> {
+) -> Result<NodeSummary> {
     let setup: PlantSetup = read_setup(&args.setup)?;
     let mut cfg = setup.config;
     cfg.run = args.run_id;
@@ -516,7 +633,7 @@ pub fn run_plant(
     out.t_end = node.motor().time;
     let st = node.status();
     let mut summary = finish(&mut bus, &mut status, "plant", st, node.rx_stats(), out);
-    summary["command_guard"] = json!(node.guard_stats());
+    summary.command_guard = Some(*node.guard_stats());
     Ok(summary)
 }
 
@@ -525,7 +642,7 @@ pub fn run_plant(
 pub fn run_controller(
     args: &NodeArgs,
     mut publish: impl FnMut(&ControllerNode, f64, u64),
-) -> Result<serde_json::Value> {
+) -> Result<NodeSummary> {
     let setup: ControllerSetup = read_setup(&args.setup)?;
     let mut cfg = setup.config;
     cfg.run = args.run_id;

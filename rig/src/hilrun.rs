@@ -454,10 +454,10 @@ const STOP_GRACE: Duration = Duration::from_secs(5);
 /// The outcome of the processes of one run.
 #[derive(Debug, Clone)]
 pub struct ProcessRun {
-    /// Each node's final JSON summary (null if it printed none).
-    pub plant: Value,
+    /// Each node's final summary (none if it printed none it could be read as).
+    pub plant: Option<crate::hil::NodeSummary>,
     /// The controller's.
-    pub controller: Value,
+    pub controller: Option<crate::hil::NodeSummary>,
     /// With bus faults: the gateway's interfaces, what the controller-side monitor saw and
     /// the gateway's summary.
     pub gateway: Option<Value>,
@@ -836,7 +836,7 @@ pub fn run_processes(
         note_deaths(&mut children, &scheduled, &mut died, sim_now(start));
     }
     let wall_s = start.elapsed().as_secs_f64();
-    let mut summaries = [Value::Null, Value::Null];
+    let mut summaries: [Option<crate::hil::NodeSummary>; 2] = [None, None];
     for (i, (name, c)) in children.0.iter_mut().enumerate() {
         if let Ok(None) = c.try_wait() {
             let _ = c.kill();
@@ -849,8 +849,12 @@ pub fn run_processes(
         exits.push(format!("{name}: {status}"));
         if let Some(out) = c.stdout.take() {
             for line in std::io::BufReader::new(out).lines().map_while(|l| l.ok()) {
-                if let Ok(v) = serde_json::from_str::<Value>(&line) {
-                    summaries[i] = v;
+                match serde_json::from_str::<crate::hil::NodeSummary>(&line) {
+                    Ok(v) => summaries[i] = Some(v),
+                    Err(e) if line.trim_start().starts_with('{') => {
+                        exits.push(format!("{name}: its summary does not read: {e}"))
+                    }
+                    Err(_) => {}
                 }
             }
         }
@@ -1072,13 +1076,13 @@ pub fn run_and_report(s: &Scenario, opts: &RunOptions) -> Result<crate::experime
     });
     let mut report = crate::experiment::evaluate_with_events(
         s,
-        "bus",
+        crate::experiment::RunMode::Bus,
         &rows,
         &[&extra["plant"]["events"], &extra["controller"]["events"]],
         extra.clone(),
     );
     if let Some(t_kill) = pr.plant_killed_at {
-        let controller_t_end = pr.controller["t_end"].as_f64();
+        let controller_t_end = pr.controller.as_ref().map(|c| c.t_end);
         judge_plant_kill(
             &mut report,
             s,
@@ -1165,7 +1169,8 @@ mod tests {
     fn a_plant_killed_by_the_scenario_counts_as_covered_only_when_the_rest_ran_to_the_end() {
         let s = scenario("\n[[expect]]\nkind = \"speed_error\"\nmax = 0.5\nafter = 1.0\n");
         let rows = rows_until(2.0);
-        let fresh = || crate::experiment::evaluate(&s, "bus", &rows, json!({}));
+        let fresh =
+            || crate::experiment::evaluate(&s, crate::experiment::RunMode::Bus, &rows, json!({}));
         // The trace stops at the kill the scenario schedules: the evaluator counts it as
         // covering the run's motor part.
         let r = fresh();
@@ -1187,7 +1192,8 @@ mod tests {
             (rows.clone(), Some(4.001), true),
             (rows_until(1.5), Some(4.001), false),
         ] {
-            let mut r = crate::experiment::evaluate(&s, "bus", &rows, json!({}));
+            let mut r =
+                crate::experiment::evaluate(&s, crate::experiment::RunMode::Bus, &rows, json!({}));
             judge_plant_kill(&mut r, &s, &rows, 2.0, t_end, other);
             if other {
                 // As `run_and_report` does with the run's other reasons.
@@ -1198,7 +1204,8 @@ mod tests {
         }
         // An expectation whose window lies after the kill measures nothing and fails.
         let late = scenario("\n[[expect]]\nkind = \"speed_error\"\nmax = 0.5\nafter = 3.0\n");
-        let mut r = crate::experiment::evaluate(&late, "bus", &rows, json!({}));
+        let mut r =
+            crate::experiment::evaluate(&late, crate::experiment::RunMode::Bus, &rows, json!({}));
         judge_plant_kill(&mut r, &late, &rows, 2.0, Some(4.001), false);
         assert!(r.validity.complete);
         assert!(!r.passed, "{:?}", r.expectations);

@@ -443,7 +443,8 @@ pub const RATE_BURST: f64 = 100.0;
 pub const FAILURE_BURST: f64 = 6.0;
 
 /// What the plant's guard on the command id has counted.
-#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct GuardStats {
     /// Commands applied.
     pub applied: u64,

@@ -516,7 +516,7 @@ pub fn run_sim(s: &crate::scenario::Scenario, decimation: u32, dir: &Path) -> Re
         "peak_rss_bytes": peak_rss_bytes(),
     });
     eval.sim_events(&outcome.events);
-    let report = eval.finish("sim", extra);
+    let report = eval.finish(crate::experiment::RunMode::Sim, extra);
     write_report(staging.path(), &report, &envelope.rows())?;
     staging.commit()?;
     Ok(report)

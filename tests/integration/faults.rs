@@ -158,7 +158,7 @@ fn fault_reactions_are_checked_with_measured_and_accepted_values() {
     let mut eval = ifoc_rig::experiment::Evaluator::new(&s);
     let out = simulate(&s, &SimOptions { decimation: 10 }, |r| eval.push(r));
     eval.sim_events(&out.events);
-    let r = eval.finish("sim", serde_json::json!({}));
+    let r = eval.finish(ifoc_rig::experiment::RunMode::Sim, serde_json::json!({}));
     let pass: Vec<bool> = r.expectations.iter().map(|e| e.pass).collect();
     assert_eq!(
         pass,

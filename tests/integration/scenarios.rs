@@ -32,7 +32,12 @@ fn every_shipped_scenario_passes_its_expectations() {
             "{} has no expectation",
             path.display()
         );
-        let report = evaluate(&s, "sim", &run(&s), serde_json::Value::Null);
+        let report = evaluate(
+            &s,
+            ifoc_rig::experiment::RunMode::Sim,
+            &run(&s),
+            serde_json::Value::Null,
+        );
         for e in &report.expectations {
             assert!(e.pass, "{}: {:?} failed: {}", s.name, e.kind, e.detail);
         }
@@ -44,7 +49,12 @@ fn every_shipped_scenario_passes_its_expectations() {
 #[test]
 fn fig4_jumps_once_after_the_upper_fold_and_fig3_never() {
     let s = load("fig4_kappa4_ramp.toml");
-    let r = evaluate(&s, "sim", &run(&s), serde_json::Value::Null);
+    let r = evaluate(
+        &s,
+        ifoc_rig::experiment::RunMode::Sim,
+        &run(&s),
+        serde_json::Value::Null,
+    );
     let fold = r.prediction.unwrap().load_up_nm;
     assert_eq!(r.measurements.jumps.len(), 1);
     let j = r.measurements.jumps[0];
@@ -58,14 +68,24 @@ fn fig4_jumps_once_after_the_upper_fold_and_fig3_never() {
         "to a much higher current: {j:?}"
     );
     let s = load("fig3_tuned_ramp.toml");
-    let r = evaluate(&s, "sim", &run(&s), serde_json::Value::Null);
+    let r = evaluate(
+        &s,
+        ifoc_rig::experiment::RunMode::Sim,
+        &run(&s),
+        serde_json::Value::Null,
+    );
     assert!(r.measurements.jumps.is_empty());
 }
 
 #[test]
 fn hysteresis_loop_is_wider_than_the_static_band() {
     let s = load("hysteresis_kappa4.toml");
-    let r = evaluate(&s, "sim", &run(&s), serde_json::Value::Null);
+    let r = evaluate(
+        &s,
+        ifoc_rig::experiment::RunMode::Sim,
+        &run(&s),
+        serde_json::Value::Null,
+    );
     let p = r.prediction.unwrap();
     let w = r.measurements.hysteresis_nm.expect("a loop");
     assert!(
@@ -81,18 +101,39 @@ fn a_deliberately_wrong_expectation_fails() {
     let mut s = load("fig4_kappa4_ramp.toml");
     s.expect[0].load = Some(2.0);
     s.expect[0].tolerance = Some(0.01);
-    let r = evaluate(&s, "sim", &run(&s), serde_json::Value::Null);
+    let r = evaluate(
+        &s,
+        ifoc_rig::experiment::RunMode::Sim,
+        &run(&s),
+        serde_json::Value::Null,
+    );
     assert!(!r.passed);
     assert!(!r.expectations[0].pass);
     // No jump claimed where one happens.
     let mut s = load("fig4_kappa4_ramp.toml");
     s.expect[0].kind = ifoc_rig::scenario::ExpectKind::NoJump;
     s.expect[0].tolerance = None;
-    assert!(!evaluate(&s, "sim", &run(&s), serde_json::Value::Null).passed);
+    assert!(
+        !evaluate(
+            &s,
+            ifoc_rig::experiment::RunMode::Sim,
+            &run(&s),
+            serde_json::Value::Null
+        )
+        .passed
+    );
     // A jump claimed where there is none.
     let mut s = load("kappa2_no_jump.toml");
     s.expect[0].kind = ifoc_rig::scenario::ExpectKind::JumpUp;
-    assert!(!evaluate(&s, "sim", &run(&s), serde_json::Value::Null).passed);
+    assert!(
+        !evaluate(
+            &s,
+            ifoc_rig::experiment::RunMode::Sim,
+            &run(&s),
+            serde_json::Value::Null
+        )
+        .passed
+    );
 }
 
 #[test]

@@ -85,7 +85,12 @@ fn an_expectation_whose_window_holds_no_sample_fails() {
     for after in [1e9, f64::NAN, s.duration + 1.0] {
         e.after = Some(after);
         s.expect = vec![e.clone()];
-        let r = evaluate(&s, "sim", &rows, serde_json::Value::Null);
+        let r = evaluate(
+            &s,
+            ifoc_rig::experiment::RunMode::Sim,
+            &rows,
+            serde_json::Value::Null,
+        );
         assert!(!r.passed, "after = {after}: {:?}", r.expectations);
         assert!(
             r.expectations[0].detail.contains("nothing was checked"),
@@ -96,17 +101,35 @@ fn an_expectation_whose_window_holds_no_sample_fails() {
     // The same bound over a window that holds samples passes: the check above can pass.
     e.after = Some(1.0);
     s.expect = vec![e];
-    assert!(evaluate(&s, "sim", &rows, serde_json::Value::Null).passed);
+    assert!(
+        evaluate(
+            &s,
+            ifoc_rig::experiment::RunMode::Sim,
+            &rows,
+            serde_json::Value::Null
+        )
+        .passed
+    );
 }
 
 #[test]
 fn a_trace_that_stops_early_is_incomplete_and_exits_4() {
     let s = load("fig3_tuned_ramp.toml");
     let rows = rows_of(&s);
-    let full = evaluate(&s, "sim", &rows, serde_json::Value::Null);
+    let full = evaluate(
+        &s,
+        ifoc_rig::experiment::RunMode::Sim,
+        &rows,
+        serde_json::Value::Null,
+    );
     assert!(full.passed && full.validity.complete);
     assert_eq!(ifoc_rig::exit::of_report(&full), 0);
-    let cut = evaluate(&s, "sim", &rows[..rows.len() / 3], serde_json::Value::Null);
+    let cut = evaluate(
+        &s,
+        ifoc_rig::experiment::RunMode::Sim,
+        &rows[..rows.len() / 3],
+        serde_json::Value::Null,
+    );
     assert!(!cut.passed);
     assert!(!cut.validity.complete);
     assert!(
@@ -115,12 +138,22 @@ fn a_trace_that_stops_early_is_incomplete_and_exits_4() {
         cut.validity
     );
     assert_eq!(ifoc_rig::exit::of_report(&cut), ifoc_rig::exit::INCOMPLETE);
-    let none = evaluate(&s, "sim", &[], serde_json::Value::Null);
+    let none = evaluate(
+        &s,
+        ifoc_rig::experiment::RunMode::Sim,
+        &[],
+        serde_json::Value::Null,
+    );
     assert!(!none.passed && !none.validity.complete);
     // A NaN anywhere fails a trace that is otherwise complete.
     let mut nan = rows.clone();
     nan[rows.len() / 2].t_e = f64::INFINITY;
-    let r = evaluate(&s, "sim", &nan, serde_json::Value::Null);
+    let r = evaluate(
+        &s,
+        ifoc_rig::experiment::RunMode::Sim,
+        &nan,
+        serde_json::Value::Null,
+    );
     assert!(!r.passed && r.validity.complete);
     assert_eq!(r.validity.diverged.as_ref().unwrap().quantity, "t_e_nm");
     assert_eq!(ifoc_rig::exit::of_report(&r), ifoc_rig::exit::FAILED);
@@ -135,16 +168,26 @@ fn a_plant_kill_the_scenario_schedules_ends_the_coverage_it_asks_for() {
         20.0,
         None,
     ));
-    let r = evaluate(&s, "sim", &rows_of(&s), serde_json::Value::Null);
+    let r = evaluate(
+        &s,
+        ifoc_rig::experiment::RunMode::Sim,
+        &rows_of(&s),
+        serde_json::Value::Null,
+    );
     assert!(r.validity.complete, "{:?}", r.validity);
     // Without the fault, the same cut trace is incomplete.
     let mut t = s.clone();
     t.faults.clear();
     let rows: Vec<TraceRow> = rows_of(&t).into_iter().filter(|x| x.t <= 20.0).collect();
     assert!(
-        !evaluate(&t, "sim", &rows, serde_json::Value::Null)
-            .validity
-            .complete
+        !evaluate(
+            &t,
+            ifoc_rig::experiment::RunMode::Sim,
+            &rows,
+            serde_json::Value::Null
+        )
+        .validity
+        .complete
     );
 }
 
@@ -171,7 +214,12 @@ fn streamed_jumps_equal_whole_trace_jumps_on_a_long_hysteresis_run() {
     }
     let streamed = d.finish();
     assert_eq!(streamed, whole);
-    let r = evaluate(&s, "sim", &rows, serde_json::Value::Null);
+    let r = evaluate(
+        &s,
+        ifoc_rig::experiment::RunMode::Sim,
+        &rows,
+        serde_json::Value::Null,
+    );
     assert_eq!(r.measurements.jumps.len(), whole.len());
 }
 
