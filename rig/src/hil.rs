@@ -22,15 +22,12 @@
 use crate::bus::socketcan::SocketCanBus;
 use crate::bus::{BusEvent, Transport};
 use crate::cantool::alive_counter;
-use crate::nodes::{codec, ControllerNode, ControllerSetup, PlantNode, PlantSetup};
+use crate::nodes::{codec, ControllerNode, ControllerSetup, PlantNode, PlantSetup, StatusTx};
 use crate::rt::{apply, now_ns, LatencyHistogram, PeriodicTimer, RtSettings};
 use crate::scenario::ProfileCursor;
 use crate::telemetry::PlantSample;
 use anyhow::{Context, Result};
-use ifoc_protocol::{
-    saturating_u8, E2eSender, FaultCode, Frame, Message, MessageKind, Node, NodeState, NodeStatus,
-    RigCommand, RxStats,
-};
+use ifoc_protocol::{FaultCode, Frame, Message, MessageKind, Node, NodeState, RigCommand, RxStats};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
@@ -84,39 +81,6 @@ pub struct NodeArgs {
     /// Lockstep: the plant integrates one control period per command and answers it at once;
     /// the controller waits within its period for that answer and measures the round trip.
     pub lockstep: bool,
-}
-
-struct StatusTx {
-    node: Node,
-    sender: E2eSender,
-}
-
-impl StatusTx {
-    fn new(node: Node, run: u32) -> Self {
-        Self {
-            node,
-            sender: codec().sender(node.status_kind()).for_run(run),
-        }
-    }
-
-    fn frame(&mut self, state: NodeState, fault: FaultCode, rx: &RxStats, overruns: u64) -> Frame {
-        let status = NodeStatus {
-            state,
-            fault,
-            crc_errors: saturating_u8(rx.wrong_crc),
-            lost_frames: saturating_u8(rx.missed),
-            timeouts: saturating_u8(rx.timeouts),
-            overruns: saturating_u8(overruns),
-        };
-        let mut f = codec()
-            .encode(&Message::Status {
-                node: self.node,
-                status,
-            })
-            .frame;
-        let _ = self.sender.stamp(&mut f);
-        f
-    }
 }
 
 /// What a `RigControl` frame asks of run `run_id`, if it is one: protected under that run

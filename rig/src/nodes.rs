@@ -806,6 +806,51 @@ impl PlantNode {
     }
 }
 
+/// A node's status frames (`PlantStatus`, `ControllerStatus`), E2E-protected under the run
+/// identity: what every mode sends on the status schedule ([`PlantSchedule::status_every`],
+/// [`ControllerSchedule::status_every`]).
+#[derive(Debug, Clone)]
+pub struct StatusTx {
+    node: Node,
+    sender: ifoc_protocol::E2eSender,
+}
+
+impl StatusTx {
+    /// The status sender of `node` under run identity `run`.
+    pub fn new(node: Node, run: u32) -> Self {
+        Self {
+            node,
+            sender: codec().sender(node.status_kind()).for_run(run),
+        }
+    }
+
+    /// The next status frame: state, fault and the receive counters (saturating at 255).
+    pub fn frame(
+        &mut self,
+        state: NodeState,
+        fault: FaultCode,
+        rx: &RxStats,
+        overruns: u64,
+    ) -> Frame {
+        let status = ifoc_protocol::NodeStatus {
+            state,
+            fault,
+            crc_errors: ifoc_protocol::saturating_u8(rx.wrong_crc),
+            lost_frames: ifoc_protocol::saturating_u8(rx.missed),
+            timeouts: ifoc_protocol::saturating_u8(rx.timeouts),
+            overruns: ifoc_protocol::saturating_u8(overruns),
+        };
+        let mut f = codec()
+            .encode(&Message::Status {
+                node: self.node,
+                status,
+            })
+            .frame;
+        let _ = self.sender.stamp(&mut f);
+        f
+    }
+}
+
 /// The IFOC controller.
 #[derive(Debug, Clone)]
 pub struct ControllerNode {

@@ -106,6 +106,12 @@ pub fn simulate(s: &Scenario, opts: &SimOptions, mut sink: impl FnMut(&TraceRow)
     let mut controller_alive = true;
     // Countdowns instead of `k % n`: a division per step costs as much as half an RK4 stage.
     let (mut fb_countdown, mut ctrl_countdown, mut trace_countdown) = (0, 0, 0);
+    // Status frames on the schedules the node processes follow (the plant's in its steps, the
+    // controller's in its periods): they take bus time like the rest.
+    let ctrl_status_every = resolved.controller.schedule.status_every.max(1);
+    let (mut plant_status_countdown, mut ctrl_status_countdown) = (0, 0);
+    let mut plant_status = crate::nodes::StatusTx::new(ifoc_protocol::Node::Plant, pcfg_run);
+    let mut ctrl_status = crate::nodes::StatusTx::new(ifoc_protocol::Node::Controller, pcfg_run);
     let mut trace_cursor = crate::scenario::ProfileCursor::default();
     for k in 0..=n_steps {
         t = k as f64 * h;
@@ -146,6 +152,13 @@ pub fn simulate(s: &Scenario, opts: &SimOptions, mut sink: impl FnMut(&TraceRow)
             // The in-process transport cannot fail for a frame the codec built.
             let _ = plant_port.send(&plant.feedback());
         }
+        if plant_status_countdown == 0 {
+            let (st, fault) = plant.status();
+            let _ = plant_port.send(&plant_status.frame(st, fault, plant.rx_stats(), 0));
+            plant_status_countdown = schedule.status_every.max(1) - 1;
+        } else {
+            plant_status_countdown -= 1;
+        }
         while let Some(ev) = ctrl_port.poll() {
             if controller_alive {
                 ctrl.on_event(&ev, t);
@@ -157,6 +170,13 @@ pub fn simulate(s: &Scenario, opts: &SimOptions, mut sink: impl FnMut(&TraceRow)
                 events.push(Event { t, what: ev.what() });
             }
             let _ = ctrl_port.send(&frame);
+            if ctrl_status_countdown == 0 {
+                let (st, fault) = ctrl.status();
+                let _ = ctrl_port.send(&ctrl_status.frame(st, fault, ctrl.rx_stats(), 0));
+                ctrl_status_countdown = ctrl_status_every - 1;
+            } else {
+                ctrl_status_countdown -= 1;
+            }
         }
         while let Some((t, ev)) = ctrl.take_detection() {
             events.push(Event { t, what: ev.what() });

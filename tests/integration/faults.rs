@@ -325,9 +325,11 @@ fn a_babbling_node_starves_every_higher_id_and_loses_to_every_lower_one() {
         high.events
     );
     let (wl, wh) = (low.wire.unwrap(), high.wire.unwrap());
-    // An 8-byte frame takes at least 47 + 64 bits (no stuffing), 222 µs at 500 kbit/s.
+    // An 8-byte frame takes at least 44 + 64 bits to its EOF (no stuffing), 216 µs at
+    // 500 kbit/s; with the flood above every id nobody (the flood's own frames included)
+    // waits more than a few frames' time.
     assert!(
-        wh.p50_us.unwrap() >= 222.0 - 3.0 * 2.0 && wh.max_us.unwrap() < 1000.0,
+        wh.p50_us.unwrap() >= 216.0 && wh.max_us.unwrap() < 2000.0,
         "{wh:?}"
     );
     assert!(
