@@ -27,8 +27,9 @@
 //! | `error_frames` | also `rate` error frames/s (a protocol error, stuff bit), each taking the bus for an error frame's time |
 //!
 //! Random kinds are reproducible and independent of the order frames of different messages
-//! arrive in: the k-th target frame of the window draws from a hash of (`seed`, the fault's
-//! position, k), so sim and the gateway lose and delay the same frames.
+//! arrive in and of the clock the window is judged on: a target frame draws from a hash of
+//! (`seed`, the fault's position, the frame's alive counter unwrapped over the run), so sim and
+//! the gateway lose and delay the same frames.
 
 use crate::scenario::{Fault, FaultKind};
 use ifoc_protocol::{frame_crc, Codec, Frame, MessageKind, SignalLayout};
@@ -220,8 +221,10 @@ fn draw(seed: u64, index: usize, k: u64) -> f64 {
 struct Active {
     fault: Fault,
     target: Option<Target>,
-    /// Target frames seen inside the window (the draw index of the random kinds).
-    drawn: u64,
+    /// The random kinds' draw index: the target frame's alive counter, unwrapped over every
+    /// target frame seen (inside the window or not), and the last counter seen.
+    seq: u64,
+    last_counter: Option<u8>,
     /// `frozen`: the payload it repeats; `repeat_counter`: the frame it repeats.
     held: Option<Frame>,
     /// The next injection's time (`babbling`, `error_frames`), and how many so far.
@@ -258,7 +261,8 @@ impl FaultModel {
             .filter(|f| is_bus_fault(f))
             .map(|f| Active {
                 target: f.target.as_deref().and_then(|t| parse_target(t).ok()),
-                drawn: 0,
+                seq: 0,
+                last_counter: None,
                 held: None,
                 next: matches!(f.kind, FaultKind::Babbling | FaultKind::ErrorFrames)
                     .then_some(f.at),
@@ -290,6 +294,20 @@ impl FaultModel {
                 .target
                 .as_ref()
                 .is_none_or(|t| t.hits(&self.codec, frame.id));
+            if hits && matches!(a.fault.kind, FaultKind::RandomLoss | FaultKind::Jitter) {
+                // The frame's identity for the draw: its alive counter, unwrapped. The same
+                // frame has the same one in every mode, whatever clock the window is judged
+                // on, so sim and the gateway lose and delay the same frames.
+                if let Some(kind) = self.codec.kind_of(frame.id) {
+                    let c = self.codec.layout(kind).counter();
+                    let modulus = (c.raw_max() + 1) as u8;
+                    let n = (c.read(frame) as u8) % modulus;
+                    a.seq += a
+                        .last_counter
+                        .map_or(u64::from(n), |l| u64::from((n + modulus - l) % modulus));
+                    a.last_counter = Some(n);
+                }
+            }
             if !a.inside(now) {
                 // Before its window, `repeat_counter` and `frozen` remember what they repeat.
                 if hits
@@ -310,8 +328,7 @@ impl FaultModel {
                     return Verdict::Drop;
                 }
                 FaultKind::RandomLoss => {
-                    let u = draw(f.seed.unwrap_or(0), index, a.drawn);
-                    a.drawn += 1;
+                    let u = draw(f.seed.unwrap_or(0), index, a.seq);
                     if u < f.probability.unwrap_or(0.0) {
                         self.counters.dropped += 1;
                         return Verdict::Drop;
@@ -368,8 +385,7 @@ impl FaultModel {
                     self.counters.delayed += 1;
                 }
                 FaultKind::Jitter => {
-                    let u = draw(f.seed.unwrap_or(0), index, a.drawn);
-                    a.drawn += 1;
+                    let u = draw(f.seed.unwrap_or(0), index, a.seq);
                     at += u * f.jitter.unwrap_or(0.0);
                     self.counters.delayed += 1;
                 }
@@ -627,20 +643,41 @@ mod tests {
                 },
             ]
         };
+        // Frames carry their alive counter, as the nodes send them.
+        let numbered = |f: Frame, k: u64| {
+            let mut f = f;
+            let kind = c.kind_of(f.id).unwrap();
+            c.layout(kind).counter().write(&mut f, (k % 16) as f64);
+            f
+        };
         let run = |seed: u64, interleave: bool| {
             let mut m = FaultModel::new(&faults(seed), 0);
             let (mut lost, mut delays) = (Vec::new(), Vec::new());
+            let mut n_cmd = 0;
             for k in 0..2000 {
                 let t = k as f64 * 1e-3;
                 if interleave || k % 2 == 0 {
-                    if let Verdict::Deliver { at, .. } = m.apply(t, &cmd) {
+                    if let Verdict::Deliver { at, .. } = m.apply(t, &numbered(cmd, n_cmd)) {
                         delays.push(at - t);
                     }
+                    n_cmd += 1;
                 }
-                lost.push(m.apply(t, &fb) == Verdict::Drop);
+                lost.push(m.apply(t, &numbered(fb, k)) == Verdict::Drop);
             }
             (lost, delays)
         };
+        // Judged on a clock a little ahead (a window that starts a frame earlier), the frames
+        // both windows hold meet the same fate.
+        let mut ahead = FaultModel::new(&faults(7), 0);
+        let mut exact = FaultModel::new(&faults(7), 0);
+        for k in 0..2000u64 {
+            let t = k as f64 * 1e-3;
+            let f = numbered(fb, k);
+            let (x, y) = (ahead.apply(t + 0.0007, &f), exact.apply(t, &f));
+            if t >= 0.001 {
+                assert_eq!(x == Verdict::Drop, y == Verdict::Drop, "frame {k}");
+            }
+        }
         let (a, da) = run(7, true);
         let (b, _) = run(7, false);
         assert_eq!(a, b, "the feedback's losses do not depend on the commands");

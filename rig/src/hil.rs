@@ -623,8 +623,12 @@ pub fn run_controller(
         late: 0,
     });
     let feedback_id = codec().id(MessageKind::SpeedFeedback);
+    let period_ns = timer.period_ns();
     let k = periodic(&mut timer, &mut out, n_steps, |k, next_due_ns, out| {
         let t = k as f64 * period_sim;
+        // A tick that runs well behind its deadline (the steps a late wake-up makes up) stamps
+        // what it reads with a time older than the frames': no clock offset from those.
+        node.trust_clock(now_ns() <= next_due_ns - period_ns + period_ns / 4);
         if drain(&mut bus, args.run_id, |ev| node.on_event(ev, t))? {
             return Ok(false);
         }

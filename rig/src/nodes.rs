@@ -873,6 +873,8 @@ pub struct ControllerNode {
     pending_event: Option<NodeEvent>,
     /// See [`ControllerNode::clock_offset`].
     clock_offset: Option<f64>,
+    /// Whether the times given now are the clock's own (see [`ControllerNode::trust_clock`]).
+    clock_trusted: bool,
 }
 
 impl ControllerNode {
@@ -908,6 +910,7 @@ impl ControllerNode {
             detections: Detections::new(),
             pending_event: None,
             clock_offset: None,
+            clock_trusted: true,
             cfg,
         }
     }
@@ -962,7 +965,9 @@ impl ControllerNode {
             // this frame's transport time: the least over the run is the best estimate.
             let d = now - f.plant_time;
             let d = d - PLANT_TIME_PERIOD * (d / PLANT_TIME_PERIOD).round();
-            self.clock_offset = Some(self.clock_offset.map_or(d, |o: f64| o.min(d)));
+            if self.clock_trusted {
+                self.clock_offset = Some(self.clock_offset.map_or(d, |o: f64| o.min(d)));
+            }
         }
     }
 
@@ -976,6 +981,14 @@ impl ControllerNode {
     /// first feedback.
     pub fn clock_offset(&self) -> f64 {
         self.clock_offset.unwrap_or(0.0)
+    }
+
+    /// Whether the times the next frames are given with are this clock's reading when they
+    /// were taken (true by default). A real-time loop that makes up for a late wake-up runs
+    /// its missed ticks with their scheduled, older times: frames read then would make the
+    /// offset look smaller than it is and shift every event late, so they do not count.
+    pub fn trust_clock(&mut self, yes: bool) {
+        self.clock_trusted = yes;
     }
 
     /// One control period at `now`: the command frame to send, and an event when the controller
@@ -1179,6 +1192,14 @@ mod tests {
             plant.step(plant.motor().time);
         }
         ctl.on_frame(&plant.feedback(), 40.0 * h + 0.0005);
+        assert!((ctl.clock_offset() - 0.0005).abs() < 1e-9);
+        // A frame taken on a catch-up tick (an older time than the clock's) does not count.
+        for _ in 0..10 {
+            plant.step(plant.motor().time);
+        }
+        ctl.trust_clock(false);
+        ctl.on_frame(&plant.feedback(), 50.0 * h - 0.002);
+        ctl.trust_clock(true);
         assert!((ctl.clock_offset() - 0.0005).abs() < 1e-9);
         // Across the wrap of the wire's 24-bit time the offset stays small.
         let d = 1677.7216 + 0.0007;
