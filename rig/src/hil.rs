@@ -323,6 +323,23 @@ pub struct NodeSummary {
     pub command_guard: Option<crate::nodes::GuardStats>,
 }
 
+/// A node process's end: its summary as its last line of standard output (exit 0), or its
+/// error (exit 2).
+pub fn finish_process(node: &str, run: Result<NodeSummary>) -> std::process::ExitCode {
+    let line =
+        run.and_then(|summary| serde_json::to_string(&summary).context("cannot write the summary"));
+    match line {
+        Ok(line) => {
+            println!("{line}");
+            std::process::ExitCode::SUCCESS
+        }
+        Err(e) => {
+            eprintln!("{node}: error: {e:#}");
+            std::process::ExitCode::from(2)
+        }
+    }
+}
+
 /// The node's last status frame (a node that ran to the end reports `Ready` again) and its
 /// closing summary.
 fn finish(

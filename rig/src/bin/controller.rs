@@ -28,20 +28,5 @@ fn main() -> ExitCode {
     let args: NodeArgs = a.node.into();
     let run = ifoc_rig::hil::controller_publisher(&args)
         .and_then(|publish| run_controller(&args, publish));
-    match run {
-        Ok(summary) => match serde_json::to_string(&summary) {
-            Ok(line) => {
-                println!("{line}");
-                ExitCode::SUCCESS
-            }
-            Err(e) => {
-                eprintln!("error: cannot write the summary: {e}");
-                ExitCode::from(2)
-            }
-        },
-        Err(e) => {
-            eprintln!("controller: error: {e:#}");
-            ExitCode::from(2)
-        }
-    }
+    ifoc_rig::hil::finish_process("controller", run)
 }

@@ -27,20 +27,5 @@ fn main() -> ExitCode {
     ifoc_rig::hil::exit_if_orphaned("plant", a.node.parent_pid);
     let args: NodeArgs = a.node.into();
     let run = ifoc_rig::hil::plant_publisher(&args).and_then(|publish| run_plant(&args, publish));
-    match run {
-        Ok(summary) => match serde_json::to_string(&summary) {
-            Ok(line) => {
-                println!("{line}");
-                ExitCode::SUCCESS
-            }
-            Err(e) => {
-                eprintln!("error: cannot write the summary: {e}");
-                ExitCode::from(2)
-            }
-        },
-        Err(e) => {
-            eprintln!("plant: error: {e:#}");
-            ExitCode::from(2)
-        }
-    }
+    ifoc_rig::hil::finish_process("plant", run)
 }

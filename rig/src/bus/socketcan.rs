@@ -313,6 +313,11 @@ impl SocketCanBus {
             }
         })?;
         let f = CanFrame::Error(e);
+        self.write(f)
+    }
+
+    /// Writes one classic frame (data or error) on either kind of socket.
+    fn write(&self, f: CanFrame) -> Result<(), TransportError> {
         match &self.socket {
             Sock::Classic(s) => s.write_frame(&f),
             Sock::Fd(s) => s.write_frame(&CanAnyFrame::from(f)),
@@ -342,14 +347,7 @@ impl Transport for SocketCanBus {
             id: frame.id,
             len: frame.len,
         })?;
-        match &self.socket {
-            Sock::Classic(s) => s.write_frame(&f),
-            Sock::Fd(s) => s.write_frame(&CanAnyFrame::from(f)),
-        }
-        .map_err(|source| TransportError::Io {
-            iface: self.iface.clone(),
-            source,
-        })
+        self.write(f)
     }
 
     fn recv(&mut self, timeout: Duration) -> Result<Option<BusEvent>, TransportError> {
