@@ -486,7 +486,7 @@ fn check_case(base: &Scenario, case: &Case) -> Result<(), String> {
     let (l_lo, l_hi) = s.load.range();
     let (w_lo, w_hi) = s.speed_ref.range();
     for (t_m, w_ref) in [(l_lo, w_lo), (l_lo, w_hi), (l_hi, w_lo), (l_hi, w_hi)] {
-        let cl = crate::theory::ClosedLoop {
+        let cl = ifoc_theory::ClosedLoop {
             motor: s.motor,
             drive: s.drive,
             w_ref,

@@ -5,11 +5,11 @@
 //! w_ref = 100 rad/s, no load), then the scenario file (its values at t = 0), then flags.
 
 use crate::scenario::Scenario;
-use crate::theory::ClosedLoop;
 use anyhow::Result;
 use clap::Args;
 use ifoc_controller::DriveSettings;
 use ifoc_plant::MotorParams;
+use ifoc_theory::ClosedLoop;
 use std::path::{Path, PathBuf};
 
 /// Parses a finite number > 0 (for clap); flags with a physical range use
@@ -162,13 +162,12 @@ pub fn write_plots(setup: &Setup, out: &Path, kappa_max: f64, grid: usize) -> Re
     if nm.exists() {
         files.push(nm);
     }
-    let r_max =
-        crate::theory::equilibrium_currents(cl.kappa, cl.r_star_for_load(setup.load_max_nm))
-            .as_slice()
-            .last()
-            .copied()
-            .unwrap_or(2.0)
-            .max(crate::theory::fold_currents(cl.kappa).map_or(0.0, |(_, r2)| 1.5 * r2));
+    let r_max = ifoc_theory::equilibrium_currents(cl.kappa, cl.r_star_for_load(setup.load_max_nm))
+        .as_slice()
+        .last()
+        .copied()
+        .unwrap_or(2.0)
+        .max(ifoc_theory::fold_currents(cl.kappa).map_or(0.0, |(_, r2)| 1.5 * r2));
     let p = out.join("branch_diagram.svg");
     crate::plot::branch_diagram(&p, cl, r_max)?;
     files.push(p);

@@ -242,7 +242,7 @@ pub fn markdown_table() -> String {
 
 /// The limit between the load, the speed reference, the motor and u2⁰: the normalised load
 /// |r*| at `load_nm` must not exceed [`MAX_ABS_R_STAR`].
-pub fn check_r_star(cl: &crate::theory::ClosedLoop, load_nm: f64) -> Result<(), String> {
+pub fn check_r_star(cl: &ifoc_theory::ClosedLoop, load_nm: f64) -> Result<(), String> {
     let r = cl.r_star_for_load(load_nm);
     if r.is_finite() && r.abs() <= MAX_ABS_R_STAR {
         Ok(())
@@ -259,9 +259,9 @@ pub fn check_r_star(cl: &crate::theory::ClosedLoop, load_nm: f64) -> Result<(), 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::theory::{predict, ClosedLoop};
     use ifoc_controller::DriveSettings;
     use ifoc_plant::MotorParams;
+    use ifoc_theory::{predict, ClosedLoop};
 
     #[test]
     fn names_are_unique_and_bounds_ordered() {
@@ -399,7 +399,7 @@ mod tests {
                     "{ctx}: {:?}",
                     e.eigenvalues
                 );
-                let res = crate::theory::f(cl.kappa, e.r) - p.r_star;
+                let res = ifoc_theory::f(cl.kappa, e.r) - p.r_star;
                 assert!(
                     res.abs() <= 1e-9 * p.r_star.abs().max(1.0),
                     "{ctx}: f(r) − r* = {res}"

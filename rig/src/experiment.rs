@@ -7,8 +7,8 @@
 use crate::analysis::{hysteresis_width, Direction, Jump, JumpConfig, StreamingJumps};
 use crate::nodes::NodeEvent;
 use crate::scenario::{ExpectKind, FaultKind, Scenario};
-use crate::theory::{fold_loads, ClosedLoop};
 use crate::trace::TraceRow;
+use ifoc_theory::{fold_loads, ClosedLoop};
 use serde::{Deserialize, Serialize};
 
 /// Bumped when a field of `report.json` changes meaning or is removed.
@@ -40,7 +40,7 @@ pub fn predicted_folds(s: &Scenario, kappa: f64, w_ref: f64) -> Option<Predicted
         kappa,
     };
     let (down, up) = fold_loads(kappa)?;
-    let (r1, _) = crate::theory::fold_currents(kappa)?;
+    let (r1, _) = ifoc_theory::fold_currents(kappa)?;
     // The codec rounds slip and q-current to their steps; the plant then runs with an effective
     // κ_eff = κ (1 + δslip/slip)/(1 + δiq/iq). Bound |Δκ|/κ by half a step of each, and map it to a
     // load shift through dT_up/dκ (central difference).

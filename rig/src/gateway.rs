@@ -353,7 +353,7 @@ pub fn run(
                         continue;
                     }
                 };
-                match crate::hil::rig_command(&f, opts.run_id) {
+                match crate::node_loop::rig_command(&f, opts.run_id) {
                     Some(RigCommand::Start) if start_ns.is_none() && from == FROM_PLANT => {
                         start_ns = Some(read_ns);
                         sum.started = true;

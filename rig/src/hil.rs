@@ -22,12 +22,13 @@
 use crate::bus::socketcan::SocketCanBus;
 use crate::bus::{BusEvent, Transport};
 use crate::cantool::alive_counter;
+use crate::node_loop::{rig_command, ControllerLoop, EventLog, Flow, PlantLoop};
 use crate::nodes::{codec, ControllerNode, ControllerSetup, PlantNode, PlantSetup, StatusTx};
 use crate::rt::{apply, now_ns, LatencyHistogram, PeriodicTimer, RtSettings};
 use crate::scenario::ProfileCursor;
 use crate::telemetry::PlantSample;
 use anyhow::{Context, Result};
-use ifoc_protocol::{FaultCode, Frame, Message, MessageKind, Node, NodeState, RigCommand, RxStats};
+use ifoc_protocol::{FaultCode, MessageKind, NodeState, RigCommand, RxStats};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
@@ -81,18 +82,6 @@ pub struct NodeArgs {
     /// Lockstep: the plant integrates one control period per command and answers it at once;
     /// the controller waits within its period for that answer and measures the round trip.
     pub lockstep: bool,
-}
-
-/// What a `RigControl` frame asks of run `run_id`, if it is one: protected under that run
-/// identity and carrying its low 16 bits.
-pub(crate) fn rig_command(f: &Frame, run_id: u32) -> Option<RigCommand> {
-    if f.id != codec().id(MessageKind::RigControl) || !ifoc_protocol::crc_matches(f, run_id) {
-        return None;
-    }
-    match codec().decode(f) {
-        Ok(Message::RigControl(rc)) if u32::from(rc.run_id) == run_id & 0xFFFF => Some(rc.command),
-        _ => None,
-    }
 }
 
 /// Announces `Ready` until `Start` (true) or `Stop` / the timeout (false).
@@ -161,48 +150,39 @@ impl LoopOutcome {
     }
 }
 
-/// Opens the bus for a node that receives `receives` (and the rig's control frames), applies the
-/// real-time settings (reporting each on stderr) and waits for the rig's `Start`.
-fn start(args: &NodeArgs, node: Node, receives: MessageKind) -> Result<(SocketCanBus, StatusTx)> {
-    let name = match node {
-        Node::Plant => "plant",
-        Node::Controller => "controller",
-    };
-    let mut bus = SocketCanBus::open(&args.bus)?;
+/// Opens the bus for a node that receives `receives` (and the rig's control frames) and applies
+/// the real-time settings (reporting each on stderr).
+fn open(args: &NodeArgs, name: &str, receives: MessageKind) -> Result<SocketCanBus> {
+    let bus = SocketCanBus::open(&args.bus)?;
     bus.set_filters(&[codec().id(receives), codec().id(MessageKind::RigControl)])?;
     for line in apply(&args.rt) {
         eprintln!("{name}: {line}");
     }
-    let mut status = StatusTx::new(node, args.run_id);
-    if !wait_for_start(&mut bus, &mut status, args)? {
+    Ok(bus)
+}
+
+/// Announces `Ready` with the loop's own status sender until the rig's `Start`.
+fn start(args: &NodeArgs, name: &str, bus: &mut SocketCanBus, status: &mut StatusTx) -> Result<()> {
+    if !wait_for_start(bus, status, args)? {
         anyhow::bail!(
             "{name}: no Start for run {} within {} s",
             args.run_id,
             args.start_timeout_s
         );
     }
-    Ok((bus, status))
+    Ok(())
 }
 
+impl EventLog for LoopOutcome {
+    fn event(&mut self, t: f64, what: &'static str) {
+        LoopOutcome::event(self, t, what);
+    }
+}
 /// Command-to-feedback round trips the lockstep controller measured.
 struct RoundTrips {
     hist: LatencyHistogram,
     /// Periods whose answer had not come by the next deadline.
     late: u64,
-}
-
-/// Reads every frame already queued. Returns true when the rig's `Stop` for this run was among
-/// them (the frames after it are left unread); hands every other frame to `on_frame`.
-fn drain(bus: &mut SocketCanBus, run_id: u32, mut on_event: impl FnMut(&BusEvent)) -> Result<bool> {
-    while let Some(ev) = bus.recv(Duration::ZERO)? {
-        if let BusEvent::Frame(f) = ev {
-            if rig_command(&f, run_id) == Some(RigCommand::Stop) {
-                return Ok(true);
-            }
-        }
-        on_event(&ev);
-    }
-    Ok(false)
 }
 
 /// Percentiles of a latency histogram (µs), as a node reports them.
@@ -481,13 +461,12 @@ pub fn run_plant(
     args: &NodeArgs,
     mut publish: impl FnMut(&mut PlantSample),
 ) -> Result<NodeSummary> {
-    let setup: PlantSetup = read_setup(&args.setup)?;
-    let mut cfg = setup.config;
-    cfg.run = args.run_id;
-    let h = cfg.step;
-    let (mut bus, mut status) = start(args, Node::Plant, MessageKind::CurrentCommand)?;
-    let mut node = PlantNode::new(cfg, 0.0);
-    let feedback_every = setup.schedule.feedback_every;
+    let mut setup: PlantSetup = read_setup(&args.setup)?;
+    setup.config.run = args.run_id;
+    let h = setup.config.step;
+    let bus = open(args, "plant", MessageKind::CurrentCommand)?;
+    let mut lp = PlantLoop::new(&setup, bus);
+    start(args, "plant", &mut lp.bus, &mut lp.status)?;
     let per_command = setup.schedule.control_every;
     let status_every = setup.schedule.status_every;
     let n_steps = setup.schedule.steps;
@@ -495,7 +474,6 @@ pub fn run_plant(
     let mut out = LoopOutcome::new(period.as_nanos() as i64);
     out.answer = args.lockstep.then(LatencyHistogram::default);
     let mut cursor = ProfileCursor::default();
-    let mut k = 0u64;
     if args.lockstep {
         // One control period of the motor per command, answered at once; without a command for
         // two control periods (wall) the plant goes on with the command it holds, so its
@@ -515,13 +493,14 @@ pub fn run_plant(
             batch.clear();
         };
         out.period_ns = (per_command as f64 * period.as_nanos() as f64) as i64;
-        'lockstep: while k <= n_steps {
-            let t = k as f64 * h;
-            let got = match (pending, bus.recv(if pending { quiet } else { wait })?) {
+        let command_id = codec().id(MessageKind::CurrentCommand);
+        'lockstep: while !lp.done() {
+            let t = lp.t();
+            let got = match (pending, lp.bus.recv(if pending { quiet } else { wait })?) {
                 (true, None) => {
-                    flush(&mut batch, &node);
+                    flush(&mut batch, &lp.node);
                     pending = false;
-                    bus.recv(wait - quiet)?
+                    lp.bus.recv(wait - quiet)?
                 }
                 (_, got) => got,
             };
@@ -534,87 +513,60 @@ pub fn run_plant(
                     }
                     // Only a command the E2E check accepts moves the plant on by a period: a
                     // flood of other frames must not run its clock.
-                    if f.id != codec().id(MessageKind::CurrentCommand) || !node.on_frame(&f, t) {
+                    if f.id != command_id || !lp.node.on_frame(&f, t) {
                         continue;
                     }
                 }
                 Some(BusEvent::ErrorFrame(_)) => {
-                    node.on_error_frame(t);
+                    lp.node.on_error_frame(t);
                     continue;
                 }
                 None => {}
             }
             if pending {
                 // A command came before the quiet time: the last period's samples go first.
-                flush(&mut batch, &node);
+                flush(&mut batch, &lp.node);
             }
             // Status frames due in this period go out after the answer: nothing but the
             // integration lies between the command and its answer.
             let mut status_due = false;
             for _ in 0..per_command {
-                if k > n_steps {
+                if lp.done() {
                     break;
                 }
-                let t = k as f64 * h;
-                batch.push(plant_snapshot(&node, t, 0));
-                status_due |= k.is_multiple_of(status_every);
-                if k < n_steps {
-                    if let Some(ev) = node.step(t) {
-                        out.event(t, ev.what());
-                        status_due = true;
-                    }
-                }
-                while let Some((t, ev)) = node.take_detection() {
-                    out.event(t, ev.what());
-                }
-                k += 1;
+                batch.push(plant_snapshot(&lp.node, lp.t(), 0));
+                status_due |= lp.k().is_multiple_of(status_every);
+                status_due |= lp.integrate(&mut out);
             }
             // The answer first, then the status and the telemetry of the period it covered.
-            bus.send(&node.feedback())?;
+            let answer = lp.node.feedback();
+            lp.bus.send(&answer)?;
             if let Some(a) = out.answer.as_mut() {
                 a.record(now_ns() - received_ns);
             }
             if status_due {
-                let (st, fault) = node.status();
-                bus.send(&status.frame(st, fault, node.rx_stats(), 0))?;
+                lp.send_status(0)?;
             }
             pending = true;
         }
-        flush(&mut batch, &node);
+        flush(&mut batch, &lp.node);
+        out.steps = lp.k();
     } else {
         let mut timer = PeriodicTimer::new(period, now_ns());
-        k = periodic(&mut timer, &mut out, n_steps, |k, _, out| {
-            let t = k as f64 * h;
-            if drain(&mut bus, args.run_id, |ev| node.on_event(ev, t))? {
-                return Ok(false);
-            }
-            if k.is_multiple_of(feedback_every) {
-                bus.send(&node.feedback())?;
-            }
-            if k.is_multiple_of(status_every) {
-                let (st, fault) = node.status();
-                bus.send(&status.frame(st, fault, node.rx_stats(), out.overruns))?;
-            }
-            publish(&mut plant_sample(&node, t, out.overruns, &mut cursor));
-            // The last sample is the state at the end: no step after it.
-            if k < n_steps {
-                if let Some(ev) = node.step(t) {
-                    out.event(t, ev.what());
-                    let (st, fault) = node.status();
-                    bus.send(&status.frame(st, fault, node.rx_stats(), out.overruns))?;
-                }
-            }
-            while let Some((t, ev)) = node.take_detection() {
-                out.event(t, ev.what());
-            }
-            Ok(true)
+        out.steps = periodic(&mut timer, &mut out, n_steps, |_, _, out| {
+            let overruns = out.overruns;
+            let flow = lp.step(overruns, out, |node, t| {
+                publish(&mut plant_sample(node, t, overruns, &mut cursor));
+            })?;
+            Ok(flow == Flow::Go)
         })?;
     }
-    out.steps = k;
-    out.t_end = node.motor().time;
-    let st = node.status();
-    let mut summary = finish(&mut bus, &mut status, "plant", st, node.rx_stats(), out);
-    summary.command_guard = Some(*node.guard_stats());
+    out.t_end = lp.node.motor().time;
+    let st = lp.node.status();
+    let rx = *lp.node.rx_stats();
+    let guard = *lp.node.guard_stats();
+    let mut summary = finish(&mut lp.bus, &mut lp.status, "plant", st, &rx, out);
+    summary.command_guard = Some(guard);
     Ok(summary)
 }
 
@@ -624,14 +576,13 @@ pub fn run_controller(
     args: &NodeArgs,
     mut publish: impl FnMut(&ControllerNode, f64, u64),
 ) -> Result<NodeSummary> {
-    let setup: ControllerSetup = read_setup(&args.setup)?;
-    let mut cfg = setup.config;
-    cfg.run = args.run_id;
-    let period_sim = cfg.period;
-    let (mut bus, mut status) = start(args, Node::Controller, MessageKind::SpeedFeedback)?;
-    let mut node = ControllerNode::new(cfg, 0.0);
+    let mut setup: ControllerSetup = read_setup(&args.setup)?;
+    setup.config.run = args.run_id;
+    let period_sim = setup.config.period;
+    let bus = open(args, "controller", MessageKind::SpeedFeedback)?;
+    let mut lp = ControllerLoop::new(&setup, bus);
+    start(args, "controller", &mut lp.bus, &mut lp.status)?;
     let n_steps = setup.schedule.steps;
-    let status_every = setup.schedule.status_every;
     let period = Duration::from_secs_f64(period_sim / args.time_scale);
     let mut timer = PeriodicTimer::new(period, now_ns());
     let mut out = LoopOutcome::new(timer.period_ns());
@@ -641,44 +592,41 @@ pub fn run_controller(
     });
     let feedback_id = codec().id(MessageKind::SpeedFeedback);
     let period_ns = timer.period_ns();
-    let k = periodic(&mut timer, &mut out, n_steps, |k, next_due_ns, out| {
-        let t = k as f64 * period_sim;
+    let k = periodic(&mut timer, &mut out, n_steps, |_, next_due_ns, out| {
+        let t = lp.t();
         // A tick that runs well behind its deadline (the steps a late wake-up makes up) stamps
         // what it reads with a time older than the frames': no clock offset from those.
-        node.trust_clock(now_ns() <= next_due_ns - period_ns + period_ns / 4);
-        if drain(&mut bus, args.run_id, |ev| node.on_event(ev, t))? {
+        lp.node
+            .trust_clock(now_ns() <= next_due_ns - period_ns + period_ns / 4);
+        if lp.receive()? == Flow::Stop {
             return Ok(false);
         }
-        let (frame, ev) = node.tick(t);
-        // Its events go on the plant's clock, the run's (see `ControllerNode::clock_offset`).
-        if let Some(ev) = ev {
-            out.event(t - node.clock_offset(), ev.what());
-        }
+        let frame = lp.compute(out);
         // Lockstep: the answer is awaited until the next deadline; the socket's timeout is set
         // before the write, so only the write and the read lie in the measured round trip.
         let budget = Duration::from_micros(((next_due_ns - now_ns()) / 1000).max(0) as u64);
         if out.round_trip.is_some() {
-            bus.set_recv_timeout(budget)?;
+            lp.bus.set_recv_timeout(budget)?;
         }
         // Timed from before the write, as the raw echo of `rig bench rt` is.
         let sent_ns = now_ns();
-        bus.send(&frame)?;
+        lp.bus.send(&frame)?;
         if let Some(rt) = out.round_trip.as_mut() {
             let counter = alive_counter(MessageKind::CurrentCommand, &frame);
             let mut answered = false;
             while !answered && now_ns() < next_due_ns {
-                match bus.recv(budget)? {
+                match lp.bus.recv(budget)? {
                     Some(BusEvent::Frame(f)) => {
                         if rig_command(&f, args.run_id) == Some(RigCommand::Stop) {
                             return Ok(false);
                         }
-                        node.on_frame(&f, t);
-                        if f.id == feedback_id && node.feedback_echo() == Some(counter) {
+                        lp.node.on_frame(&f, t);
+                        if f.id == feedback_id && lp.node.feedback_echo() == Some(counter) {
                             rt.hist.record(now_ns() - sent_ns);
                             answered = true;
                         }
                     }
-                    Some(BusEvent::ErrorFrame(_)) => node.on_error_frame(t),
+                    Some(BusEvent::ErrorFrame(_)) => lp.node.on_error_frame(t),
                     None => break,
                 }
             }
@@ -686,25 +634,20 @@ pub fn run_controller(
                 rt.late += 1;
             }
         }
-        if k.is_multiple_of(status_every) {
-            let (st, fault) = node.status();
-            bus.send(&status.frame(st, fault, node.rx_stats(), out.overruns))?;
-        }
-        while let Some((t, ev)) = node.take_detection() {
-            out.event(t - node.clock_offset(), ev.what());
-        }
-        publish(&node, t, out.overruns);
+        lp.close(out.overruns, out)?;
+        publish(&lp.node, t, out.overruns);
         Ok(true)
     })?;
     out.steps = k;
     out.t_end = k as f64 * period_sim;
-    let st = node.status();
+    let st = lp.node.status();
+    let rx = *lp.node.rx_stats();
     Ok(finish(
-        &mut bus,
-        &mut status,
+        &mut lp.bus,
+        &mut lp.status,
         "controller",
         st,
-        node.rx_stats(),
+        &rx,
         out,
     ))
 }

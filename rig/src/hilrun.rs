@@ -848,15 +848,8 @@ pub fn run_processes(
         let status = c.wait()?;
         exits.push(format!("{name}: {status}"));
         if let Some(out) = c.stdout.take() {
-            for line in std::io::BufReader::new(out).lines().map_while(|l| l.ok()) {
-                match serde_json::from_str::<crate::hil::NodeSummary>(&line) {
-                    Ok(v) => summaries[i] = Some(v),
-                    Err(e) if line.trim_start().starts_with('{') => {
-                        exits.push(format!("{name}: its summary does not read: {e}"))
-                    }
-                    Err(_) => {}
-                }
-            }
+            let lines = std::io::BufReader::new(out).lines().map_while(|l| l.ok());
+            summaries[i] = node_summary(name, lines, &mut exits);
         }
     }
     // The gateway ends when its standard input closes, and prints its summary.
@@ -1012,7 +1005,7 @@ pub fn run_and_report(s: &Scenario, opts: &RunOptions) -> Result<crate::experime
     // The controller publishes its own ĉ1; the recorder, given the true c1, traces κ = ĉ1 / c1.
     let rows = std::mem::take(&mut pr.recording.trace);
     let counts = pr.recording.counts;
-    let scale = crate::theory::ClosedLoop {
+    let scale = ifoc_theory::ClosedLoop {
         motor: s.motor,
         drive: s.drive,
         w_ref: s.speed_ref.initial,
@@ -1119,8 +1112,83 @@ pub fn run_and_report(s: &Scenario, opts: &RunOptions) -> Result<crate::experime
     Ok(report)
 }
 
+/// A node process's summary: the last line of its standard output that reads as one. A line
+/// that looks like one (a JSON object) but does not read is noted in `exits`, with the reason.
+fn node_summary(
+    name: &str,
+    lines: impl Iterator<Item = String>,
+    exits: &mut Vec<String>,
+) -> Option<crate::hil::NodeSummary> {
+    let mut summary = None;
+    for line in lines {
+        match serde_json::from_str::<crate::hil::NodeSummary>(&line) {
+            Ok(v) => summary = Some(v),
+            Err(e) if line.trim_start().starts_with('{') => {
+                exits.push(format!("{name}: its summary does not read: {e}"))
+            }
+            Err(_) => {}
+        }
+    }
+    summary
+}
+
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn a_node_summary_that_does_not_read_is_noted_and_not_used() {
+        let latency = crate::hil::Latency {
+            count: 10,
+            p50: Some(12.0),
+            p99: Some(40.0),
+            max: 55.0,
+        };
+        let good = crate::hil::NodeSummary {
+            node: "plant".into(),
+            steps: 1001,
+            t_end: 0.1,
+            period_wall_us: 100.0,
+            wakeup_latency_us: latency,
+            overruns: 0,
+            rx: (&ifoc_protocol::RxStats::default()).into(),
+            events: vec![crate::hil::NodeEventEntry {
+                t: 0.05,
+                what: "plant: command timeout".into(),
+            }],
+            events_dropped: 0,
+            stopped_by_rig: false,
+            policy: "SCHED_OTHER".into(),
+            answer_us: None,
+            round_trip_us: None,
+            round_trip_late: None,
+            command_guard: None,
+        };
+        let line = serde_json::to_string(&good).unwrap();
+        let mut exits = Vec::new();
+        let got = node_summary(
+            "plant",
+            ["plant: starting".to_string(), line.clone()].into_iter(),
+            &mut exits,
+        );
+        assert_eq!(got.as_ref(), Some(&good));
+        assert!(exits.is_empty(), "{exits:?}");
+        // Cut short, or with a field of the wrong type: noted with serde's reason, not used.
+        let cut = line[..line.len() / 2].to_string();
+        let wrong = line.replacen("\"steps\":", "\"steps\":\"many\",\"x\":", 1);
+        for bad in [cut, wrong] {
+            let mut exits = Vec::new();
+            assert_eq!(
+                node_summary("plant", std::iter::once(bad.clone()), &mut exits),
+                None,
+                "{bad}"
+            );
+            assert_eq!(exits.len(), 1, "{exits:?}");
+            assert!(
+                exits[0].starts_with("plant: its summary does not read: "),
+                "{exits:?}"
+            );
+        }
+    }
+
     use super::*;
     use ifoc_protocol::{CurrentCommand, SpeedFeedback};
 

@@ -1,7 +1,7 @@
-//! The IFOC rig: the theory engine and everything around the `rig` command.
-//!
-//! [`theory`] is pure and I/O-free; the other modules are the rig's edges (scenario files, plots,
-//! reports, the command line).
+//! The IFOC rig: everything around the `rig` command, on top of the theory engine
+//! ([`ifoc_theory`], its own crate, pure and I/O-free): scenario files, the nodes and their
+//! loops, the simulation engine, the node processes, the gateway, supervision, telemetry,
+//! plots, reports and the command line.
 
 pub mod analysis;
 pub mod bench;
@@ -16,6 +16,7 @@ pub mod faults;
 pub mod gateway;
 pub mod hil;
 pub mod hilrun;
+pub mod node_loop;
 pub mod nodes;
 pub mod output;
 pub mod parallel;
@@ -27,6 +28,5 @@ pub mod sim;
 pub mod stdout;
 pub mod sweep;
 pub mod telemetry;
-pub mod theory;
 pub mod trace;
 pub mod wire;

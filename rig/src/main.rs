@@ -418,7 +418,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
     match cli.command {
         Command::Predict { system, json } => {
             let setup = system.resolve()?;
-            let p = ifoc_rig::theory::predict(&setup.system, setup.load_nm, setup.load_max_nm)?;
+            let p = ifoc_theory::predict(&setup.system, setup.load_nm, setup.load_max_nm)?;
             if json {
                 ifoc_rig::outln!("{}", serde_json::to_string_pretty(&p)?)?;
             } else {

@@ -19,13 +19,13 @@
 
 use crate::bus::BusEvent;
 use crate::scenario::{Profile, ProfileCursor, Scenario};
-use crate::theory::{equilibrium_currents, ClosedLoop};
 use ifoc_controller::{DriveSettings, Ifoc};
 use ifoc_plant::{Motor, MotorInputs, MotorParams, MotorState, Rk4Map};
 use ifoc_protocol::{
     Codec, CurrentCommand, E2eReceiver, E2eSender, FaultCode, Frame, Message, MessageKind, Node,
     NodeState, RxStats, SpeedFeedback,
 };
+use ifoc_theory::{equilibrium_currents, ClosedLoop};
 use serde::{Deserialize, Serialize};
 
 /// The codec of the bundled DBC, parsed once per process.
@@ -113,8 +113,7 @@ pub fn initial_point(s: &Scenario) -> (MotorState, f64) {
         .iter()
         .copied()
         .find(|&r| {
-            crate::theory::hopf::classify(&cl.jacobian(r))
-                == Ok(crate::theory::hopf::Stability::Stable)
+            ifoc_theory::hopf::classify(&cl.jacobian(r)) == Ok(ifoc_theory::hopf::Stability::Stable)
         })
         .or_else(|| roots.as_slice().first().copied())
         .unwrap_or(0.0);

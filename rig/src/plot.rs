@@ -15,10 +15,10 @@
 //! - [`run_timeseries`]: the paper's Figs. 3–4, speed, currents and torques of a run against
 //!   time, with the predicted folds and the detected jumps.
 
-use crate::theory::branch::{equilibrium_currents, f, fold_currents, fold_loads};
-use crate::theory::closed_loop::ClosedLoop;
-use crate::theory::hopf::{classify, hopf_points, HopfPoint, Stability};
-use crate::theory::predict::certified;
+use ifoc_theory::branch::{equilibrium_currents, f, fold_currents, fold_loads};
+use ifoc_theory::closed_loop::ClosedLoop;
+use ifoc_theory::hopf::{classify, hopf_points, HopfPoint, Stability};
+use ifoc_theory::predict::certified;
 use plotters::coord::combinators::BindKeyPoints;
 use plotters::coord::Shift;
 use plotters::drawing::DrawingAreaErrorKind;
@@ -779,7 +779,7 @@ pub fn branch_diagram(path: &Path, cl: &ClosedLoop, r_max: f64) -> Result<(), Pl
     }
 
     // Stability changes that are neither a fold nor a located Hopf point: the Hopf scan can
-    // miss a crossing (see the module doc of `theory::hopf`), so they are shown, not hidden.
+    // miss a crossing (see the module doc of `ifoc_theory::hopf`), so they are shown, not hidden.
     let tol = 3.0 * r_max / n as f64;
     let unlocated: Vec<(f64, f64)> = runs
         .iter()
@@ -1805,7 +1805,7 @@ mod tests {
         }
     }
 
-    /// A drive whose branch has Hopf points for κ around 6–10 (see `theory::hopf` tests).
+    /// A drive whose branch has Hopf points for κ around 6–10 (see `ifoc_theory::hopf` tests).
     fn hopf_drive(kappa: f64) -> ClosedLoop {
         ClosedLoop {
             drive: DriveSettings {
@@ -1917,7 +1917,7 @@ mod tests {
                 LOAD_DESC,
             ],
         );
-        // κ = 4 with the default drive has no Hopf point (theory::hopf tests).
+        // κ = 4 with the default drive has no Hopf point (ifoc_theory::hopf tests).
         assert!(!svg.contains("Hopf"));
         std::fs::remove_dir_all(dir).unwrap();
     }

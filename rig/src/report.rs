@@ -1,7 +1,7 @@
 //! Human-readable renderings of the rig's results.
 
-use crate::theory::hopf::Stability;
-use crate::theory::Prediction;
+use ifoc_theory::hopf::Stability;
+use ifoc_theory::Prediction;
 use std::fmt::Write;
 
 fn stability_word(s: Stability) -> &'static str {

@@ -23,7 +23,31 @@ pub struct RtSettings {
     pub cpu: Option<usize>,
 }
 
+/// This process's request for a 0 µs CPU wake-up latency (PM QoS): the kernel honours it while
+/// the file stays open, so it is kept open for the life of the process.
+static CPU_LATENCY: std::sync::OnceLock<std::fs::File> = std::sync::OnceLock::new();
+
+/// Asks the kernel to keep every CPU out of idle states it takes longer than 0 µs to leave, by
+/// writing 0 to `/dev/cpu_dma_latency` and holding the file open (cyclictest does the same
+/// while it measures). Waking from a deep idle state is a large part of a wake-up's latency.
+fn hold_cpu_latency_zero() -> Result<(), String> {
+    use std::io::Write;
+    if CPU_LATENCY.get().is_some() {
+        return Ok(());
+    }
+    let mut f = std::fs::OpenOptions::new()
+        .write(true)
+        .open("/dev/cpu_dma_latency")
+        .map_err(|e| e.to_string())?;
+    f.write_all(&0i32.to_ne_bytes())
+        .map_err(|e| e.to_string())?;
+    let _ = CPU_LATENCY.set(f);
+    Ok(())
+}
+
 /// Applies `s` to the calling thread; returns one line per setting, saying whether it took.
+/// With a real-time priority the process also holds the CPUs' wake-up latency at 0 µs
+/// (`/dev/cpu_dma_latency`) for as long as it runs.
 pub fn apply(s: &RtSettings) -> Vec<String> {
     let mut out = Vec::new();
     if s.lock_memory {
@@ -67,6 +91,12 @@ pub fn apply(s: &RtSettings) -> Vec<String> {
             Ok(()) => out.push(format!("SCHED_FIFO priority {p}")),
             Err(e) => out.push(format!(
                 "SCHED_FIFO priority {p} refused ({e}); running SCHED_OTHER"
+            )),
+        }
+        match hold_cpu_latency_zero() {
+            Ok(()) => out.push("cpu_dma_latency: 0 µs, held while the process runs".into()),
+            Err(e) => out.push(format!(
+                "cpu_dma_latency refused ({e}); the CPUs may enter deep idle states between periods"
             )),
         }
     }

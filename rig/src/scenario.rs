@@ -1398,7 +1398,7 @@ impl Scenario {
             (load_hi, w_lo),
             (load_hi, w_hi),
         ] {
-            let cl = crate::theory::ClosedLoop {
+            let cl = ifoc_theory::ClosedLoop {
                 motor,
                 drive,
                 w_ref,
@@ -1435,13 +1435,13 @@ impl Scenario {
             (load_lo, w_lo, kappa_hi),
             (load_hi, w_hi, kappa_lo),
         ] {
-            let cl = crate::theory::ClosedLoop {
+            let cl = ifoc_theory::ClosedLoop {
                 motor,
                 drive,
                 w_ref,
                 kappa: k,
             };
-            let roots = crate::theory::equilibrium_currents(k, cl.r_star_for_load(t_m));
+            let roots = ifoc_theory::equilibrium_currents(k, cl.r_star_for_load(t_m));
             // The branch a run starts on: the equilibrium of smallest |r|.
             let Some(r) = roots
                 .as_slice()

@@ -2,15 +2,15 @@
 //! in-process bus, faster than real time, with every command and feedback frame encoded,
 //! protected, faulted (per the scenario), received and decoded exactly as on a real bus.
 //!
-//! Timeline of plant step k (t = k h): the plant sends feedback if k is a feedback instant; the
-//! bus delivers due frames; the controller computes and sends a command if k is a control
-//! instant; the bus delivers due frames; the plant checks its timeout and integrates over h.
+//! Timeline of plant step k (t = k h): the plant sends feedback and status when due; if k is a
+//! control instant, the controller reads what the bus has delivered, computes and sends its
+//! command and its status when due; the plant reads what the bus has delivered, checks its
+//! timeout and integrates over h. Both run the node processes' loops ([`crate::node_loop`]).
 //! The same scenario and seed always give the same trace: nothing here reads a clock or an
 //! unseeded random source.
 
 use crate::bus::inproc::{BusCounters, InProcessBus};
-use crate::bus::Transport;
-use crate::nodes::{ControllerNode, PlantNode};
+use crate::node_loop::{ControllerLoop, Every, PlantLoop};
 use crate::scenario::{FaultKind, Scenario};
 use crate::trace::TraceRow;
 use ifoc_plant::electrical_torque;
@@ -72,17 +72,22 @@ fn rx_counts(s: &ifoc_protocol::RxStats) -> [u64; 7] {
     ]
 }
 
+impl crate::node_loop::EventLog for Vec<Event> {
+    fn event(&mut self, t: f64, what: &'static str) {
+        self.push(Event { t, what });
+    }
+}
+
 /// Runs a scenario to its end (or until the plant process is killed by a fault), calling `sink`
 /// with a trace row every `opts.decimation` plant steps, starting at t = 0.
+///
+/// Both nodes run the loops the node processes run ([`crate::node_loop`]), on the in-process
+/// bus: the plant's step is split around the controller's period, which runs between the
+/// plant's sends and its reads.
 pub fn simulate(s: &Scenario, opts: &SimOptions, mut sink: impl FnMut(&TraceRow)) -> SimOutcome {
     let resolved = crate::nodes::resolve(s);
-    let (pcfg, ccfg) = (resolved.plant.config, resolved.controller.config);
-    let pcfg_run = pcfg.run;
-    let schedule = resolved.plant.schedule;
-    let h = pcfg.step;
-    let control_every = schedule.control_every;
-    let feedback_every = schedule.feedback_every;
-    let n_steps = schedule.steps;
+    let run = resolved.plant.config.run;
+    let n_steps = resolved.plant.schedule.steps;
     let u2_0 = s.drive.u2_0;
     let c1 = s.motor.c1;
     let kill = |who: &str| {
@@ -94,27 +99,19 @@ pub fn simulate(s: &Scenario, opts: &SimOptions, mut sink: impl FnMut(&TraceRow)
     };
     let (kill_plant, kill_controller) = (kill("plant"), kill("controller"));
 
-    let mut plant = PlantNode::new(pcfg, 0.0);
-    let mut ctrl = ControllerNode::new(ccfg, 0.0);
-    let bus = InProcessBus::new(&s.faults, pcfg_run, s.bus.bitrate);
-    let mut plant_port = bus.endpoint();
-    let mut ctrl_port = bus.endpoint();
-    let mut events = Vec::new();
-    let decimation = u64::from(opts.decimation.max(1));
-    let mut steps = 0;
-    let mut t = 0.0;
+    let bus = InProcessBus::new(&s.faults, run, s.bus.bitrate);
+    let mut plant = PlantLoop::new(&resolved.plant, bus.endpoint());
+    let mut ctrl = ControllerLoop::new(&resolved.controller, bus.endpoint());
+    let mut events: Vec<Event> = Vec::new();
     let mut controller_alive = true;
-    // Countdowns instead of `k % n`: a division per step costs as much as half an RK4 stage.
-    let (mut fb_countdown, mut ctrl_countdown, mut trace_countdown) = (0, 0, 0);
-    // Status frames on the schedules the node processes follow (the plant's in its steps, the
-    // controller's in its periods): they take bus time like the rest.
-    let ctrl_status_every = resolved.controller.schedule.status_every.max(1);
-    let (mut plant_status_countdown, mut ctrl_status_countdown) = (0, 0);
-    let mut plant_status = crate::nodes::StatusTx::new(ifoc_protocol::Node::Plant, pcfg_run);
-    let mut ctrl_status = crate::nodes::StatusTx::new(ifoc_protocol::Node::Controller, pcfg_run);
+    let mut control = Every::new(resolved.plant.schedule.control_every);
+    let mut trace = Every::new(u64::from(opts.decimation.max(1)));
     let mut trace_cursor = crate::scenario::ProfileCursor::default();
-    for k in 0..=n_steps {
-        t = k as f64 * h;
+    let mut t = 0.0;
+    // The in-process transport cannot fail for a frame the codec built, and carries no
+    // `RigControl`: its results are ignored.
+    while !plant.done() {
+        t = plant.t();
         if t >= kill_plant {
             events.push(Event {
                 t,
@@ -129,101 +126,48 @@ pub fn simulate(s: &Scenario, opts: &SimOptions, mut sink: impl FnMut(&TraceRow)
                 what: "controller process killed",
             });
         }
-        let feedback_now = fb_countdown == 0;
-        fb_countdown = if feedback_now {
-            feedback_every - 1
-        } else {
-            fb_countdown - 1
-        };
-        let control_now = ctrl_countdown == 0;
-        ctrl_countdown = if control_now {
-            control_every - 1
-        } else {
-            ctrl_countdown - 1
-        };
-        let trace_now = trace_countdown == 0;
-        trace_countdown = if trace_now {
-            decimation - 1
-        } else {
-            trace_countdown - 1
-        };
         bus.set_time(t);
-        if feedback_now {
-            // The in-process transport cannot fail for a frame the codec built.
-            let _ = plant_port.send(&plant.feedback());
-        }
-        if plant_status_countdown == 0 {
-            let (st, fault) = plant.status();
-            let _ = plant_port.send(&plant_status.frame(st, fault, plant.rx_stats(), 0));
-            plant_status_countdown = schedule.status_every.max(1) - 1;
-        } else {
-            plant_status_countdown -= 1;
-        }
-        while let Some(ev) = ctrl_port.poll() {
-            if controller_alive {
-                ctrl.on_event(&ev, t);
-            }
-        }
+        let _ = plant.send(0);
+        let control_now = control.due();
         if controller_alive && control_now {
-            let (frame, ev) = ctrl.tick(t);
-            if let Some(ev) = ev {
-                events.push(Event { t, what: ev.what() });
-            }
-            let _ = ctrl_port.send(&frame);
-            if ctrl_status_countdown == 0 {
-                let (st, fault) = ctrl.status();
-                let _ = ctrl_port.send(&ctrl_status.frame(st, fault, ctrl.rx_stats(), 0));
-                ctrl_status_countdown = ctrl_status_every - 1;
-            } else {
-                ctrl_status_countdown -= 1;
-            }
+            let _ = ctrl.period(0, &mut events);
+        } else if !controller_alive {
+            while ctrl.bus.poll().is_some() {}
         }
-        while let Some((t, ev)) = ctrl.take_detection() {
-            events.push(Event { t, what: ev.what() });
-        }
-        while let Some(ev) = plant_port.poll() {
-            plant.on_event(&ev, t);
-        }
-        if trace_now {
-            let x = plant.motor().state;
-            let u = *plant.applied();
-            let load = plant.load_at(t, &mut trace_cursor);
+        let _ = plant.receive();
+        if trace.due() {
+            let node = &plant.node;
+            let x = node.motor().state;
+            let u = *node.applied();
+            let load = node.load_at(t, &mut trace_cursor);
+            let c = &ctrl.node;
             sink(&TraceRow {
                 t,
                 x1: x.x1,
                 x2: x.x2,
                 w: x.w,
-                w_ref: ctrl.w_ref(),
-                speed_error: ctrl.last_error(),
-                integral: ctrl.ifoc().integral(),
+                w_ref: c.w_ref(),
+                speed_error: c.last_error(),
+                integral: c.ifoc().integral(),
                 u1: u.u1,
                 u2: u.u2,
                 u3: u.u3,
                 t_m: load,
                 t_e: electrical_torque(&s.motor, &x, &u),
-                kappa: ctrl.c1_hat() / c1,
+                kappa: c.c1_hat() / c1,
                 r: u.u3 / u2_0,
             });
         }
-        if k == n_steps {
-            break;
-        }
-        if let Some(ev) = plant.step(t) {
-            events.push(Event { t, what: ev.what() });
-        }
-        while let Some((t, ev)) = plant.take_detection() {
-            events.push(Event { t, what: ev.what() });
-        }
-        steps += 1;
+        let _ = plant.advance(0, &mut events);
     }
     SimOutcome {
-        steps,
+        steps: plant.k().min(n_steps),
         t_end: t,
         events,
         bus: bus.counters(),
         wire: bus.wire_stats().map(|w| w.summary(t)),
-        plant_rx: rx_counts(plant.rx_stats()),
-        controller_rx: rx_counts(ctrl.rx_stats()),
-        saturated_commands: ctrl.saturated_frames(),
+        plant_rx: rx_counts(plant.node.rx_stats()),
+        controller_rx: rx_counts(ctrl.node.rx_stats()),
+        saturated_commands: ctrl.node.saturated_frames(),
     }
 }

@@ -32,7 +32,7 @@ use crate::analysis::{Direction, JumpConfig, StreamingJumps};
 use crate::experiment::predicted_folds;
 use crate::scenario::Scenario;
 use crate::sim::{simulate, SimOptions};
-use crate::theory::ClosedLoop;
+use ifoc_theory::ClosedLoop;
 use serde::Serialize;
 
 /// The zero-rate extrapolation must match the static fold to within this fraction.

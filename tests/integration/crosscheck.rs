@@ -6,9 +6,9 @@
 //! quantization, which the continuous model does not have. Jump loads agree within 1 %.
 
 use ifoc_rig::analysis::{detect_jumps, JumpConfig};
-use ifoc_rig::theory::ClosedLoop;
 use ifoc_rig::trace::read_csv;
 use ifoc_tests::{python, repo_root, rig, temp_dir};
+use ifoc_theory::ClosedLoop;
 use std::process::Command;
 
 #[test]

@@ -28,7 +28,7 @@ fn json_for_kappa_4_has_three_equilibria_and_both_folds() {
     assert_eq!(stab, ["stable", "unstable", "stable"]);
     assert_eq!(v["operating_point"], 0);
     // Folds against the closed forms of the library (and the paper's κ = 4 values of f(r1), f(r2)).
-    let (down, up) = ifoc_rig::theory::fold_loads(4.0).unwrap();
+    let (down, up) = ifoc_theory::fold_loads(4.0).unwrap();
     let f = &v["folds"];
     assert!((f["r_star_up"].as_f64().unwrap() - up).abs() < 1e-12);
     assert!((f["r_star_down"].as_f64().unwrap() - down).abs() < 1e-12);

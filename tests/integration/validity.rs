@@ -6,9 +6,9 @@ use ifoc_rig::analysis::{detect_jumps, JumpConfig, StreamingJumps};
 use ifoc_rig::experiment::evaluate;
 use ifoc_rig::scenario::Scenario;
 use ifoc_rig::sim::{simulate, SimOptions};
-use ifoc_rig::theory::ClosedLoop;
 use ifoc_rig::trace::TraceRow;
 use ifoc_tests::{repo_root, rig, rig_bin, temp_dir};
+use ifoc_theory::ClosedLoop;
 use std::path::Path;
 use std::process::{Command, Stdio};
 

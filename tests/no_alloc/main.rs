@@ -1,12 +1,16 @@
 //! Nothing allocates on the heap in the nodes' loop bodies: the pure plant and controller nodes
-//! (receive, step, tick, encode, E2E) and the telemetry publish. dhat's testing mode counts every
+//! (receive, step, tick, encode, E2E), the node loops the processes run (generic over the
+//! transport, here on the in-process bus with its wire and fault models) and the telemetry
+//! publish. dhat's testing mode counts every
 //! heap block this process allocates; each check runs a warm-up first, then asserts that the
 //! steady state allocated no block at all.
 //!
 //! One test function: dhat's profiler is process-wide, so the checks run one after the other.
 
+use ifoc_rig::bus::inproc::InProcessBus;
+use ifoc_rig::node_loop::{ControllerLoop, Every, Flow, PlantLoop};
 use ifoc_rig::nodes::{ControllerNode, PlantNode};
-use ifoc_rig::scenario::Scenario;
+use ifoc_rig::scenario::{Fault, FaultKind, Scenario};
 use ifoc_rig::telemetry::{
     PlantSample, Recorder, RecorderOptions, TelemetryConfig, TelemetryPublisher,
 };
@@ -39,8 +43,8 @@ fn the_loop_bodies_allocate_nothing() {
     // Plant and controller nodes exchanging frames, as the processes' loops do each period.
     let s = scenario();
     let resolved = ifoc_rig::nodes::resolve(&s);
-    let mut plant = PlantNode::new(resolved.plant.config, 0.0);
-    let mut ctl = ControllerNode::new(resolved.controller.config, 0.0);
+    let mut plant = PlantNode::new(resolved.plant.config.clone(), 0.0);
+    let mut ctl = ControllerNode::new(resolved.controller.config.clone(), 0.0);
     let h = 1.0 / s.rates.plant_hz;
     let per = resolved.plant.schedule.control_every;
     let mut k = 0u64;
@@ -66,6 +70,53 @@ fn the_loop_bodies_allocate_nothing() {
         blocks() - before,
         0,
         "5 000 control periods of the nodes allocated"
+    );
+
+    // The node loops as the processes run them (`PlantLoop::step`, `ControllerLoop::period`),
+    // here on the in-process bus with the wire model at 500 kbit/s and a seeded random loss:
+    // the same generic code the processes run on SocketCAN.
+    let faults = [Fault {
+        probability: Some(0.05),
+        seed: Some(7),
+        ..Fault::new(
+            FaultKind::RandomLoss,
+            Some("feedback"),
+            0.0,
+            Some(s.duration),
+        )
+    }];
+    let run = resolved.plant.config.run;
+    let bus = InProcessBus::new(&faults, run, Some(500_000));
+    let mut plant = PlantLoop::new(&resolved.plant, bus.endpoint());
+    let mut ctl = ControllerLoop::new(&resolved.controller, bus.endpoint());
+    let mut log: Vec<(f64, &'static str)> = Vec::with_capacity(1024);
+    let mut control = Every::new(resolved.plant.schedule.control_every);
+    let mut step = |plant: &mut PlantLoop<_>, ctl: &mut ControllerLoop<_>, log: &mut Vec<_>| {
+        bus.set_time(plant.t());
+        if control.due() {
+            assert_eq!(ctl.period(0, log).unwrap(), Flow::Go);
+        }
+        assert_eq!(plant.step(0, log, |_, _| {}).unwrap(), Flow::Go);
+    };
+    for _ in 0..1_000 {
+        step(&mut plant, &mut ctl, &mut log);
+    }
+    let before = blocks();
+    for _ in 0..50_000 {
+        step(&mut plant, &mut ctl, &mut log);
+    }
+    assert_eq!(
+        blocks() - before,
+        0,
+        "50 000 plant steps of the node loops allocated"
+    );
+    assert!(
+        bus.counters().dropped > 0,
+        "the random loss dropped frames in the counted window"
+    );
+    assert!(
+        plant.node.rx_stats().ok > 1000,
+        "commands reached the plant"
     );
 
     // The telemetry publish. The recorder drains in its own thread, but only between the

@@ -137,6 +137,223 @@ fn bus_faults_over_vcan_go_through_the_gateway_and_match_the_simulation() {
     no_gateway_left();
 }
 
+/// A steady drive with three faults the gateway carries out: a 10 ms command drop at 0.5 s, a
+/// +5 rad/s offset on the speed feedback from 0.8 s for 0.2 s, and the feedback delayed by 5 ms
+/// from 1.3 s for 0.1 s.
+fn three_faults(dir: &Path) -> PathBuf {
+    let p = dir.join("three_faults.toml");
+    std::fs::write(
+        &p,
+        "name = \"three_faults\"\nduration = 2.0\nkappa = 1.0\nspeed_ref = 100.0\nload = 1.0\n\n\
+         [drive]\nu2_0 = 4.0\nkp = 0.1\nki = 2.0\n\n\
+         [[fault]]\nkind = \"drop_frames\"\ntarget = \"command\"\nat = 0.5\nduration = 0.01\n\n\
+         [[fault]]\nkind = \"signal_offset\"\ntarget = \"SpeedFeedback.Speed\"\noffset = 5.0\nat = 0.8\nduration = 0.2\n\n\
+         [[fault]]\nkind = \"delay_frames\"\ntarget = \"feedback\"\nat = 1.3\nduration = 0.1\ndelay = 0.005\n",
+    )
+    .unwrap();
+    p
+}
+
+/// candump (can-utils) on both sides of the gateway is the witness of what it did: a script of
+/// python-can and cantools that shares no code with the rig pairs the two logs frame by frame
+/// and finds the dropped commands, the altered feedback with its +5 rad/s, and the delayed
+/// feedback with its delay, in the numbers the gateway reports.
+#[test]
+fn candump_on_both_sides_of_the_gateway_shows_what_it_dropped_altered_and_delayed() {
+    let dir = temp_dir("vcan-gateway-sides");
+    let scenario = three_faults(&dir);
+    let (log_a, log_b) = (dir.join("vcan0.log"), dir.join("vcan1.log"));
+    let candump = |iface: &str, log: &Path| {
+        Command::new("candump")
+            // Kernel receive times, a 4 MiB socket buffer (a witness starved of the one CPU
+            // must not miss frames), and its own drops reported.
+            .args(["-L", "-d", "-r", "4194304", iface])
+            .stdout(std::fs::File::create(log).unwrap())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("candump (can-utils)")
+    };
+    let mut dumps = [candump(BUS, &log_a), candump("vcan1", &log_b)];
+    std::thread::sleep(Duration::from_millis(300));
+    let out = dir.join("run");
+    let scale = 0.1;
+    let (o, r) = rig_run(&scenario, &out, &scale.to_string(), &[]);
+    for d in dumps.iter_mut() {
+        let st = Command::new("kill")
+            .args(["-INT", &d.id().to_string()])
+            .status()
+            .unwrap();
+        assert!(st.success(), "kill -INT candump");
+    }
+    for d in dumps {
+        let o = d.wait_with_output().unwrap();
+        assert!(
+            o.status.code().is_some() || o.status.success(),
+            "candump: {o:?}"
+        );
+    }
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(
+        r["validity"]["complete"], true,
+        "{}\n{stderr}",
+        r["validity"]
+    );
+    let counters = &r["extra"]["gateway"]["summary"]["faults"];
+    assert!(
+        counters.is_object(),
+        "no gateway counters: {}",
+        r["extra"]["gateway"]
+    );
+    let w = Command::new(ifoc_tests::python())
+        .arg(ifoc_tests::repo_root().join("scripts/crosscheck/gateway_sides.py"))
+        .args([
+            "--dbc",
+            ifoc_tests::repo_root()
+                .join("protocol/ifoc.dbc")
+                .to_str()
+                .unwrap(),
+        ])
+        .args([
+            "--side-a",
+            log_a.to_str().unwrap(),
+            "--side-b",
+            log_b.to_str().unwrap(),
+        ])
+        .args([
+            "--message",
+            "CurrentCommand:b",
+            "--message",
+            "SpeedFeedback:a:PlantTime",
+        ])
+        .output()
+        .expect("the gateway witness");
+    assert!(w.status.success(), "{}", String::from_utf8_lossy(&w.stderr));
+    let seen: Value = serde_json::from_slice(&w.stdout).unwrap();
+    let (cmd, fb) = (&seen["CurrentCommand"], &seen["SpeedFeedback"]);
+    // What a failure prints: the counts, without the per-frame lists.
+    let brief = |v: &Value| {
+        let mut v = v.clone();
+        if let Some(o) = v.as_object_mut() {
+            o.remove("delays");
+            o.remove("timeline");
+        }
+        v
+    };
+    let (cmd_b, fb_b) = (brief(cmd), brief(fb));
+    let n = |v: &Value| v.as_u64().unwrap();
+    assert_eq!(
+        seen["witness_drops"]["a"], 0,
+        "candump missed frames on {BUS}"
+    );
+    assert_eq!(
+        seen["witness_drops"]["b"], 0,
+        "candump missed frames on vcan1"
+    );
+    // Nothing arrived that was not sent, on either message.
+    assert_eq!(n(&cmd["extra"]), 0, "{cmd_b}");
+    assert_eq!(n(&fb["extra"]), 0, "{fb_b}");
+    // Dropped: the commands of the 10 ms window (1 kHz), the gateway's count exactly, and none
+    // of the feedback; the dropped commands were sent within 10 ms of simulated time.
+    assert_eq!(
+        n(&cmd["dropped"]),
+        n(&counters["dropped"]),
+        "{cmd_b}\n{counters}"
+    );
+    assert!((9..=11).contains(&n(&cmd["dropped"])), "{cmd_b}");
+    let span = &cmd["dropped_span"];
+    let width = span[1].as_f64().unwrap() - span[0].as_f64().unwrap();
+    assert!(
+        width <= (0.01 + 0.002) / scale,
+        "dropped over {width} s of wall time: {cmd_b}"
+    );
+    assert_eq!(n(&fb["dropped"]), 0, "{fb_b}");
+    // The feedback carries the plant's time (`PlantTime`), so each of its frames is placed in
+    // or out of a fault's window by the witness's own decoding, on the run's clock.
+    let timeline: Vec<(f64, f64, String)> = fb["timeline"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|e| {
+            (
+                e[0].as_f64().unwrap(),
+                e[1].as_f64().unwrap(),
+                e[2].as_str().unwrap().to_string(),
+            )
+        })
+        .collect();
+    let within = |t: f64, at: f64, d: f64| t >= at - 1e-9 && t < at + d - 1e-9;
+    // Altered: exactly the feedback of the 200 ms window, the gateway's count, each with
+    // cantools' Speed 5 rad/s above what the plant sent (to the signal's resolution) and no
+    // other signal changed; no command altered.
+    let altered: Vec<_> = timeline.iter().filter(|e| e.2 == "altered").collect();
+    assert!(
+        altered.iter().all(|e| within(e.0, 0.8, 0.2)),
+        "altered outside the window: {altered:?}"
+    );
+    let in_window = timeline.iter().filter(|e| within(e.0, 0.8, 0.2)).count();
+    assert_eq!(
+        altered.len(),
+        in_window,
+        "every frame of the window altered"
+    );
+    assert_eq!(n(&fb["altered"]), n(&counters["altered"]), "{counters}");
+    assert_eq!(altered.len(), 200);
+    let diffs = fb["differences"].as_object().unwrap();
+    assert_eq!(diffs.keys().collect::<Vec<_>>(), vec!["Speed"], "{diffs:?}");
+    for q in ["min", "median", "max"] {
+        let d = diffs["Speed"][q].as_f64().unwrap();
+        assert!(
+            (d - 5.0).abs() <= 0.0011,
+            "Speed changed by {d} ({q}): {diffs:?}"
+        );
+    }
+    assert_eq!(n(&cmd["altered"]), 0, "{}", cmd["differences"]);
+    // Delayed: the feedback of the 100 ms window, the gateway's count, each by the delay (in
+    // wall time, give or take the gateway's own wake-up), the rest forwarded at once.
+    let delay_wall = 0.005 / scale;
+    let late: Vec<f64> = timeline
+        .iter()
+        .filter(|e| within(e.0, 1.3, 0.1))
+        .map(|e| e.1)
+        .collect();
+    assert_eq!(late.len() as u64, n(&counters["delayed"]), "{counters}");
+    assert_eq!(late.len(), 100);
+    let mut sorted = late.clone();
+    sorted.sort_by(f64::total_cmp);
+    let median = sorted[sorted.len() / 2];
+    assert!(
+        (median - delay_wall).abs() <= 0.1 * delay_wall && sorted[0] >= 0.8 * delay_wall,
+        "delayed frames took {} to {} s (median {median} s), the delay is {delay_wall} s",
+        sorted[0],
+        sorted[sorted.len() - 1]
+    );
+    let mut others: Vec<f64> = timeline
+        .iter()
+        .filter(|e| !within(e.0, 1.3, 0.1))
+        .map(|e| e.1)
+        .collect();
+    others.sort_by(f64::total_cmp);
+    assert!(
+        others[others.len() / 2] < 0.1 * delay_wall,
+        "feedback outside the window took {} s at the median",
+        others[others.len() / 2]
+    );
+    // And the frames outside the windows went through untouched.
+    assert_eq!(
+        n(&fb["forwarded"]) + n(&fb["altered"]),
+        n(&fb["sent"]),
+        "{fb_b}"
+    );
+    assert_eq!(
+        n(&cmd["forwarded"]) + n(&cmd["dropped"]),
+        n(&cmd["sent"]),
+        "{cmd_b}"
+    );
+    assert!(n(&cmd["sent"]) >= 2000, "{cmd_b}");
+    no_node_process_left();
+    no_gateway_left();
+}
+
 #[test]
 fn a_gateway_killed_mid_run_leaves_both_nodes_safe_and_nothing_behind() {
     let dir = temp_dir("vcan-faults-kill-gateway");

@@ -308,7 +308,7 @@ pub(crate) mod tests {
         for cl in parameter_sets() {
             for r in [0.05, 0.3, 0.9, 2.0] {
                 let x = cl.equilibrium(r);
-                let r_star = crate::theory::f(cl.kappa, r);
+                let r_star = crate::f(cl.kappa, r);
                 let t_m = cl.load_for_r_star(r_star);
                 let res = cl.rhs(&x, t_m);
                 assert!(res.norm() < 1e-9 * (1.0 + x.norm()), "residual {res}");
@@ -322,7 +322,7 @@ pub(crate) mod tests {
         for cl in parameter_sets() {
             for r in [0.01, 0.2, 0.6, 1.5, 3.0] {
                 let x = cl.equilibrium(r);
-                let t_m = cl.load_for_r_star(crate::theory::f(cl.kappa, r));
+                let t_m = cl.load_for_r_star(crate::f(cl.kappa, r));
                 let fd = cl.jacobian_fd(&x, t_m);
                 let cf = cl.jacobian(r);
                 let err = (fd - cf).abs().max();
@@ -341,7 +341,7 @@ pub(crate) mod tests {
         for cl in parameter_sets() {
             for r in [0.01, 0.2, 0.6, 1.5, 3.0] {
                 let x = cl.equilibrium(r);
-                let t_m = cl.load_for_r_star(crate::theory::f(cl.kappa, r));
+                let t_m = cl.load_for_r_star(crate::f(cl.kappa, r));
                 let num = cl.jacobian_fd(&x, t_m).determinant();
                 let cf = cl.det_jacobian(r);
                 assert!(

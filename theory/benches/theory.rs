@@ -1,13 +1,13 @@
 #![allow(missing_docs)] // criterion_group! generates undocumented items
 //! Benchmarks of the physics and the theory engine.
 //!
-//! `cargo bench -p ifoc-rig --bench theory` — one RK4 plant step, the whole Fig. 1 fold locus at
+//! `cargo bench -p ifoc-theory --bench theory` — one RK4 plant step, the whole Fig. 1 fold locus at
 //! 10 000 κ values, and a complete `rig predict` analysis.
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use ifoc_controller::DriveSettings;
 use ifoc_plant::{rk4_step, MotorInputs, MotorParams, MotorState, Rk4Map};
-use ifoc_rig::theory::{fold_loads, predict, ClosedLoop};
+use ifoc_theory::{fold_loads, predict, ClosedLoop};
 use std::hint::black_box;
 
 fn rk4(c: &mut Criterion) {
