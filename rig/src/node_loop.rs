@@ -15,8 +15,7 @@
 
 use crate::bus::{BusEvent, Transport, TransportError};
 use crate::nodes::{
-    codec, ControllerNode, ControllerSchedule, ControllerSetup, PlantNode, PlantSchedule,
-    PlantSetup, StatusTx,
+    codec, ControllerNode, ControllerSetup, PlantNode, PlantSchedule, PlantSetup, StatusTx,
 };
 use ifoc_protocol::{Frame, Message, MessageKind, Node, RigCommand};
 use std::time::Duration;
@@ -152,11 +151,6 @@ impl<T: Transport> PlantLoop<T> {
         self.k > self.schedule.steps
     }
 
-    /// The schedule it follows.
-    pub fn schedule(&self) -> &PlantSchedule {
-        &self.schedule
-    }
-
     /// A status frame now, with the process's `overruns`.
     pub fn send_status(&mut self, overruns: u64) -> Result<(), TransportError> {
         let (st, fault) = self.node.status();
@@ -242,7 +236,6 @@ pub struct ControllerLoop<T> {
     /// Its status sender (also the one that announces `Ready` before the run starts, so the
     /// alive counter runs on).
     pub status: StatusTx,
-    schedule: ControllerSchedule,
     status_due: Every,
     run: u32,
     period: f64,
@@ -259,7 +252,6 @@ impl<T: Transport> ControllerLoop<T> {
             node: ControllerNode::new(cfg, 0.0),
             bus,
             status: StatusTx::new(Node::Controller, run),
-            schedule: setup.schedule,
             status_due: Every::new(setup.schedule.status_every),
             run,
             period,
@@ -275,11 +267,6 @@ impl<T: Transport> ControllerLoop<T> {
     /// Its time on this controller's clock (s).
     pub fn t(&self) -> f64 {
         self.k as f64 * self.period
-    }
-
-    /// Whether every period of the schedule has run.
-    pub fn done(&self) -> bool {
-        self.k > self.schedule.steps
     }
 
     /// An event at `t` on this clock, logged on the plant's (see
