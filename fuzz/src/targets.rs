@@ -9,12 +9,12 @@
 //! (through `#[path]`) into the integration test that replays `fuzz/corpus/` on every
 //! `cargo test`. It depends only on the rig's own crates.
 
+use ifoc_protocol::bundled_codec as codec;
 use ifoc_protocol::{E2eReceiver, E2eStatus, Frame, MessageKind, RxStats, MAX_LEN};
 use ifoc_rig::bus::candump::{read_log, write_frame};
 use ifoc_rig::bus::BusEvent;
 use ifoc_rig::campaign::{self, Campaign};
 use ifoc_rig::cantool::decode_frames;
-use ifoc_rig::nodes::codec;
 use ifoc_rig::scenario::{Profile, Scenario, ScenarioError};
 use ifoc_rig::trace::{read_csv, write_csv};
 use std::path::Path;

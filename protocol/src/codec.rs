@@ -137,6 +137,11 @@ impl Codec {
         Self::from_dbc(BUNDLED_DBC).expect("the bundled ifoc.dbc describes the message set")
     }
 
+    /// The alive counter of `frame`, read as a frame of message `kind`.
+    pub fn alive_counter(&self, kind: MessageKind, frame: &Frame) -> u8 {
+        self.layout(kind).counter().read(frame) as u8
+    }
+
     /// The codec of a DBC text, checked against what the code expects of every message and signal.
     pub fn from_dbc(text: &str) -> Result<Self, FromDbcError> {
         let dbc = Dbc::try_from(text).map_err(|e| FromDbcError::Parse(e.to_string()))?;
@@ -369,4 +374,11 @@ impl Reader<'_> {
             _ => Err(unknown),
         }
     }
+}
+
+/// The codec of the bundled DBC ([`BUNDLED_DBC`]), built once per process and shared by every
+/// node, tool and test that speaks the rig's message set.
+pub fn bundled_codec() -> &'static Codec {
+    static CODEC: std::sync::OnceLock<Codec> = std::sync::OnceLock::new();
+    CODEC.get_or_init(Codec::new)
 }

@@ -77,6 +77,20 @@ pub fn crc_matches(frame: &Frame, run: u32) -> bool {
     usize::from(frame.len) > CRC_BYTE && frame.data[CRC_BYTE] == frame_crc(frame.id, run, frame)
 }
 
+/// Writes the CRC of `frame` under run identity `run` into its CRC byte (a frame whose payload was
+/// changed on purpose, as a fault injector re-encoding a signal does, stays valid). A frame too
+/// short to carry the CRC byte is left as it is.
+pub fn restamp_crc(frame: &mut Frame, run: u32) {
+    if usize::from(frame.len) > CRC_BYTE {
+        frame.data[CRC_BYTE] = frame_crc(frame.id, run, frame);
+    }
+}
+
+/// Spoils the CRC byte of `frame` by XOR with `mask` (a nonzero mask: it no longer matches).
+pub fn corrupt_crc(frame: &mut Frame, mask: u8) {
+    frame.data[CRC_BYTE] ^= mask;
+}
+
 /// The 8-bit fingerprint L(r) of a run identity: what folding it into the CRC XORs onto the CRC
 /// of the same frame under identity 0 (the same for every frame, see the module documentation).
 pub fn run_fingerprint(run: u32) -> u8 {

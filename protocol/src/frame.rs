@@ -48,6 +48,13 @@ impl Frame {
         })
     }
 
+    /// Cuts the frame to `len` bytes (at most 8), the bytes after them zero.
+    pub fn truncate(&mut self, len: u8) {
+        let len = len.min(MAX_LEN as u8);
+        self.len = len;
+        self.data[usize::from(len)..].fill(0);
+    }
+
     /// The valid payload bytes: the first `len` bytes, at most 8.
     pub fn payload(&self) -> &[u8] {
         &self.data[..usize::from(self.len).min(MAX_LEN)]

@@ -108,10 +108,11 @@ pub mod frame;
 pub mod layout;
 pub mod message;
 
-pub use codec::{Codec, DecodeError, Encoded, Saturated, BUNDLED_DBC};
+pub use codec::{bundled_codec, Codec, DecodeError, Encoded, Saturated, BUNDLED_DBC};
 pub use crc::{crc8_j1850, e2e_crc};
 pub use e2e::{
-    crc_matches, frame_crc, run_fingerprint, E2eReceiver, E2eSender, E2eStatus, RxStats, StampError,
+    corrupt_crc, crc_matches, frame_crc, restamp_crc, run_fingerprint, E2eReceiver, E2eSender,
+    E2eStatus, RxStats, StampError,
 };
 pub use frame::{Frame, MAX_LEN};
 pub use layout::{FromDbcError, MessageLayout, SignalLayout};

@@ -1,16 +1,13 @@
 //! Crate-wide tests: the bundled DBC, round trips, saturation, decoding of arbitrary frames and
 //! the errors of `Codec::from_dbc`.
 
-use std::sync::OnceLock;
-
 use proptest::prelude::*;
 
 use crate::layout::{field, Role};
 use crate::*;
 
 fn codec() -> &'static Codec {
-    static CODEC: OnceLock<Codec> = OnceLock::new();
-    CODEC.get_or_init(Codec::new)
+    bundled_codec()
 }
 
 fn round_trip(message: &Message) -> (Message, Saturated) {

@@ -4,10 +4,10 @@
 use crate::bus::candump::{read_log_tolerant, LoggedFrame};
 use crate::bus::socketcan::SocketCanBus;
 use crate::bus::{BusEvent, Transport};
-use crate::nodes::codec;
 use anyhow::{anyhow, bail, Context, Result};
+use ifoc_protocol::bundled_codec as codec;
 use ifoc_protocol::{
-    CurrentCommand, E2eReceiver, E2eStatus, Frame, Message, MessageKind, RigCommand, RigControl,
+    CurrentCommand, E2eReceiver, E2eStatus, Message, MessageKind, RigCommand, RigControl,
     SpeedFeedback,
 };
 use serde_json::{json, Map, Value};
@@ -44,13 +44,6 @@ pub fn message_values(m: &Message) -> Map<String, Value> {
         }
     }
     v
-}
-
-/// The alive counter of a frame of message `kind`.
-pub fn alive_counter(kind: MessageKind, frame: &Frame) -> u8 {
-    let c = codec().layout(kind).counter();
-    let mask = (1u64 << c.bits()) - 1;
-    ((u64::from_le_bytes(frame.data) >> c.start_bit()) & mask) as u8
 }
 
 /// Classifies and decodes frames of every message with one E2E receiver per message.
@@ -111,7 +104,7 @@ impl Inspector {
                     "id": f.id,
                     "message": kind.name(),
                     "e2e": e2e_name(status),
-                    "counter": alive_counter(kind, f),
+                    "counter": codec().alive_counter(kind, f),
                     "data": hex(f.payload()),
                 });
                 if let Ok(m) = codec().decode(f) {
@@ -454,7 +447,10 @@ mod tests {
         f.data[7] ^= 1;
         assert_eq!(insp.inspect(&BusEvent::Frame(f), 0.002)["e2e"], "WrongCrc");
         assert_eq!(
-            insp.inspect(&BusEvent::Frame(Frame::new(0x555, [0; 8])), 0.003)["e2e"],
+            insp.inspect(
+                &BusEvent::Frame(ifoc_protocol::Frame::new(0x555, [0; 8])),
+                0.003
+            )["e2e"],
             "UnknownId"
         );
     }

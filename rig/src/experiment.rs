@@ -44,7 +44,7 @@ pub fn predicted_folds(s: &Scenario, kappa: f64, w_ref: f64) -> Option<Predicted
     // The codec rounds slip and q-current to their steps; the plant then runs with an effective
     // κ_eff = κ (1 + δslip/slip)/(1 + δiq/iq). Bound |Δκ|/κ by half a step of each, and map it to a
     // load shift through dT_up/dκ (central difference).
-    let codec = crate::nodes::codec();
+    let codec = ifoc_protocol::bundled_codec();
     let layout = codec.layout(ifoc_protocol::MessageKind::CurrentCommand);
     let q_slip = layout.signal("Slip").map_or(0.0, |s| s.factor());
     let q_iq = layout.signal("Iq").map_or(0.0, |s| s.factor());
@@ -774,7 +774,7 @@ mod tests {
         ))
         .unwrap();
         let base = Scenario::from_str_at(&src, std::path::Path::new("fig4.toml")).unwrap();
-        let q_id = crate::nodes::codec()
+        let q_id = ifoc_protocol::bundled_codec()
             .layout(ifoc_protocol::MessageKind::CurrentCommand)
             .signal("Id")
             .unwrap()

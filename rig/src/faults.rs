@@ -32,7 +32,7 @@
 //! the gateway lose and delay the same frames.
 
 use crate::scenario::{Fault, FaultKind};
-use ifoc_protocol::{frame_crc, Codec, Frame, MessageKind, SignalLayout};
+use ifoc_protocol::{Codec, Frame, MessageKind, SignalLayout};
 use serde::{Deserialize, Serialize};
 
 /// What the faults did to the traffic.
@@ -128,7 +128,7 @@ const TARGETS: [MessageKind; 4] = [
 
 /// Resolves a fault's `target` by DBC message or signal name (see the module documentation).
 pub fn parse_target(name: &str) -> Result<Target, String> {
-    let codec = crate::nodes::codec();
+    let codec = ifoc_protocol::bundled_codec();
     let one = |k| Target::Messages([Some(k), None]);
     match name {
         "command" => return Ok(one(MessageKind::CurrentCommand)),
@@ -272,7 +272,7 @@ impl FaultModel {
             .collect();
         FaultModel {
             active,
-            codec: crate::nodes::codec().clone(),
+            codec: ifoc_protocol::bundled_codec().clone(),
             run,
             counters: BusCounters::default(),
         }
@@ -335,7 +335,7 @@ impl FaultModel {
                     }
                 }
                 FaultKind::CorruptCrc => {
-                    out.data[7] ^= 0x5A;
+                    ifoc_protocol::corrupt_crc(&mut out, 0x5A);
                     self.counters.corrupted += 1;
                 }
                 FaultKind::RepeatCounter => {
@@ -352,10 +352,9 @@ impl FaultModel {
                     if let Some(kind) = self.codec.kind_of(out.id) {
                         let counter = self.codec.layout(kind).counter();
                         let c = counter.read(&out);
-                        out.data = held.data;
-                        out.len = held.len;
+                        out = Frame { id: out.id, ..held };
                         counter.write(&mut out, c);
-                        out.data[7] = frame_crc(out.id, run, &out);
+                        ifoc_protocol::restamp_crc(&mut out, run);
                         self.counters.altered += 1;
                     }
                 }
@@ -369,15 +368,13 @@ impl FaultModel {
                                 _ => f.value.unwrap_or(v),
                             };
                             g.write(&mut out, v);
-                            out.data[7] = frame_crc(out.id, run, &out);
+                            ifoc_protocol::restamp_crc(&mut out, run);
                             self.counters.altered += 1;
                         }
                     }
                 }
                 FaultKind::WrongLength => {
-                    let len = f.len.unwrap_or(8).min(8);
-                    out.len = len;
-                    out.data[usize::from(len)..].fill(0);
+                    out.truncate(f.len.unwrap_or(8));
                     self.counters.altered += 1;
                 }
                 FaultKind::DelayFrames => {
@@ -456,7 +453,7 @@ mod tests {
 
     /// A valid feedback frame of run `run` with counter `n`, speed `w`.
     fn feedback(run: u32, n: u8, w: f64) -> Frame {
-        let c = crate::nodes::codec();
+        let c = ifoc_protocol::bundled_codec();
         let mut f = c
             .encode(&Message::SpeedFeedback(SpeedFeedback {
                 speed: w,
@@ -473,14 +470,14 @@ mod tests {
     }
 
     fn speed_of(f: &Frame) -> f64 {
-        match crate::nodes::codec().decode(f).unwrap() {
+        match ifoc_protocol::bundled_codec().decode(f).unwrap() {
             Message::SpeedFeedback(fb) => fb.speed,
             m => panic!("{m:?}"),
         }
     }
 
     fn counter_of(f: &Frame) -> f64 {
-        crate::nodes::codec()
+        ifoc_protocol::bundled_codec()
             .layout(MessageKind::SpeedFeedback)
             .counter()
             .read(f)
@@ -488,7 +485,7 @@ mod tests {
 
     #[test]
     fn each_kind_acts_on_its_target_inside_its_window_only() {
-        let c = crate::nodes::codec();
+        let c = ifoc_protocol::bundled_codec();
         let cmd = Frame::new(c.id(MessageKind::CurrentCommand), [1; 8]);
         let fb = Frame::new(c.id(MessageKind::SpeedFeedback), [2; 8]);
         let mut m = FaultModel::new(
@@ -598,7 +595,7 @@ mod tests {
             ],
             run,
         );
-        let c = crate::nodes::codec();
+        let c = ifoc_protocol::bundled_codec();
         let mut rx = c.receiver(MessageKind::SpeedFeedback, 10.0).for_run(run);
         let times = [0.5, 1.1, 1.5, 2.5, 3.5, 5.5, 7.5];
         let mut got = Vec::new();
@@ -626,7 +623,7 @@ mod tests {
 
     #[test]
     fn random_loss_and_jitter_are_seeded_and_do_not_depend_on_other_traffic() {
-        let c = crate::nodes::codec();
+        let c = ifoc_protocol::bundled_codec();
         let fb = Frame::new(c.id(MessageKind::SpeedFeedback), [2; 8]);
         let cmd = Frame::new(c.id(MessageKind::CurrentCommand), [1; 8]);
         let faults = |seed| {
@@ -707,7 +704,7 @@ mod tests {
         };
         assert_eq!(frame.len, 5);
         assert_eq!(&frame.data[5..], &[0, 0, 0]);
-        let mut rx = crate::nodes::codec()
+        let mut rx = ifoc_protocol::bundled_codec()
             .receiver(MessageKind::SpeedFeedback, 1.0)
             .for_run(run);
         assert_eq!(rx.check(&frame, 1.0), ifoc_protocol::E2eStatus::WrongLength);
@@ -715,7 +712,7 @@ mod tests {
 
     #[test]
     fn babbling_and_error_frames_are_injected_at_their_rate_inside_their_window() {
-        let c = crate::nodes::codec();
+        let c = ifoc_protocol::bundled_codec();
         let mut m = FaultModel::new(
             &[
                 Fault {

@@ -188,7 +188,7 @@ pub fn run(
         wire_early_us: serde_json::Value::Null,
         wire_lead_us: 0.0,
     };
-    let feedback_id = crate::nodes::codec().id(ifoc_protocol::MessageKind::SpeedFeedback);
+    let feedback_id = ifoc_protocol::bundled_codec().id(ifoc_protocol::MessageKind::SpeedFeedback);
     // (plant time, when its feedback was read): the clock's anchor once feedback flows.
     let mut anchor: Option<(f64, i64)> = None;
     let mut unwrap = PlantClock::default();
@@ -373,7 +373,7 @@ pub fn run(
                     && ifoc_protocol::crc_matches(&f, opts.run_id)
                 {
                     if let Ok(ifoc_protocol::Message::SpeedFeedback(fb)) =
-                        crate::nodes::codec().decode(&f)
+                        ifoc_protocol::bundled_codec().decode(&f)
                     {
                         anchor = Some((unwrap.continuous(fb.plant_time), read_ns));
                     }

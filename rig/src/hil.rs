@@ -21,13 +21,13 @@
 
 use crate::bus::socketcan::SocketCanBus;
 use crate::bus::{BusEvent, Transport};
-use crate::cantool::alive_counter;
 use crate::node_loop::{rig_command, ControllerLoop, EventLog, Flow, PlantLoop};
-use crate::nodes::{codec, ControllerNode, ControllerSetup, PlantNode, PlantSetup, StatusTx};
+use crate::nodes::{ControllerNode, ControllerSetup, PlantNode, PlantSetup, StatusTx};
 use crate::rt::{apply, now_ns, LatencyHistogram, PeriodicTimer, RtSettings};
 use crate::scenario::ProfileCursor;
 use crate::telemetry::PlantSample;
 use anyhow::{Context, Result};
+use ifoc_protocol::bundled_codec as codec;
 use ifoc_protocol::{FaultCode, MessageKind, NodeState, RigCommand, RxStats};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -612,7 +612,7 @@ pub fn run_controller(
         let sent_ns = now_ns();
         lp.bus.send(&frame)?;
         if let Some(rt) = out.round_trip.as_mut() {
-            let counter = alive_counter(MessageKind::CurrentCommand, &frame);
+            let counter = codec().alive_counter(MessageKind::CurrentCommand, &frame);
             let mut answered = false;
             while !answered && now_ns() < next_due_ns {
                 match lp.bus.recv(budget)? {

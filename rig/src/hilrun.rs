@@ -11,9 +11,9 @@
 use crate::bus::candump::write_frame;
 use crate::bus::socketcan::SocketCanBus;
 use crate::bus::{BusEvent, Transport};
-use crate::nodes::codec;
 use crate::scenario::Scenario;
 use anyhow::{bail, Context, Result};
+use ifoc_protocol::bundled_codec as codec;
 use ifoc_protocol::{Message, MessageKind, NodeState, RigCommand, RigControl};
 use serde_json::{json, Value};
 use std::io::{BufRead, Write};
@@ -108,7 +108,7 @@ impl RoundTripMonitor {
     pub fn on_frame(&mut self, f: &ifoc_protocol::Frame, now_ns: i64) {
         let c = codec();
         if f.id == c.id(MessageKind::CurrentCommand) {
-            let k = crate::cantool::alive_counter(MessageKind::CurrentCommand, f);
+            let k = codec().alive_counter(MessageKind::CurrentCommand, f);
             self.sent_ns[usize::from(k & 0x0F)] = now_ns;
         } else if f.id == c.id(MessageKind::SpeedFeedback) {
             if let Ok(Message::SpeedFeedback(fb)) = c.decode(f) {
@@ -1314,7 +1314,7 @@ mod tests {
         // the same echo 10 ms later that answers nothing new.
         for k in 0..40i64 {
             let c = command(&mut tx);
-            let echo = crate::cantool::alive_counter(MessageKind::CurrentCommand, &c);
+            let echo = codec().alive_counter(MessageKind::CurrentCommand, &c);
             let t = 1_000_000 + k * 20_000_000;
             m.on_frame(&c, t);
             m.on_frame(&feedback(echo), t + 250_000);

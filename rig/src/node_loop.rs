@@ -15,8 +15,9 @@
 
 use crate::bus::{BusEvent, Transport, TransportError};
 use crate::nodes::{
-    codec, ControllerNode, ControllerSetup, PlantNode, PlantSchedule, PlantSetup, StatusTx,
+    ControllerNode, ControllerSetup, PlantNode, PlantSchedule, PlantSetup, StatusTx,
 };
+use ifoc_protocol::bundled_codec as codec;
 use ifoc_protocol::{Frame, Message, MessageKind, Node, RigCommand};
 use std::time::Duration;
 
@@ -333,8 +334,9 @@ impl<T: Transport> ControllerLoop<T> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::nodes::{codec, resolve};
+    use crate::nodes::resolve;
     use crate::scenario::Scenario;
+    use ifoc_protocol::bundled_codec as codec;
     use ifoc_protocol::RigControl;
 
     fn scenario() -> Scenario {
@@ -449,7 +451,7 @@ mod tests {
             .sent
             .iter()
             .filter(|f| f.id == cmd)
-            .map(|f| crate::cantool::alive_counter(MessageKind::CurrentCommand, f))
+            .map(|f| codec().alive_counter(MessageKind::CurrentCommand, f))
             .collect();
         let wrap = 1u16 << codec().layout(MessageKind::CurrentCommand).counter().bits();
         assert!(

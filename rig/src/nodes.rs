@@ -21,18 +21,13 @@ use crate::bus::BusEvent;
 use crate::scenario::{Profile, ProfileCursor, Scenario};
 use ifoc_controller::{DriveSettings, Ifoc};
 use ifoc_plant::{Motor, MotorInputs, MotorParams, MotorState, Rk4Map};
+use ifoc_protocol::bundled_codec as codec;
 use ifoc_protocol::{
     Codec, CurrentCommand, E2eReceiver, E2eSender, FaultCode, Frame, Message, MessageKind, Node,
     NodeState, RxStats, SpeedFeedback,
 };
 use ifoc_theory::{equilibrium_currents, ClosedLoop};
 use serde::{Deserialize, Serialize};
-
-/// The codec of the bundled DBC, parsed once per process.
-pub fn codec() -> &'static Codec {
-    static CODEC: std::sync::OnceLock<Codec> = std::sync::OnceLock::new();
-    CODEC.get_or_init(Codec::new)
-}
 
 /// What the controller process is allowed to know: its drive settings, its own estimate ĉ1 over
 /// time, the speed reference and its rates. No motor parameter.
@@ -1097,7 +1092,6 @@ impl ControllerNode {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::cantool::alive_counter;
     use std::path::Path;
 
     fn scenario() -> Scenario {
@@ -1214,7 +1208,8 @@ mod tests {
         for k in 0..40u32 {
             let t = f64::from(k) * period;
             let (cmd, _) = ctl.tick(t);
-            let sent = alive_counter(MessageKind::CurrentCommand, &cmd);
+            let sent =
+                ifoc_protocol::bundled_codec().alive_counter(MessageKind::CurrentCommand, &cmd);
             plant.on_frame(&cmd, t);
             let fb = plant.feedback();
             ctl.on_frame(&fb, t);

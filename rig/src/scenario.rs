@@ -1411,7 +1411,8 @@ impl Scenario {
         // current, torque current or slip frequency lies beyond its signals' ranges would run
         // on clipped commands, not on the drive the scenario describes.
         let (kappa_lo, kappa_hi) = kappa.range();
-        let layout = crate::nodes::codec().layout(ifoc_protocol::MessageKind::CurrentCommand);
+        let layout =
+            ifoc_protocol::bundled_codec().layout(ifoc_protocol::MessageKind::CurrentCommand);
         let limit = |name: &str| {
             layout
                 .signal(name)

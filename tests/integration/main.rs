@@ -5,6 +5,7 @@ mod crosscheck;
 mod domains;
 mod faults;
 mod fuzz_corpus;
+mod layering;
 mod predict_cli;
 mod scenarios;
 mod validity;

@@ -238,7 +238,7 @@ fn campaign_cli_writes_junit_and_fails_when_a_case_fails() {
 fn can_decode_checks_the_frames_of_the_run_it_is_given() {
     use ifoc_protocol::{CurrentCommand, Message, MessageKind};
     let dir = temp_dir("can-decode-run-id");
-    let c = ifoc_rig::nodes::codec();
+    let c = ifoc_protocol::bundled_codec();
     let mut sender = c.sender(MessageKind::CurrentCommand).for_run(77);
     let mut log = String::new();
     for i in 0..5u32 {

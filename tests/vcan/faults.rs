@@ -381,7 +381,7 @@ fn a_gateway_killed_mid_run_leaves_both_nodes_safe_and_nothing_behind() {
     // Wait for the run to be under way (the controller sends commands only after the rig's
     // Start, which reaches it through the gateway), then kill the gateway.
     let mut listen = ifoc_rig::bus::socketcan::SocketCanBus::open("vcan1").expect("vcan1");
-    let command_id = ifoc_rig::nodes::codec().id(ifoc_protocol::MessageKind::CurrentCommand);
+    let command_id = ifoc_protocol::bundled_codec().id(ifoc_protocol::MessageKind::CurrentCommand);
     let until = Instant::now() + Duration::from_secs(120);
     loop {
         use ifoc_rig::bus::{BusEvent, Transport};

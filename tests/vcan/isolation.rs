@@ -3,12 +3,12 @@
 //! forged command ever being applied.
 
 use super::{open, rig_run, BUS};
+use ifoc_protocol::bundled_codec as codec;
 use ifoc_protocol::{
     CurrentCommand, E2eSender, FaultCode, Frame, Message, MessageKind, NodeState, RigCommand,
     RigControl,
 };
 use ifoc_rig::bus::{BusEvent, Transport};
-use ifoc_rig::nodes::codec;
 use ifoc_tests::{rig_bin, temp_dir};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};

@@ -5,8 +5,8 @@
 //! shared memory).
 
 use super::{no_node_process_left, BUS};
+use ifoc_protocol::bundled_codec as codec;
 use ifoc_protocol::MessageKind;
-use ifoc_rig::nodes::codec;
 use ifoc_tests::{python, repo_root, rig_bin, temp_dir};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};

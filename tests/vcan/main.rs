@@ -4,13 +4,13 @@
 //! binary natively where the kernel has vcan, otherwise inside the VM of `scripts/vm/run.sh`,
 //! one test at a time (they share the bus).
 
+use ifoc_protocol::bundled_codec as codec;
 use ifoc_protocol::{
     CurrentCommand, E2eStatus, FaultCode, Frame, Message, MessageKind, Node, NodeState, NodeStatus,
     RigCommand, RigControl, SpeedFeedback,
 };
 use ifoc_rig::bus::socketcan::SocketCanBus;
 use ifoc_rig::bus::{BusEvent, Transport};
-use ifoc_rig::nodes::codec;
 use ifoc_tests::{python, repo_root, rig_bin, temp_dir};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
