@@ -11,12 +11,12 @@
 
 use ifoc_protocol::bundled_codec as codec;
 use ifoc_protocol::{E2eReceiver, E2eStatus, Frame, MessageKind, RxStats, MAX_LEN};
-use ifoc_rig::bus::candump::{read_log, write_frame};
-use ifoc_rig::bus::BusEvent;
-use ifoc_rig::campaign::{self, Campaign};
-use ifoc_rig::cantool::decode_frames;
-use ifoc_rig::scenario::{Profile, Scenario, ScenarioError};
-use ifoc_rig::trace::{read_csv, write_csv};
+use ifoc_rig::cli::campaign::{self, Campaign};
+use ifoc_rig::cli::cantool::decode_frames;
+use ifoc_rig::experiment::bus::BusEvent;
+use ifoc_rig::experiment::scenario::{Profile, Scenario, ScenarioError};
+use ifoc_rig::experiment::trace::{read_csv, write_csv};
+use ifoc_rig::realtime::candump::{read_log, write_frame};
 use std::path::Path;
 use std::sync::OnceLock;
 
@@ -245,7 +245,7 @@ pub fn trace_csv(data: &[u8]) {
     }
 }
 
-fn row_values(r: &ifoc_rig::trace::TraceRow) -> [f64; 14] {
+fn row_values(r: &ifoc_rig::experiment::trace::TraceRow) -> [f64; 14] {
     [
         r.t,
         r.x1,

@@ -6,8 +6,8 @@
 //! `cargo bench -p ifoc-rig --bench sim`
 
 use criterion::{criterion_group, criterion_main, Criterion};
-use ifoc_rig::scenario::Scenario;
-use ifoc_rig::sim::{simulate, SimOptions};
+use ifoc_rig::experiment::scenario::Scenario;
+use ifoc_rig::experiment::sim::{simulate, SimOptions};
 use std::hint::black_box;
 use std::path::Path;
 

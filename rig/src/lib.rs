@@ -1,32 +1,16 @@
 //! The IFOC rig: everything around the `rig` command, on top of the theory engine
-//! ([`ifoc_theory`], its own crate, pure and I/O-free): scenario files, the nodes and their
-//! loops, the simulation engine, the node processes, the gateway, supervision, telemetry,
-//! plots, reports and the command line.
+//! ([`ifoc_theory`], its own crate, pure and I/O-free). Three layers, each a folder, and
+//! dependencies point one way, down:
+//!
+//! - [`cli`]: the command line — typed arguments, dispatch, the run folder, reports, plots,
+//!   campaigns and the `rig can` tools. It may use both layers below.
+//! - [`realtime`]: the node processes, the gateway, supervision of a bus run, telemetry over
+//!   iceoryx2, SocketCAN and the benchmarks of the real-time path. It uses the experiment core,
+//!   never the command line.
+//! - [`experiment`]: the experiment core — scenarios, profiles, faults, the nodes and their
+//!   loops, the in-process bus and wire model, the simulation engine, analysis and checks. It
+//!   uses neither layer above: no sockets, processes, shared memory or terminal.
 
-pub mod analysis;
-pub mod bench;
-pub mod bus;
-pub mod campaign;
-pub mod cantool;
 pub mod cli;
-pub mod domain;
-pub mod exit;
 pub mod experiment;
-pub mod faults;
-pub mod gateway;
-pub mod hil;
-pub mod hilrun;
-pub mod node_loop;
-pub mod nodes;
-pub mod output;
-pub mod parallel;
-pub mod plot;
-pub mod report;
-pub mod rt;
-pub mod scenario;
-pub mod sim;
-pub mod stdout;
-pub mod sweep;
-pub mod telemetry;
-pub mod trace;
-pub mod wire;
+pub mod realtime;

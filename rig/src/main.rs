@@ -7,8 +7,8 @@
 
 use anyhow::{Context, Result};
 use clap::{Args, Parser, Subcommand};
-use ifoc_rig::cli::{self, SystemArgs};
-use ifoc_rig::domain;
+use ifoc_rig::cli::args::{self, SystemArgs};
+use ifoc_rig::experiment::domain;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -43,7 +43,7 @@ enum Command {
     Sweep(SweepArgs),
     /// Forward frames between the plant's and the controller's CAN interfaces, applying a
     /// scenario's bus faults on the run's time (started by `rig run` when the scenario has bus
-    /// faults; see `rig/src/gateway.rs`).
+    /// faults; see `rig/src/realtime/gateway.rs`).
     Gateway(GatewayArgs),
     /// Resolve a scenario into what each node process is given (`plant.json`: motor, load,
     /// rates, timeouts; `controller.json`: drive settings and its estimate ĉ1(t), never the
@@ -345,7 +345,7 @@ struct GatewayArgs {
     #[arg(long)]
     run_id: u32,
     /// Simulated seconds per wall second.
-    #[arg(long, default_value_t = 1.0, value_parser = ifoc_rig::domain::parser("time_scale"))]
+    #[arg(long, default_value_t = 1.0, value_parser = ifoc_rig::experiment::domain::parser("time_scale"))]
     time_scale: f64,
     /// SCHED_FIFO priority (1–99); refused without the right, and reported.
     #[arg(long)]
@@ -396,18 +396,20 @@ fn main() -> ExitCode {
         Err(e) => {
             eprintln!("error: {e:#}");
             // A bus another run is using is missing from the environment, not bad input.
-            if e.downcast_ref::<ifoc_rig::hilrun::BusBusy>().is_some() {
-                return ifoc_rig::exit::code(ifoc_rig::exit::ENVIRONMENT);
+            if e.downcast_ref::<ifoc_rig::realtime::supervise::BusBusy>()
+                .is_some()
+            {
+                return ifoc_rig::experiment::exit::code(ifoc_rig::experiment::exit::ENVIRONMENT);
             }
             // So is a kernel without CAN, or an interface that does not exist.
             if matches!(
-                e.downcast_ref::<ifoc_rig::bus::TransportError>(),
+                e.downcast_ref::<ifoc_rig::experiment::bus::TransportError>(),
                 Some(
-                    ifoc_rig::bus::TransportError::NoCanSupport(_)
-                        | ifoc_rig::bus::TransportError::NoSuchInterface { .. }
+                    ifoc_rig::experiment::bus::TransportError::NoCanSupport(_)
+                        | ifoc_rig::experiment::bus::TransportError::NoSuchInterface { .. }
                 )
             ) {
-                return ifoc_rig::exit::code(ifoc_rig::exit::ENVIRONMENT);
+                return ifoc_rig::experiment::exit::code(ifoc_rig::experiment::exit::ENVIRONMENT);
             }
             ExitCode::from(2)
         }
@@ -422,7 +424,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
             if json {
                 ifoc_rig::outln!("{}", serde_json::to_string_pretty(&p)?)?;
             } else {
-                ifoc_rig::out!("{}", ifoc_rig::report::prediction_table(&p))?;
+                ifoc_rig::out!("{}", ifoc_rig::cli::report::prediction_table(&p))?;
             }
             Ok(ExitCode::SUCCESS)
         }
@@ -430,38 +432,39 @@ fn run(cli: Cli) -> Result<ExitCode> {
             let setup = args.system.resolve()?;
             std::fs::create_dir_all(&args.out)
                 .with_context(|| format!("cannot create {}", args.out.display()))?;
-            let written = cli::write_plots(&setup, &args.out, args.kappa_max, args.grid as usize)?;
+            let written = args::write_plots(&setup, &args.out, args.kappa_max, args.grid as usize)?;
             for f in written {
                 ifoc_rig::outln!("{}", f.display())?;
             }
             Ok(ExitCode::SUCCESS)
         }
         Command::Gateway(args) => {
-            ifoc_rig::hil::die_with_parent()?;
-            ifoc_rig::hil::exit_if_orphaned("gateway", args.parent_pid);
-            let setup: ifoc_rig::gateway::GatewaySetup = ifoc_rig::hil::read_setup(&args.setup)?;
-            for line in ifoc_rig::rt::apply(&ifoc_rig::rt::RtSettings {
+            ifoc_rig::realtime::node_process::die_with_parent()?;
+            ifoc_rig::realtime::node_process::exit_if_orphaned("gateway", args.parent_pid);
+            let setup: ifoc_rig::realtime::gateway::GatewaySetup =
+                ifoc_rig::realtime::node_process::read_setup(&args.setup)?;
+            for line in ifoc_rig::realtime::rt::apply(&ifoc_rig::realtime::rt::RtSettings {
                 fifo_priority: args.rt_priority,
                 lock_memory: args.lock_memory,
                 cpu: None,
             }) {
                 eprintln!("gateway: {line}");
             }
-            let stop = ifoc_rig::gateway::stop_on_stdin_eof();
-            let opts = ifoc_rig::gateway::GatewayOptions {
+            let stop = ifoc_rig::realtime::gateway::stop_on_stdin_eof();
+            let opts = ifoc_rig::realtime::gateway::GatewayOptions {
                 plant_side: args.plant_side,
                 controller_side: args.controller_side,
                 run_id: args.run_id,
                 time_scale: args.time_scale,
                 stop_grace: std::time::Duration::from_secs(1),
             };
-            let summary = ifoc_rig::gateway::run(&setup, &opts, &stop)?;
+            let summary = ifoc_rig::realtime::gateway::run(&setup, &opts, &stop)?;
             ifoc_rig::outln!("{}", serde_json::to_string(&summary)?)?;
             Ok(ExitCode::SUCCESS)
         }
         Command::Resolve(args) => {
-            let scenario = ifoc_rig::scenario::Scenario::from_file(&args.scenario)?;
-            let r = ifoc_rig::nodes::resolve(&scenario);
+            let scenario = ifoc_rig::experiment::scenario::Scenario::from_file(&args.scenario)?;
+            let r = ifoc_rig::experiment::nodes::resolve(&scenario);
             std::fs::create_dir_all(&args.out)
                 .with_context(|| format!("cannot create {}", args.out.display()))?;
             for (name, text) in [
@@ -479,16 +482,18 @@ fn run(cli: Cli) -> Result<ExitCode> {
             Ok(ExitCode::SUCCESS)
         }
         Command::Sim(args) => {
-            let scenario = ifoc_rig::scenario::Scenario::from_file(&args.scenario)?;
+            let scenario = ifoc_rig::experiment::scenario::Scenario::from_file(&args.scenario)?;
             let dir = args
                 .out
                 .unwrap_or_else(|| PathBuf::from("out").join(&scenario.name));
-            let report = ifoc_rig::output::run_sim(&scenario, args.decimation, &dir)?;
+            let report = ifoc_rig::cli::run_folder::run_sim(&scenario, args.decimation, &dir)?;
             report_outcome(&report, &dir)
         }
         Command::Campaign(args) => {
-            let c =
-                ifoc_rig::campaign::Campaign::from_file_limited(&args.campaign, args.max_cases)?;
+            let c = ifoc_rig::cli::campaign::Campaign::from_file_limited(
+                &args.campaign,
+                args.max_cases,
+            )?;
             let c = if args.cases.is_empty() {
                 c
             } else {
@@ -499,8 +504,8 @@ fn run(cli: Cli) -> Result<ExitCode> {
                 .unwrap_or_else(|| PathBuf::from("out/campaign").join(&c.name));
             let threads = args
                 .threads
-                .map_or_else(ifoc_rig::parallel::default_threads, usize::from);
-            let staging = ifoc_rig::output::Staging::new(&dir)?;
+                .map_or_else(ifoc_rig::experiment::parallel::default_threads, usize::from);
+            let staging = ifoc_rig::cli::run_folder::Staging::new(&dir)?;
             // Ctrl-C or SIGTERM: start no new case, keep the finished ones; a second one ends
             // the process at once (the partial folder stays behind under its hidden name).
             let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
@@ -512,7 +517,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
                 // Checked before the flag is set: only a second signal ends it at once.
                 signal_hook::flag::register_conditional_shutdown(
                     sig,
-                    i32::from(ifoc_rig::exit::INCOMPLETE),
+                    i32::from(ifoc_rig::experiment::exit::INCOMPLETE),
                     std::sync::Arc::clone(&stop),
                 )
                 .and_then(|_| signal_hook::flag::register(sig, std::sync::Arc::clone(&stop)))
@@ -529,7 +534,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
                 )
             };
             let r = match args.mode {
-                CampaignMode::Sim => ifoc_rig::campaign::run(
+                CampaignMode::Sim => ifoc_rig::cli::campaign::run(
                     &c,
                     threads,
                     args.decimation,
@@ -539,8 +544,8 @@ fn run(cli: Cli) -> Result<ExitCode> {
                 )?,
                 CampaignMode::Vcan => {
                     // No silent fallback: a campaign asked to run on the bus runs there.
-                    ifoc_rig::bus::socketcan::SocketCanBus::open(&args.bus)?;
-                    let opts = ifoc_rig::hilrun::RunOptions {
+                    ifoc_rig::realtime::socketcan::SocketCanBus::open(&args.bus)?;
+                    let opts = ifoc_rig::realtime::supervise::RunOptions {
                         bus: args.bus.clone(),
                         time_scale: args.time_scale,
                         node_args: Vec::new(),
@@ -548,7 +553,9 @@ fn run(cli: Cli) -> Result<ExitCode> {
                         controller_bus: args.controller_bus.clone(),
                         gateway_args: Vec::new(),
                     };
-                    ifoc_rig::campaign::run_on_bus(&c, &opts, staging.path(), &stop, || bar.inc(1))?
+                    ifoc_rig::cli::campaign::run_on_bus(&c, &opts, staging.path(), &stop, || {
+                        bar.inc(1)
+                    })?
                 }
             };
             bar.finish_and_clear();
@@ -560,25 +567,25 @@ fn run(cli: Cli) -> Result<ExitCode> {
                     "rig campaign: interrupted: {} of {} cases did not run",
                     r.not_run, r.cases
                 );
-                ifoc_rig::exit::code(ifoc_rig::exit::INCOMPLETE)
+                ifoc_rig::experiment::exit::code(ifoc_rig::experiment::exit::INCOMPLETE)
             } else if r.all_passed() {
                 ExitCode::SUCCESS
             } else {
-                ExitCode::from(ifoc_rig::exit::FAILED)
+                ExitCode::from(ifoc_rig::experiment::exit::FAILED)
             })
         }
         Command::Run(args) => {
-            let scenario = ifoc_rig::scenario::Scenario::from_file(&args.scenario)?;
+            let scenario = ifoc_rig::experiment::scenario::Scenario::from_file(&args.scenario)?;
             let dir = args
                 .out
                 .unwrap_or_else(|| PathBuf::from("out").join(format!("{}-run", scenario.name)));
-            if let Err(e) = ifoc_rig::bus::socketcan::SocketCanBus::open(&args.bus) {
+            if let Err(e) = ifoc_rig::realtime::socketcan::SocketCanBus::open(&args.bus) {
                 if args.no_fallback {
                     return Err(e.into());
                 }
                 eprintln!("rig run: the SocketCAN path is unavailable: {e}");
                 eprintln!("rig run: running the scenario in-process instead (rig sim); on a Linux machine with CAN, `sudo rig vcan up {}` enables the real path", args.bus);
-                let report = ifoc_rig::output::run_sim(&scenario, 10, &dir)?;
+                let report = ifoc_rig::cli::run_folder::run_sim(&scenario, 10, &dir)?;
                 return report_outcome(&report, &dir);
             }
             let mut node_args = Vec::new();
@@ -592,7 +599,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
             if args.lockstep {
                 node_args.push("--lockstep".into());
             }
-            let opts = ifoc_rig::hilrun::RunOptions {
+            let opts = ifoc_rig::realtime::supervise::RunOptions {
                 bus: args.bus.clone(),
                 time_scale: args.time_scale,
                 node_args,
@@ -600,7 +607,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
                 controller_bus: args.controller_bus.clone(),
                 gateway_args,
             };
-            let report = ifoc_rig::hilrun::run_and_report(&scenario, &opts)?;
+            let report = ifoc_rig::cli::run_folder::run_bus(&scenario, &opts)?;
             report_outcome(&report, &dir)
         }
         Command::Bench { action } => match action {
@@ -614,7 +621,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
                 out,
             } => {
                 let exe = std::env::current_exe().context("cannot find the rig executable")?;
-                let opts = ifoc_rig::bench::rt::RtBenchOptions {
+                let opts = ifoc_rig::realtime::bench::rt::RtBenchOptions {
                     bus,
                     cycles,
                     priority: rt_priority,
@@ -623,8 +630,8 @@ fn run(cli: Cli) -> Result<ExitCode> {
                     out: out.clone(),
                     floor,
                 };
-                let r = ifoc_rig::bench::rt::run(&exe, &opts)?;
-                let md = ifoc_rig::bench::rt::markdown(&r);
+                let r = ifoc_rig::realtime::bench::rt::run(&exe, &opts)?;
+                let md = ifoc_rig::realtime::bench::rt::markdown(&r);
                 std::fs::write(out.join("report.json"), serde_json::to_string_pretty(&r)?)?;
                 std::fs::write(out.join("summary.md"), &md)?;
                 ifoc_rig::out!("{md}")?;
@@ -641,7 +648,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
                 seconds,
                 out,
             } => {
-                use ifoc_rig::bench::telemetry::{run, TelemetryBenchOptions};
+                use ifoc_rig::realtime::bench::telemetry::{run, TelemetryBenchOptions};
                 let exe = std::env::current_exe().context("cannot find the rig executable")?;
                 let opts = TelemetryBenchOptions {
                     plant_hz,
@@ -673,29 +680,31 @@ fn run(cli: Cli) -> Result<ExitCode> {
                 controller_hz,
                 seconds,
             } => {
-                let opts = ifoc_rig::bench::telemetry::TelemetryBenchOptions {
+                let opts = ifoc_rig::realtime::bench::telemetry::TelemetryBenchOptions {
                     plant_hz,
                     controller_hz,
                     seconds,
                     out_dir: PathBuf::new(),
                 };
-                ifoc_rig::bench::telemetry::run_publisher_process(&dir, &run_name, &opts)?;
+                ifoc_rig::realtime::bench::telemetry::run_publisher_process(
+                    &dir, &run_name, &opts,
+                )?;
                 Ok(ExitCode::SUCCESS)
             }
             BenchAction::RawEchoServer { bus, rt_priority } => {
-                let rt = ifoc_rig::rt::RtSettings {
+                let rt = ifoc_rig::realtime::rt::RtSettings {
                     fifo_priority: rt_priority,
                     lock_memory: true,
                     cpu: None,
                 };
-                ifoc_rig::bench::rt::raw_echo_server(&bus, &rt)?;
+                ifoc_rig::realtime::bench::rt::raw_echo_server(&bus, &rt)?;
                 Ok(ExitCode::SUCCESS)
             }
         },
         Command::Vcan { action } => {
             let msg = match action {
-                VcanAction::Up { name } => ifoc_rig::bus::socketcan::vcan(&name, true)?,
-                VcanAction::Down { name } => ifoc_rig::bus::socketcan::vcan(&name, false)?,
+                VcanAction::Up { name } => ifoc_rig::realtime::socketcan::vcan(&name, true)?,
+                VcanAction::Down { name } => ifoc_rig::realtime::socketcan::vcan(&name, false)?,
             };
             ifoc_rig::outln!("{msg}")?;
             Ok(ExitCode::SUCCESS)
@@ -709,7 +718,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
                 log,
                 run_id,
             } => {
-                ifoc_rig::cantool::listen(&bus, count, timeout, json, log.as_deref(), run_id)?;
+                ifoc_rig::cli::cantool::listen(&bus, count, timeout, json, log.as_deref(), run_id)?;
                 Ok(ExitCode::SUCCESS)
             }
             CanAction::Send {
@@ -720,11 +729,11 @@ fn run(cli: Cli) -> Result<ExitCode> {
                 period,
                 run_id,
             } => {
-                ifoc_rig::cantool::send(&bus, &message, &values, count, period, run_id)?;
+                ifoc_rig::cli::cantool::send(&bus, &message, &values, count, period, run_id)?;
                 Ok(ExitCode::SUCCESS)
             }
             CanAction::Decode { log, json, run_id } => {
-                let bad = ifoc_rig::cantool::decode_log(&log, json, run_id)?;
+                let bad = ifoc_rig::cli::cantool::decode_log(&log, json, run_id)?;
                 Ok(if bad == 0 {
                     ExitCode::SUCCESS
                 } else {
@@ -733,16 +742,16 @@ fn run(cli: Cli) -> Result<ExitCode> {
             }
         },
         Command::Sweep(args) => {
-            let scenario = ifoc_rig::scenario::Scenario::from_file(&args.scenario)?;
+            let scenario = ifoc_rig::experiment::scenario::Scenario::from_file(&args.scenario)?;
             let direction = match args.direction {
-                JumpDirection::Up => ifoc_rig::analysis::Direction::Up,
-                JumpDirection::Down => ifoc_rig::analysis::Direction::Down,
+                JumpDirection::Up => ifoc_rig::experiment::analysis::Direction::Up,
+                JumpDirection::Down => ifoc_rig::experiment::analysis::Direction::Down,
             };
             let threads = args
                 .threads
-                .map_or_else(ifoc_rig::parallel::default_threads, usize::from);
+                .map_or_else(ifoc_rig::experiment::parallel::default_threads, usize::from);
             for &rate in &args.rates {
-                let s = ifoc_rig::sweep::at_rate(&scenario, rate);
+                let s = ifoc_rig::experiment::sweep::at_rate(&scenario, rate);
                 domain::plant_steps(s.duration, s.rates.plant_hz).map_err(|e| {
                     anyhow::anyhow!(
                         "--rates {rate}: the stretched run is {:.1} s long: {e}",
@@ -750,14 +759,16 @@ fn run(cli: Cli) -> Result<ExitCode> {
                     )
                 })?;
             }
-            let r = ifoc_rig::sweep::sweep(&scenario, &args.rates, direction, threads);
+            let r = ifoc_rig::experiment::sweep::sweep(&scenario, &args.rates, direction, threads);
             if args.json {
                 ifoc_rig::outln!("{}", serde_json::to_string_pretty(&r)?)?;
             } else {
-                ifoc_rig::out!("{}", ifoc_rig::report::sweep_table(&r))?;
+                ifoc_rig::out!("{}", ifoc_rig::cli::report::sweep_table(&r))?;
             }
             Ok(match r.extrapolation_error {
-                Some(e) if e <= ifoc_rig::sweep::EXTRAPOLATION_TOLERANCE => ExitCode::SUCCESS,
+                Some(e) if e <= ifoc_rig::experiment::sweep::EXTRAPOLATION_TOLERANCE => {
+                    ExitCode::SUCCESS
+                }
                 _ => ExitCode::from(1),
             })
         }
@@ -765,15 +776,17 @@ fn run(cli: Cli) -> Result<ExitCode> {
 }
 
 /// Prints a run's summary and where its folder is; the exit code says how it ended
-/// ([`ifoc_rig::exit`]).
+/// ([`ifoc_rig::experiment::exit`]).
 fn report_outcome(
-    report: &ifoc_rig::experiment::RunReport,
+    report: &ifoc_rig::experiment::checks::RunReport,
     dir: &std::path::Path,
 ) -> Result<ExitCode> {
-    ifoc_rig::out!("{}", ifoc_rig::output::summary_markdown(report))?;
+    ifoc_rig::out!("{}", ifoc_rig::cli::run_folder::summary_markdown(report))?;
     ifoc_rig::outln!("\nwritten to {}", dir.display())?;
     if let Some(why) = report.invalid_reason() {
         eprintln!("rig: the run is not valid: {why}");
     }
-    Ok(ifoc_rig::exit::code(ifoc_rig::exit::of_report(report)))
+    Ok(ifoc_rig::experiment::exit::code(
+        ifoc_rig::experiment::exit::of_report(report),
+    ))
 }

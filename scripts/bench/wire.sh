@@ -26,7 +26,7 @@
 #   --max-error E           largest allowed |p50 error| of a phase, measured against predicted
 #                           (default 0.10)
 #   --queue-limit N         frames a sender's queue holds waiting in the model, for the offline
-#                           prediction (default: NODE_QUEUE read from rig/src/wire.rs of the
+#                           prediction (default: NODE_QUEUE read from rig/src/experiment/wire.rs of the
 #                           tree the binary was built in, 10 at a6880eb; none there: unbounded,
 #                           as before a6880eb; 0: unbounded)
 #   --out DIR               output folder (default out/bench-wire)
@@ -311,12 +311,12 @@ rig_commit="$(git -C "$rig_tree" rev-parse HEAD 2>/dev/null || echo unknown)"
 rig_dirty="$(git -C "$rig_tree" status --porcelain -- rig protocol 2>/dev/null | wc -l)"
 queue_src=option
 if [[ -z "$queue_limit" ]]; then
-    if [[ -f "$rig_tree/rig/src/wire.rs" ]]; then
-        queue_limit="$(sed -n 's/^pub const NODE_QUEUE: usize = \([0-9]*\);.*/\1/p' "$rig_tree/rig/src/wire.rs")"
-        queue_src="NODE_QUEUE in $rig_tree/rig/src/wire.rs"
-        [[ -n "$queue_limit" ]] || { queue_limit=0; queue_src="no NODE_QUEUE in $rig_tree/rig/src/wire.rs"; }
+    if [[ -f "$rig_tree/rig/src/experiment/wire.rs" ]]; then
+        queue_limit="$(sed -n 's/^pub const NODE_QUEUE: usize = \([0-9]*\);.*/\1/p' "$rig_tree/rig/src/experiment/wire.rs")"
+        queue_src="NODE_QUEUE in $rig_tree/rig/src/experiment/wire.rs"
+        [[ -n "$queue_limit" ]] || { queue_limit=0; queue_src="no NODE_QUEUE in $rig_tree/rig/src/experiment/wire.rs"; }
     else
-        queue_limit=10 queue_src="default (no rig/src/wire.rs beside the binary)"
+        queue_limit=10 queue_src="default (no rig/src/experiment/wire.rs beside the binary)"
     fi
 fi
 # The VM's one vCPU is a host thread: a busy host stalls it (tens of ms), so say how busy.

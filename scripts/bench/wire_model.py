@@ -7,7 +7,7 @@
       - counts every frame's bits with the independent witness scripts/witness/can_bits.py
         (stuffed length, intermission included);
       - predicts each frame's delivery by running the bus model offline (`schedule` below, the
-        rules of rig/src/wire.rs re-implemented: one bus, per-sender FIFOs, arbitration among
+        rules of rig/src/experiment/wire.rs re-implemented: one bus, per-sender FIFOs, arbitration among
         the heads offered by the start instant, delivery at start + (bits - 3) bit times, bus
         free at start + bits bit times) on the run clock, with each frame offered at its vcan0
         stamp: t = (stamp - stamp of the rig's Start on vcan0) * time_scale. Every frame here
@@ -67,7 +67,7 @@ def frame_bits(can_id, data_hex):
 # --- the bus model, offline ---------------------------------------------------------------
 
 def schedule(offers, bitrate, limit=None):
-    """The wire model of rig/src/wire.rs, run over a list of offers.
+    """The wire model of rig/src/experiment/wire.rs, run over a list of offers.
 
     offers: list of (t, sender, can_id, bits), t in seconds. Each sender is one FIFO: its
     frames go out in the order offered, whatever their ids. Returns, per offer (same index),
@@ -130,7 +130,7 @@ def selftest():
     # A head offered after the bus frees does not take part in that arbitration.
     r = schedule([(0.0, 0, 0x300, 100), (0.0, 0, 0x300, 100), (150 * bt, 1, 0x000, 50)], 500_000)
     assert [round(s / bt) for s, _ in r] == [0, 100, 200], r
-    # The witness agrees with the vectors pinned in rig/src/wire.rs.
+    # The witness agrees with the vectors pinned in rig/src/experiment/wire.rs.
     assert frame_bits(0x000, "") == 53 and frame_bits(0x7FF, "") == 50
     assert frame_bits(0x100, "00" * 8) == 126 and frame_bits(0x123, "1122334455667788") == 112
     print("wire_model.py selftest: ok")
@@ -686,7 +686,7 @@ def main(argv):
     a.add_argument("--out", required=True)
     a.add_argument("--max-error", type=float, default=0.10)
     a.add_argument("--queue-limit", type=int, default=10,
-                   help="frames a sender's queue holds waiting in the model (rig/src/wire.rs "
+                   help="frames a sender's queue holds waiting in the model (rig/src/experiment/wire.rs "
                         "NODE_QUEUE); 0: unbounded (rig versions before a6880eb)")
     sub.add_parser("selftest")
     try:

@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """An independent count of the bits a classic CAN base-format data frame takes on the wire.
 
-    can_bits.py vectors           the known vectors of rig/src/wire.rs, as Rust tuples
+    can_bits.py vectors           the known vectors of rig/src/experiment/wire.rs, as Rust tuples
     can_bits.py frame ID#HEX      one frame (cansend's notation, e.g. 123#DEADBEEF)
     can_bits.py random N [SEED]   N random frames, one "ID#HEX bits" line each (for other tools)
     can_bits.py worst             the exact worst case of every length 0..8 (needs numpy)
@@ -23,7 +23,7 @@ the end are fixed by the register, so the programme is exact. It prints, per len
 bits on the wire, the bound 55 + 10n (Davis et al. 2007) and one frame reaching the maximum,
 rebuilt by walking the programme's choices back and counted again by the plain code above.
 
-Regenerate the vectors of the Rust tests (rig/src/wire.rs, `WITNESS` and `WORST`) with
+Regenerate the vectors of the Rust tests (rig/src/experiment/wire.rs, `WITNESS` and `WORST`) with
 
     python3 scripts/witness/can_bits.py vectors
     $(bash scripts/pyenv.sh | tail -n1) scripts/witness/can_bits.py worst

@@ -5,8 +5,8 @@
 //! |Δx2| ≤ 1e-3 Wb. The differences come from the rig's 1 kHz sampled PI and the codec's
 //! quantization, which the continuous model does not have. Jump loads agree within 1 %.
 
-use ifoc_rig::analysis::{detect_jumps, JumpConfig};
-use ifoc_rig::trace::read_csv;
+use ifoc_rig::experiment::analysis::{detect_jumps, JumpConfig};
+use ifoc_rig::experiment::trace::read_csv;
 use ifoc_tests::{python, repo_root, rig, temp_dir};
 use ifoc_theory::ClosedLoop;
 use std::process::Command;
@@ -46,7 +46,7 @@ fn fig4_matches_scipy_before_the_jump_and_in_the_jump_load() {
     let b = read_csv(&std::fs::read_to_string(&ivp_csv).unwrap()).unwrap();
     assert_eq!(a.len(), b.len());
 
-    let s = ifoc_rig::scenario::Scenario::from_file(&scenario).unwrap();
+    let s = ifoc_rig::experiment::scenario::Scenario::from_file(&scenario).unwrap();
     let cl = ClosedLoop {
         motor: s.motor,
         drive: s.drive,

@@ -447,7 +447,7 @@ fn an_interrupted_campaign_keeps_its_finished_cases_and_lists_the_rest() {
 fn the_documented_ranges_are_the_code_table() {
     let path = repo_root().join("docs/input-ranges.md");
     let doc = std::fs::read_to_string(&path).unwrap();
-    let begin = "<!-- table: generated from rig/src/domain.rs -->\n";
+    let begin = "<!-- table: generated from rig/src/experiment/domain.rs -->\n";
     let end = "<!-- end of table -->";
     let start = doc.find(begin).expect("table start marker") + begin.len();
     let stop = doc[start..].find(end).expect("table end marker") + start;
@@ -456,7 +456,7 @@ fn the_documented_ranges_are_the_code_table() {
         let new = format!(
             "{}{}{}",
             &doc[..start],
-            ifoc_rig::domain::markdown_table(),
+            ifoc_rig::experiment::domain::markdown_table(),
             &doc[stop..]
         );
         std::fs::write(&path, new).unwrap();
@@ -466,7 +466,7 @@ fn the_documented_ranges_are_the_code_table() {
     let stop = doc[start..].find(end).expect("table end marker") + start;
     assert_eq!(
         &doc[start..stop],
-        ifoc_rig::domain::markdown_table(),
-        "docs/input-ranges.md is out of date: paste ifoc_rig::domain::markdown_table() between the markers"
+        ifoc_rig::experiment::domain::markdown_table(),
+        "docs/input-ranges.md is out of date: paste ifoc_rig::experiment::domain::markdown_table() between the markers"
     );
 }

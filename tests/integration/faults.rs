@@ -1,9 +1,9 @@
 //! Faults as scenario data in the in-process simulation: what the nodes do when frames go
 //! missing, arrive corrupted or repeated, the bus goes silent or a process dies.
 
-use ifoc_rig::scenario::Scenario;
-use ifoc_rig::sim::{simulate, SimOptions, SimOutcome};
-use ifoc_rig::trace::TraceRow;
+use ifoc_rig::experiment::scenario::Scenario;
+use ifoc_rig::experiment::sim::{simulate, SimOptions, SimOutcome};
+use ifoc_rig::experiment::trace::TraceRow;
 use std::path::Path;
 
 fn scenario(faults: &str) -> Scenario {
@@ -155,10 +155,13 @@ fn fault_reactions_are_checked_with_measured_and_accepted_values() {
          [[expect]]\nkind = \"safe_state\"\nfault = 0\nnode = \"controller\"\nwithin = 0.5\n\n\
          [[expect]]\nkind = \"detected\"\nfault = 0\nnode = \"plant\"\nclass = \"wrong_crc\"\nwithin_periods = 5\n",
     );
-    let mut eval = ifoc_rig::experiment::Evaluator::new(&s);
+    let mut eval = ifoc_rig::experiment::checks::Evaluator::new(&s);
     let out = simulate(&s, &SimOptions { decimation: 10 }, |r| eval.push(r));
     eval.sim_events(&out.events);
-    let r = eval.finish(ifoc_rig::experiment::RunMode::Sim, serde_json::json!({}));
+    let r = eval.finish(
+        ifoc_rig::experiment::checks::RunMode::Sim,
+        serde_json::json!({}),
+    );
     let pass: Vec<bool> = r.expectations.iter().map(|e| e.pass).collect();
     assert_eq!(
         pass,

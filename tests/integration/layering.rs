@@ -1,5 +1,6 @@
-//! Invariants of the layout that a test can check by reading the source: frame bytes are the
-//! protocol crate's business. Everything else reads and writes signals, counters and CRCs
+//! Invariants of the layout that a test can check by reading the source: the rig's layers
+//! depend one way, down (`cli` → `realtime` → `experiment`), and frame bytes are the protocol
+//! crate's business. Everything else reads and writes signals, counters and CRCs
 //! through `ifoc_protocol` (layouts, `restamp_crc`, `corrupt_crc`, `Frame::truncate`), so a
 //! change of the DBC's layout cannot leave a hard-coded byte position behind.
 
@@ -17,7 +18,7 @@ const BYTE_ACCESS: [&str; 5] = [
 
 /// The one place outside `protocol` allowed to read raw bytes, and why.
 const ALLOWED: [(&str, &str, &str); 1] = [(
-    "rig/src/wire.rs",
+    "rig/src/experiment/wire.rs",
     ".data[",
     "the wire model serialises a frame bit by bit, as a CAN controller does",
 )];
@@ -105,9 +106,105 @@ fn the_check_sees_a_byte_access_and_skips_unit_tests_and_comments() {
         vec!["rig/src/x.rs:2: frame.data[7] ^= 1;".to_string()]
     );
     // The allowance is for its file only.
-    assert!(byte_accesses("rig/src/wire.rs", "let b = frame.data[0];").is_empty());
+    assert!(byte_accesses("rig/src/experiment/wire.rs", "let b = frame.data[0];").is_empty());
     assert_eq!(
-        byte_accesses("rig/src/gateway.rs", "let b = frame.data[0];").len(),
+        byte_accesses("rig/src/realtime/gateway.rs", "let b = frame.data[0];").len(),
+        1
+    );
+}
+
+/// What each layer of the rig must not use, and why: a layer below never reaches up, and the
+/// experiment core has no I/O of the real-time side.
+const LAYERS: [(&str, &[&str], &str); 2] = [
+    (
+        "rig/src/experiment/",
+        &[
+            "crate::cli",
+            "crate::realtime",
+            "outln!",
+            "socketcan::",
+            "iceoryx2",
+            "std::process::Command",
+            "std::net",
+        ],
+        "the experiment core uses neither layer above it, nor sockets, processes, shared memory or the terminal",
+    ),
+    (
+        "rig/src/realtime/",
+        &["crate::cli", "outln!"],
+        "the real-time side does not use the command line",
+    ),
+];
+
+/// Uses in `code` (of `file`, a path under rig/src) that its layer forbids, by line.
+fn layer_violations(file: &str, code: &str) -> Vec<String> {
+    let mut found = Vec::new();
+    for (prefix, forbidden, why) in LAYERS {
+        if !file.starts_with(prefix) {
+            continue;
+        }
+        for (n, line) in code.lines().enumerate() {
+            let line = line.trim_start();
+            if line.starts_with("//") {
+                continue;
+            }
+            for pat in forbidden {
+                if line.contains(pat) {
+                    found.push(format!("{file}:{}: {line}  ({why})", n + 1));
+                }
+            }
+        }
+    }
+    found
+}
+
+#[test]
+fn the_rig_layers_depend_one_way_down() {
+    let root = repo_root();
+    let mut files = Vec::new();
+    rust_files(&root.join("rig/src"), &mut files);
+    let mut checked = [0usize; 2];
+    let mut found = Vec::new();
+    for f in &files {
+        let rel = f
+            .strip_prefix(&root)
+            .unwrap()
+            .to_string_lossy()
+            .replace('\\', "/");
+        for (i, (prefix, _, _)) in LAYERS.iter().enumerate() {
+            checked[i] += usize::from(rel.starts_with(prefix));
+        }
+        let text = std::fs::read_to_string(f).unwrap();
+        found.extend(layer_violations(&rel, non_test_code(&text)));
+    }
+    // Each layer has its files where the check looks for them.
+    assert!(
+        checked[0] >= 10 && checked[1] >= 5,
+        "layer folders not found: {checked:?}"
+    );
+    assert!(
+        found.is_empty(),
+        "a layer reaches up:\n{}",
+        found.join("\n")
+    );
+}
+
+#[test]
+fn the_layer_check_sees_an_upward_use_and_skips_comments() {
+    let code = "use crate::realtime::rt;\n//! see [`crate::cli`]\nfn f() { crate::cli::stdout::write(x); }\n";
+    let found = layer_violations("rig/src/experiment/sim.rs", code);
+    assert_eq!(found.len(), 2, "{found:?}");
+    assert!(found[0].starts_with("rig/src/experiment/sim.rs:1: use crate::realtime::rt;"));
+    assert!(found[1].starts_with("rig/src/experiment/sim.rs:3:"));
+    // Downward uses are fine, and the command line may use everything.
+    assert!(layer_violations(
+        "rig/src/realtime/gateway.rs",
+        "use crate::experiment::faults;"
+    )
+    .is_empty());
+    assert!(layer_violations("rig/src/cli/plot.rs", "use crate::realtime::rt;").is_empty());
+    assert_eq!(
+        layer_violations("rig/src/realtime/gateway.rs", "use crate::cli::args;").len(),
         1
     );
 }

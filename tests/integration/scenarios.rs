@@ -1,10 +1,10 @@
 //! The shipped scenarios pass their expectations in the in-process simulation; wrong
 //! expectations fail; runs are deterministic.
 
-use ifoc_rig::experiment::evaluate;
-use ifoc_rig::scenario::Scenario;
-use ifoc_rig::sim::{simulate, SimOptions};
-use ifoc_rig::trace::TraceRow;
+use ifoc_rig::experiment::checks::evaluate;
+use ifoc_rig::experiment::scenario::Scenario;
+use ifoc_rig::experiment::sim::{simulate, SimOptions};
+use ifoc_rig::experiment::trace::TraceRow;
 use ifoc_tests::{repo_root, rig, temp_dir};
 
 fn load(name: &str) -> Scenario {
@@ -34,7 +34,7 @@ fn every_shipped_scenario_passes_its_expectations() {
         );
         let report = evaluate(
             &s,
-            ifoc_rig::experiment::RunMode::Sim,
+            ifoc_rig::experiment::checks::RunMode::Sim,
             &run(&s),
             serde_json::Value::Null,
         );
@@ -51,7 +51,7 @@ fn fig4_jumps_once_after_the_upper_fold_and_fig3_never() {
     let s = load("fig4_kappa4_ramp.toml");
     let r = evaluate(
         &s,
-        ifoc_rig::experiment::RunMode::Sim,
+        ifoc_rig::experiment::checks::RunMode::Sim,
         &run(&s),
         serde_json::Value::Null,
     );
@@ -70,7 +70,7 @@ fn fig4_jumps_once_after_the_upper_fold_and_fig3_never() {
     let s = load("fig3_tuned_ramp.toml");
     let r = evaluate(
         &s,
-        ifoc_rig::experiment::RunMode::Sim,
+        ifoc_rig::experiment::checks::RunMode::Sim,
         &run(&s),
         serde_json::Value::Null,
     );
@@ -82,7 +82,7 @@ fn hysteresis_loop_is_wider_than_the_static_band() {
     let s = load("hysteresis_kappa4.toml");
     let r = evaluate(
         &s,
-        ifoc_rig::experiment::RunMode::Sim,
+        ifoc_rig::experiment::checks::RunMode::Sim,
         &run(&s),
         serde_json::Value::Null,
     );
@@ -103,7 +103,7 @@ fn a_deliberately_wrong_expectation_fails() {
     s.expect[0].tolerance = Some(0.01);
     let r = evaluate(
         &s,
-        ifoc_rig::experiment::RunMode::Sim,
+        ifoc_rig::experiment::checks::RunMode::Sim,
         &run(&s),
         serde_json::Value::Null,
     );
@@ -111,12 +111,12 @@ fn a_deliberately_wrong_expectation_fails() {
     assert!(!r.expectations[0].pass);
     // No jump claimed where one happens.
     let mut s = load("fig4_kappa4_ramp.toml");
-    s.expect[0].kind = ifoc_rig::scenario::ExpectKind::NoJump;
+    s.expect[0].kind = ifoc_rig::experiment::scenario::ExpectKind::NoJump;
     s.expect[0].tolerance = None;
     assert!(
         !evaluate(
             &s,
-            ifoc_rig::experiment::RunMode::Sim,
+            ifoc_rig::experiment::checks::RunMode::Sim,
             &run(&s),
             serde_json::Value::Null
         )
@@ -124,11 +124,11 @@ fn a_deliberately_wrong_expectation_fails() {
     );
     // A jump claimed where there is none.
     let mut s = load("kappa2_no_jump.toml");
-    s.expect[0].kind = ifoc_rig::scenario::ExpectKind::JumpUp;
+    s.expect[0].kind = ifoc_rig::experiment::scenario::ExpectKind::JumpUp;
     assert!(
         !evaluate(
             &s,
-            ifoc_rig::experiment::RunMode::Sim,
+            ifoc_rig::experiment::checks::RunMode::Sim,
             &run(&s),
             serde_json::Value::Null
         )
@@ -167,10 +167,10 @@ fn the_same_file_and_seed_give_identical_traces() {
 #[test]
 fn sweep_extrapolates_the_jump_load_to_the_static_fold() {
     let s = load("fig4_kappa4_ramp.toml");
-    let r = ifoc_rig::sweep::sweep(
+    let r = ifoc_rig::experiment::sweep::sweep(
         &s,
         &[0.4, 0.2, 0.1, 0.05, 0.025, 0.0125],
-        ifoc_rig::analysis::Direction::Up,
+        ifoc_rig::experiment::analysis::Direction::Up,
         2,
     );
     let e = r.extrapolation_error.unwrap();

@@ -2,11 +2,11 @@
 //! fail; results folders are complete or absent; output into a closed pipe or a full disk never
 //! panics; memory does not grow with a run's length.
 
-use ifoc_rig::analysis::{detect_jumps, JumpConfig, StreamingJumps};
-use ifoc_rig::experiment::evaluate;
-use ifoc_rig::scenario::Scenario;
-use ifoc_rig::sim::{simulate, SimOptions};
-use ifoc_rig::trace::TraceRow;
+use ifoc_rig::experiment::analysis::{detect_jumps, JumpConfig, StreamingJumps};
+use ifoc_rig::experiment::checks::evaluate;
+use ifoc_rig::experiment::scenario::Scenario;
+use ifoc_rig::experiment::sim::{simulate, SimOptions};
+use ifoc_rig::experiment::trace::TraceRow;
 use ifoc_tests::{repo_root, rig, rig_bin, temp_dir};
 use ifoc_theory::ClosedLoop;
 use std::path::Path;
@@ -70,8 +70,8 @@ fn a_diverged_trace_fails_and_names_the_instant() {
 fn an_expectation_whose_window_holds_no_sample_fails() {
     let mut s = load("fig3_tuned_ramp.toml");
     let rows = rows_of(&s);
-    let mut e = ifoc_rig::scenario::Expect {
-        kind: ifoc_rig::scenario::ExpectKind::SpeedError,
+    let mut e = ifoc_rig::experiment::scenario::Expect {
+        kind: ifoc_rig::experiment::scenario::ExpectKind::SpeedError,
         tolerance: None,
         load: None,
         max: Some(1e6),
@@ -87,7 +87,7 @@ fn an_expectation_whose_window_holds_no_sample_fails() {
         s.expect = vec![e.clone()];
         let r = evaluate(
             &s,
-            ifoc_rig::experiment::RunMode::Sim,
+            ifoc_rig::experiment::checks::RunMode::Sim,
             &rows,
             serde_json::Value::Null,
         );
@@ -104,7 +104,7 @@ fn an_expectation_whose_window_holds_no_sample_fails() {
     assert!(
         evaluate(
             &s,
-            ifoc_rig::experiment::RunMode::Sim,
+            ifoc_rig::experiment::checks::RunMode::Sim,
             &rows,
             serde_json::Value::Null
         )
@@ -118,15 +118,15 @@ fn a_trace_that_stops_early_is_incomplete_and_exits_4() {
     let rows = rows_of(&s);
     let full = evaluate(
         &s,
-        ifoc_rig::experiment::RunMode::Sim,
+        ifoc_rig::experiment::checks::RunMode::Sim,
         &rows,
         serde_json::Value::Null,
     );
     assert!(full.passed && full.validity.complete);
-    assert_eq!(ifoc_rig::exit::of_report(&full), 0);
+    assert_eq!(ifoc_rig::experiment::exit::of_report(&full), 0);
     let cut = evaluate(
         &s,
-        ifoc_rig::experiment::RunMode::Sim,
+        ifoc_rig::experiment::checks::RunMode::Sim,
         &rows[..rows.len() / 3],
         serde_json::Value::Null,
     );
@@ -137,10 +137,13 @@ fn a_trace_that_stops_early_is_incomplete_and_exits_4() {
         "{:?}",
         cut.validity
     );
-    assert_eq!(ifoc_rig::exit::of_report(&cut), ifoc_rig::exit::INCOMPLETE);
+    assert_eq!(
+        ifoc_rig::experiment::exit::of_report(&cut),
+        ifoc_rig::experiment::exit::INCOMPLETE
+    );
     let none = evaluate(
         &s,
-        ifoc_rig::experiment::RunMode::Sim,
+        ifoc_rig::experiment::checks::RunMode::Sim,
         &[],
         serde_json::Value::Null,
     );
@@ -150,27 +153,30 @@ fn a_trace_that_stops_early_is_incomplete_and_exits_4() {
     nan[rows.len() / 2].t_e = f64::INFINITY;
     let r = evaluate(
         &s,
-        ifoc_rig::experiment::RunMode::Sim,
+        ifoc_rig::experiment::checks::RunMode::Sim,
         &nan,
         serde_json::Value::Null,
     );
     assert!(!r.passed && r.validity.complete);
     assert_eq!(r.validity.diverged.as_ref().unwrap().quantity, "t_e_nm");
-    assert_eq!(ifoc_rig::exit::of_report(&r), ifoc_rig::exit::FAILED);
+    assert_eq!(
+        ifoc_rig::experiment::exit::of_report(&r),
+        ifoc_rig::experiment::exit::FAILED
+    );
 }
 
 #[test]
 fn a_plant_kill_the_scenario_schedules_ends_the_coverage_it_asks_for() {
     let mut s = load("fig3_tuned_ramp.toml");
-    s.faults.push(ifoc_rig::scenario::Fault::new(
-        ifoc_rig::scenario::FaultKind::KillProcess,
+    s.faults.push(ifoc_rig::experiment::scenario::Fault::new(
+        ifoc_rig::experiment::scenario::FaultKind::KillProcess,
         Some("plant"),
         20.0,
         None,
     ));
     let r = evaluate(
         &s,
-        ifoc_rig::experiment::RunMode::Sim,
+        ifoc_rig::experiment::checks::RunMode::Sim,
         &rows_of(&s),
         serde_json::Value::Null,
     );
@@ -182,7 +188,7 @@ fn a_plant_kill_the_scenario_schedules_ends_the_coverage_it_asks_for() {
     assert!(
         !evaluate(
             &t,
-            ifoc_rig::experiment::RunMode::Sim,
+            ifoc_rig::experiment::checks::RunMode::Sim,
             &rows,
             serde_json::Value::Null
         )
@@ -196,7 +202,7 @@ fn a_plant_kill_the_scenario_schedules_ends_the_coverage_it_asks_for() {
 #[test]
 fn streamed_jumps_equal_whole_trace_jumps_on_a_long_hysteresis_run() {
     let s = load("hysteresis_kappa4.toml");
-    let s = ifoc_rig::sweep::at_rate(&s, 0.02);
+    let s = ifoc_rig::experiment::sweep::at_rate(&s, 0.02);
     assert!(s.duration > 2.0 * 48.0, "{}", s.duration);
     let rows = rows_of(&s);
     let scale = ClosedLoop {
@@ -216,7 +222,7 @@ fn streamed_jumps_equal_whole_trace_jumps_on_a_long_hysteresis_run() {
     assert_eq!(streamed, whole);
     let r = evaluate(
         &s,
-        ifoc_rig::experiment::RunMode::Sim,
+        ifoc_rig::experiment::checks::RunMode::Sim,
         &rows,
         serde_json::Value::Null,
     );

@@ -7,11 +7,11 @@
 //!
 //! One test function: dhat's profiler is process-wide, so the checks run one after the other.
 
-use ifoc_rig::bus::inproc::InProcessBus;
-use ifoc_rig::node_loop::{ControllerLoop, Every, Flow, PlantLoop};
-use ifoc_rig::nodes::{ControllerNode, PlantNode};
-use ifoc_rig::scenario::{Fault, FaultKind, Scenario};
-use ifoc_rig::telemetry::{
+use ifoc_rig::experiment::bus::inproc::InProcessBus;
+use ifoc_rig::experiment::node_loop::{ControllerLoop, Every, Flow, PlantLoop};
+use ifoc_rig::experiment::nodes::{ControllerNode, PlantNode};
+use ifoc_rig::experiment::scenario::{Fault, FaultKind, Scenario};
+use ifoc_rig::realtime::telemetry::{
     PlantSample, Recorder, RecorderOptions, TelemetryConfig, TelemetryPublisher,
 };
 use std::path::Path;
@@ -42,7 +42,7 @@ fn the_loop_bodies_allocate_nothing() {
 
     // Plant and controller nodes exchanging frames, as the processes' loops do each period.
     let s = scenario();
-    let resolved = ifoc_rig::nodes::resolve(&s);
+    let resolved = ifoc_rig::experiment::nodes::resolve(&s);
     let mut plant = PlantNode::new(resolved.plant.config.clone(), 0.0);
     let mut ctl = ControllerNode::new(resolved.controller.config.clone(), 0.0);
     let h = 1.0 / s.rates.plant_hz;
@@ -161,7 +161,7 @@ fn the_loop_bodies_allocate_nothing() {
     }
     drain_tx.send(false).unwrap();
     let counts = rec.join().unwrap();
-    let _ = ifoc_rig::telemetry::cleanup(&dir);
+    let _ = ifoc_rig::realtime::telemetry::cleanup(&dir);
     let _ = std::fs::remove_dir_all(&dir);
     assert_eq!(counts.plant_lost, 0);
     assert_eq!(

@@ -380,11 +380,11 @@ fn a_gateway_killed_mid_run_leaves_both_nodes_safe_and_nothing_behind() {
         .expect("rig run");
     // Wait for the run to be under way (the controller sends commands only after the rig's
     // Start, which reaches it through the gateway), then kill the gateway.
-    let mut listen = ifoc_rig::bus::socketcan::SocketCanBus::open("vcan1").expect("vcan1");
+    let mut listen = ifoc_rig::realtime::socketcan::SocketCanBus::open("vcan1").expect("vcan1");
     let command_id = ifoc_protocol::bundled_codec().id(ifoc_protocol::MessageKind::CurrentCommand);
     let until = Instant::now() + Duration::from_secs(120);
     loop {
-        use ifoc_rig::bus::{BusEvent, Transport};
+        use ifoc_rig::experiment::bus::{BusEvent, Transport};
         if let Some(BusEvent::Frame(f)) = listen.recv(Duration::from_millis(100)).unwrap() {
             if f.id == command_id {
                 break;
@@ -429,8 +429,10 @@ fn a_gateway_killed_mid_run_leaves_both_nodes_safe_and_nothing_behind() {
         "plant {plant:?}, controller {ctl:?}"
     );
     // The recording is intact up to the end: the plant ran its whole duration.
-    let rows = ifoc_rig::trace::read_csv(&std::fs::read_to_string(out.join("trace.csv")).unwrap())
-        .unwrap();
+    let rows = ifoc_rig::experiment::trace::read_csv(
+        &std::fs::read_to_string(out.join("trace.csv")).unwrap(),
+    )
+    .unwrap();
     assert!(
         rows.last().unwrap().t > 2.9,
         "trace ends at {}",

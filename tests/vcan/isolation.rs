@@ -8,7 +8,7 @@ use ifoc_protocol::{
     CurrentCommand, E2eSender, FaultCode, Frame, Message, MessageKind, NodeState, RigCommand,
     RigControl,
 };
-use ifoc_rig::bus::{BusEvent, Transport};
+use ifoc_rig::experiment::bus::{BusEvent, Transport};
 use ifoc_tests::{rig_bin, temp_dir};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
@@ -63,7 +63,7 @@ fn plant_alone(scenario: &std::path::Path, run: u32, time_scale: f64) -> Child {
 }
 
 fn rig_control(
-    tx: &mut ifoc_rig::bus::socketcan::SocketCanBus,
+    tx: &mut ifoc_rig::realtime::socketcan::SocketCanBus,
     s: &mut E2eSender,
     cmd: RigCommand,
 ) {
@@ -80,7 +80,7 @@ fn rig_control(
 
 /// Waits for the plant's status frame with `state` (and returns its fault).
 fn wait_for_plant_state(
-    rx: &mut ifoc_rig::bus::socketcan::SocketCanBus,
+    rx: &mut ifoc_rig::realtime::socketcan::SocketCanBus,
     state: NodeState,
     within: Duration,
 ) -> Option<FaultCode> {
@@ -97,7 +97,7 @@ fn wait_for_plant_state(
     None
 }
 
-fn plant_status_port() -> ifoc_rig::bus::socketcan::SocketCanBus {
+fn plant_status_port() -> ifoc_rig::realtime::socketcan::SocketCanBus {
     let rx = open();
     rx.set_filters(&[codec().id(MessageKind::PlantStatus)])
         .unwrap();
@@ -228,7 +228,7 @@ fn a_second_rig_run_on_a_busy_bus_refuses_and_starts_no_node() {
     let err = String::from_utf8_lossy(&second.stderr);
     assert_eq!(
         second.status.code(),
-        Some(ifoc_rig::exit::ENVIRONMENT.into()),
+        Some(ifoc_rig::experiment::exit::ENVIRONMENT.into()),
         "{err}"
     );
     assert!(err.contains("bus vcan0 is in use"), "{err}");
@@ -308,7 +308,10 @@ fn a_cangen_flood_during_a_run_drives_the_plant_safe_and_the_run_is_reported_inc
     let (started, flood) = watcher.join().unwrap();
     stop(flood);
     assert!(started.is_some(), "the run never started");
-    assert_eq!(o.status.code(), Some(ifoc_rig::exit::INCOMPLETE.into()));
+    assert_eq!(
+        o.status.code(),
+        Some(ifoc_rig::experiment::exit::INCOMPLETE.into())
+    );
     let reasons = r["validity"]["incomplete"].to_string();
     assert!(
         reasons.contains("babbling source on the command id"),

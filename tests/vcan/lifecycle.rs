@@ -134,7 +134,7 @@ fn segments(prefix: &str) -> Vec<String> {
 fn bus_log_is_whole(dir: &Path) -> usize {
     let path = dir.join("bus.log");
     let bytes = std::fs::read(&path).expect("bus.log");
-    let log = ifoc_rig::bus::candump::read_log_tolerant(&bytes[..])
+    let log = ifoc_rig::realtime::candump::read_log_tolerant(&bytes[..])
         .unwrap_or_else(|e| panic!("{}: {e}", path.display()));
     assert_eq!(log.cut, None, "{} ends in a cut line", path.display());
     assert!(log.frames.len() > 200, "{} frames", log.frames.len());
@@ -281,7 +281,7 @@ fn a_killed_rig_takes_its_nodes_along_and_the_next_run_cleans_up() {
     assert!(part.exists(), "{} missing", part.display());
     bus_log_is_whole(&part);
     let bytes = std::fs::read(part.join("telemetry.mcap")).unwrap();
-    let rust = ifoc_rig::telemetry::read_mcap_tolerant(&bytes);
+    let rust = ifoc_rig::realtime::telemetry::read_mcap_tolerant(&bytes);
     assert!(rust.cut, "no footer after a kill -9: {rust:?}");
     assert!(rust.plant > 1000 && rust.controller > 100, "{rust:?}");
     let py = python_reads_mcap(&part);
@@ -289,7 +289,7 @@ fn a_killed_rig_takes_its_nodes_along_and_the_next_run_cleans_up() {
     assert_eq!(py["messages"]["/controller"], rust.controller, "{py}");
     assert_eq!(py["seq_gaps"], 0, "{py}");
     // The dead run's state is still there: its folder and its segments.
-    let root = ifoc_rig::telemetry::runs_root();
+    let root = ifoc_rig::realtime::telemetry::runs_root();
     let state = std::fs::read_dir(&root)
         .unwrap()
         .filter_map(|e| e.ok())
@@ -301,7 +301,7 @@ fn a_killed_rig_takes_its_nodes_along_and_the_next_run_cleans_up() {
                 .starts_with(&format!("run-{rig_pid}-"))
         })
         .expect("the dead run's state folder");
-    let prefix = ifoc_rig::telemetry::TelemetryConfig::new(&state, "x")
+    let prefix = ifoc_rig::realtime::telemetry::TelemetryConfig::new(&state, "x")
         .prefix()
         .unwrap();
     assert!(!segments(&prefix).is_empty(), "segments of the dead run");

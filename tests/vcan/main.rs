@@ -9,8 +9,8 @@ use ifoc_protocol::{
     CurrentCommand, E2eStatus, FaultCode, Frame, Message, MessageKind, Node, NodeState, NodeStatus,
     RigCommand, RigControl, SpeedFeedback,
 };
-use ifoc_rig::bus::socketcan::SocketCanBus;
-use ifoc_rig::bus::{BusEvent, Transport};
+use ifoc_rig::experiment::bus::{BusEvent, Transport};
+use ifoc_rig::realtime::socketcan::SocketCanBus;
 use ifoc_tests::{python, repo_root, rig_bin, temp_dir};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
@@ -431,7 +431,7 @@ fn rig_vcan_reports_an_existing_interface() {
         .args(["can", "listen", "--bus", "vcan9", "--count", "1"])
         .output()
         .unwrap();
-    // A missing interface is the environment's lack, not bad input (`rig/src/exit.rs`).
+    // A missing interface is the environment's lack, not bad input (`rig/src/experiment/exit.rs`).
     assert_eq!(out.status.code(), Some(3));
     assert!(
         String::from_utf8_lossy(&out.stderr).contains("no CAN interface named \"vcan9\""),
@@ -743,8 +743,10 @@ fn a_killed_controller_leaves_the_plant_safe_and_the_recording_intact() {
     // The speed expectation fails: with zero current the loaded motor slows down.
     assert_eq!(r["passed"], false);
     // The recording covers the whole run and shows zero current after the safe state.
-    let rows = ifoc_rig::trace::read_csv(&std::fs::read_to_string(out.join("trace.csv")).unwrap())
-        .unwrap();
+    let rows = ifoc_rig::experiment::trace::read_csv(
+        &std::fs::read_to_string(out.join("trace.csv")).unwrap(),
+    )
+    .unwrap();
     assert!(
         rows.last().unwrap().t > 3.9,
         "trace ends at {}",

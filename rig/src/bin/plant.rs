@@ -1,8 +1,8 @@
 //! The plant emulator process: the motor of the scenario on a real-time loop over SocketCAN.
-//! Started by `rig run`; see `ifoc_rig::hil`.
+//! Started by `rig run`; see `ifoc_rig::realtime::node_process`.
 
 use clap::Parser;
-use ifoc_rig::hil::{run_plant, NodeArgs};
+use ifoc_rig::realtime::node_process::{run_plant, NodeArgs};
 use std::process::ExitCode;
 
 /// Command line shared by both node processes.
@@ -14,18 +14,19 @@ use std::process::ExitCode;
 )]
 struct Args {
     #[command(flatten)]
-    node: ifoc_rig::hil::NodeCli,
+    node: ifoc_rig::realtime::node_process::NodeCli,
 }
 
 fn main() -> ExitCode {
     // First: no node outlives the rig, whatever kills it.
-    if let Err(e) = ifoc_rig::hil::die_with_parent() {
+    if let Err(e) = ifoc_rig::realtime::node_process::die_with_parent() {
         eprintln!("plant: error: {e:#}");
-        return ExitCode::from(ifoc_rig::exit::ENVIRONMENT);
+        return ExitCode::from(ifoc_rig::experiment::exit::ENVIRONMENT);
     }
     let a = Args::parse();
-    ifoc_rig::hil::exit_if_orphaned("plant", a.node.parent_pid);
+    ifoc_rig::realtime::node_process::exit_if_orphaned("plant", a.node.parent_pid);
     let args: NodeArgs = a.node.into();
-    let run = ifoc_rig::hil::plant_publisher(&args).and_then(|publish| run_plant(&args, publish));
-    ifoc_rig::hil::finish_process("plant", run)
+    let run = ifoc_rig::realtime::node_process::plant_publisher(&args)
+        .and_then(|publish| run_plant(&args, publish));
+    ifoc_rig::realtime::node_process::finish_process("plant", run)
 }

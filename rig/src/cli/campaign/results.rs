@@ -1,0 +1,354 @@
+//! A campaign's results, streamed to disk in campaign order as the cases finish, so memory
+//! stays flat with the case count.
+//!
+//! Each finished case adds a line to `results.jsonl` (its [`CaseSummary`] as compact JSON), a
+//! row to the summary table and its test cases to the JUnit body, the last two in hidden
+//! files beside it. At the end, `campaign.json`, `summary.md` and `junit.xml` are each written
+//! as a head carrying the totals (known only then) followed by the streamed body, copied from
+//! disk, and the hidden files are removed. What stays in memory is the totals and a short
+//! digest for the terminal.
+
+use super::{Campaign, CampaignReport, CaseSummary};
+use anyhow::Context;
+use std::fmt::Write as _;
+use std::fs::File;
+use std::io::{BufRead, BufReader, BufWriter, Write};
+use std::path::{Path, PathBuf};
+
+/// Rows of the table the terminal digest shows whole; beyond it, the failed ones only.
+const DIGEST_ROWS: usize = 50;
+/// Names of cases not run the digest lists.
+const DIGEST_NOT_RUN: usize = 20;
+
+const ROWS: &str = ".summary-rows.md.part";
+const JUNIT_BODY: &str = ".junit-cases.xml.part";
+
+/// Where the results go while the campaign runs.
+pub(super) struct Sink {
+    dir: PathBuf,
+    jsonl: BufWriter<File>,
+    rows: BufWriter<File>,
+    junit: BufWriter<File>,
+    run: usize,
+    passed: usize,
+    tests: usize,
+    failures: usize,
+    /// The digest's rows: every row while at most [`DIGEST_ROWS`] ran, then failed ones only.
+    digest_rows: Vec<String>,
+    digest_failed: usize,
+}
+
+fn create(dir: &Path, name: &str) -> anyhow::Result<BufWriter<File>> {
+    let p = dir.join(name);
+    File::create(&p)
+        .map(BufWriter::new)
+        .with_context(|| format!("cannot write {}", p.display()))
+}
+
+/// Text for XML: escaped, and characters XML 1.0 cannot carry (control characters other than
+/// tab, line feed and carriage return) replaced by U+FFFD.
+fn xml(s: &str) -> String {
+    let clean: String = s
+        .chars()
+        .map(|c| {
+            if c < ' ' && !matches!(c, '\t' | '\n' | '\r') || matches!(c, '\u{FFFE}' | '\u{FFFF}') {
+                '\u{FFFD}'
+            } else {
+                c
+            }
+        })
+        .collect();
+    quick_xml::escape::escape(clean.as_str()).into_owned()
+}
+
+fn cell(s: &str) -> String {
+    // A table cell: a `|` or a line break in a case name must not break the table.
+    s.replace('|', "\\|").replace(['\n', '\r'], " ")
+}
+
+fn secs(s: f64) -> String {
+    format!("{:.3}", if s.is_finite() && s > 0.0 { s } else { 0.0 })
+}
+
+impl Sink {
+    pub(super) fn create(dir: &Path) -> anyhow::Result<Self> {
+        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+        Ok(Sink {
+            dir: dir.to_path_buf(),
+            jsonl: create(dir, "results.jsonl")?,
+            rows: create(dir, ROWS)?,
+            junit: create(dir, JUNIT_BODY)?,
+            run: 0,
+            passed: 0,
+            tests: 0,
+            failures: 0,
+            digest_rows: Vec::new(),
+            digest_failed: 0,
+        })
+    }
+
+    /// Records one finished case, in campaign order.
+    pub(super) fn push(&mut self, cr: &CaseSummary) -> anyhow::Result<()> {
+        serde_json::to_writer(&mut self.jsonl, cr)?;
+        self.jsonl.write_all(b"\n")?;
+        self.run += 1;
+        self.passed += usize::from(cr.passed);
+
+        let mut failed: Vec<String> = cr
+            .expectations
+            .iter()
+            .filter(|e| !e.pass)
+            .map(|e| format!("{:?}", e.kind))
+            .collect();
+        if cr.invalid.is_some() {
+            failed.insert(0, "not valid".into());
+        }
+        let row = format!(
+            "| {} | {} | {} | {} | {} | {} |\n",
+            cell(&cr.case.name),
+            if cr.passed { "pass" } else { "**FAIL**" },
+            cr.load_up_nm.map_or("–".into(), |l| format!("{l:.4}")),
+            cr.jumps,
+            cr.first_jump_nm.map_or("–".into(), |l| format!("{l:.4}")),
+            if failed.is_empty() {
+                "–".into()
+            } else {
+                failed.join(", ")
+            }
+        );
+        self.rows.write_all(row.as_bytes())?;
+        if self.run <= DIGEST_ROWS {
+            self.digest_rows.push(row);
+        } else {
+            // Past the limit the digest keeps failed rows only: drop the passed ones kept so far.
+            if self.run == DIGEST_ROWS + 1 {
+                self.digest_rows.retain(|r| !r.contains("| pass |"));
+            }
+            if !cr.passed {
+                if self.digest_rows.len() < DIGEST_ROWS {
+                    self.digest_rows.push(row);
+                } else {
+                    self.digest_failed += 1;
+                }
+            }
+        }
+
+        let classname = xml(&cr.case.name);
+        let time = secs(cr.wall_s);
+        let mut x = String::new();
+        let _ = write!(
+            x,
+            "        <testcase name=\"{}#validity\" classname=\"{classname}\" time=\"{time}\">",
+            xml(&cr.case.name)
+        );
+        self.tests += 1;
+        match &cr.invalid {
+            None => x.push_str("</testcase>\n"),
+            Some(why) => {
+                self.failures += 1;
+                let _ = write!(
+                    x,
+                    "\n            <failure message=\"{}\"/>\n        </testcase>\n",
+                    xml(&format!("the run is not valid: {why}"))
+                );
+            }
+        }
+        for (i, e) in cr.expectations.iter().enumerate() {
+            self.tests += 1;
+            let _ = writeln!(
+                x,
+                "        <testcase name=\"{}#{i}:{:?}\" classname=\"{classname}\" time=\"{time}\">",
+                xml(&cr.case.name),
+                e.kind
+            );
+            if !e.pass {
+                self.failures += 1;
+                let _ = writeln!(x, "            <failure message=\"{}\"/>", xml(&e.detail));
+            }
+            let _ = write!(
+                x,
+                "            <system-out>{}</system-out>\n        </testcase>\n",
+                xml(&e.detail)
+            );
+        }
+        self.junit.write_all(x.as_bytes())?;
+        Ok(())
+    }
+
+    /// Writes `campaign.json`, `summary.md` and `junit.xml` for a campaign of which the cases
+    /// `0..ran` ran (the rest did not), and removes the hidden body files.
+    pub(super) fn finish(
+        mut self,
+        c: &Campaign,
+        ran: usize,
+        wall_s: f64,
+    ) -> anyhow::Result<CampaignReport> {
+        self.jsonl.flush()?;
+        self.rows.flush()?;
+        self.junit.flush()?;
+        drop((self.jsonl, self.rows, self.junit));
+        let dir = &self.dir;
+        let not_run = c.len() - ran;
+        let cases_per_s = self.run as f64 / wall_s.max(1e-9);
+        let not_run_names = || (ran..c.len()).map(|i| c.case(i).name);
+
+        // campaign.json: the totals, the names not run, then every case's line.
+        let mut w = create(dir, "campaign.json")?;
+        writeln!(w, "{{")?;
+        writeln!(w, "  \"name\": {},", j(&c.name))?;
+        writeln!(w, "  \"base\": {},", j(&c.base_path))?;
+        writeln!(w, "  \"cases\": {},", c.len())?;
+        writeln!(w, "  \"run\": {},", self.run)?;
+        writeln!(w, "  \"passed\": {},", self.passed)?;
+        writeln!(w, "  \"interrupted\": {},", not_run > 0)?;
+        write!(w, "  \"not_run\": [")?;
+        for (k, name) in not_run_names().enumerate() {
+            write!(w, "{}\n    {}", if k == 0 { "" } else { "," }, j(&name))?;
+        }
+        writeln!(w, "{}],", if not_run > 0 { "\n  " } else { "" })?;
+        writeln!(w, "  \"wall_s\": {},", j(&wall_s))?;
+        writeln!(w, "  \"cases_per_s\": {},", j(&cases_per_s))?;
+        writeln!(
+            w,
+            "  \"peak_rss_bytes\": {},",
+            j(&crate::cli::run_folder::peak_rss_bytes())
+        )?;
+        write!(w, "  \"results\": [")?;
+        let lines = BufReader::new(File::open(dir.join("results.jsonl"))?);
+        let mut any = false;
+        for line in lines.lines() {
+            write!(w, "{}\n    {}", if any { "," } else { "" }, line?)?;
+            any = true;
+        }
+        writeln!(w, "{}]\n}}", if any { "\n  " } else { "" })?;
+        w.flush()?;
+
+        // summary.md: the head, the table's rows, the names not run.
+        let mut head = String::new();
+        let _ = writeln!(head, "# campaign {}\n", c.name);
+        if not_run > 0 {
+            let _ = writeln!(
+                head,
+                "**INTERRUPTED**: {} of {} cases ran; the {not_run} not run are listed below.\n",
+                self.run,
+                c.len()
+            );
+        }
+        let _ = writeln!(
+            head,
+            "{} of {} cases passed; {wall_s:.2} s wall, {cases_per_s:.1} cases/s.\n",
+            self.passed,
+            c.len()
+        );
+        let _ = writeln!(head, "| case | result | predicted fold up (N·m) | jumps | first jump T_m (N·m) | failed expectations |");
+        let _ = writeln!(head, "|---|---|---|---|---|---|");
+        let mut w = create(dir, "summary.md")?;
+        w.write_all(head.as_bytes())?;
+        std::io::copy(&mut File::open(dir.join(ROWS))?, &mut w)?;
+        if not_run > 0 {
+            writeln!(w, "\nNot run:\n")?;
+            for name in not_run_names() {
+                writeln!(w, "- {}", cell(&name))?;
+            }
+        }
+        w.flush()?;
+
+        // junit.xml: one suite; per case that ran its test cases, per case not run one error.
+        let tests = self.tests + not_run;
+        let mut w = create(dir, "junit.xml")?;
+        writeln!(w, "<?xml version=\"1.0\" encoding=\"UTF-8\"?>")?;
+        writeln!(
+            w,
+            "<testsuites name=\"{}\" tests=\"{tests}\" failures=\"{}\" errors=\"{not_run}\" time=\"{}\">",
+            xml(&format!("rig campaign {}", c.name)),
+            self.failures,
+            secs(wall_s)
+        )?;
+        writeln!(
+            w,
+            "    <testsuite name=\"{}\" tests=\"{tests}\" disabled=\"0\" errors=\"{not_run}\" failures=\"{}\">",
+            xml(&c.name),
+            self.failures
+        )?;
+        std::io::copy(&mut File::open(dir.join(JUNIT_BODY))?, &mut w)?;
+        for name in not_run_names() {
+            let n = xml(&name);
+            writeln!(
+                w,
+                "        <testcase name=\"{n}#not_run\" classname=\"{n}\">\n            <error message=\"not run: the campaign was interrupted\"/>\n        </testcase>"
+            )?;
+        }
+        writeln!(w, "    </testsuite>\n</testsuites>")?;
+        w.flush()?;
+        for name in [ROWS, JUNIT_BODY] {
+            std::fs::remove_file(dir.join(name))
+                .with_context(|| format!("cannot remove {}", dir.join(name).display()))?;
+        }
+
+        // The terminal's digest: bounded whatever the case count.
+        let mut digest = head;
+        for r in &self.digest_rows {
+            digest.push_str(r);
+        }
+        if self.run > DIGEST_ROWS {
+            let shown = self.digest_rows.len();
+            let _ = writeln!(
+                digest,
+                "\n({} of {} rows shown: {}; the full table is in summary.md)",
+                shown,
+                self.run,
+                if self.digest_failed > 0 {
+                    format!("{} more failed cases not shown", self.digest_failed)
+                } else {
+                    "every failed case".into()
+                }
+            );
+        }
+        if not_run > 0 {
+            let _ = writeln!(digest, "\nNot run:\n");
+            for name in not_run_names().take(DIGEST_NOT_RUN) {
+                let _ = writeln!(digest, "- {}", cell(&name));
+            }
+            if not_run > DIGEST_NOT_RUN {
+                let _ = writeln!(
+                    digest,
+                    "- … and {} more (all in summary.md)",
+                    not_run - DIGEST_NOT_RUN
+                );
+            }
+        }
+        Ok(CampaignReport {
+            name: c.name.clone(),
+            base: c.base_path.clone(),
+            cases: c.len(),
+            run: self.run,
+            passed: self.passed,
+            interrupted: not_run > 0,
+            not_run,
+            first_not_run: ran,
+            wall_s,
+            cases_per_s,
+            digest,
+        })
+    }
+}
+
+/// JSON text of a value, for the hand-streamed `campaign.json`: strings, paths and finite
+/// floats always serialize; anything that cannot (a non-UTF-8 path) is `null`.
+fn j<T: serde::Serialize + ?Sized>(v: &T) -> String {
+    serde_json::to_string(v).unwrap_or_else(|_| "null".into())
+}
+
+/// Reads `results.jsonl` back, one case at a time (for tools and tests; nothing in the rig
+/// holds the whole list).
+pub fn read_results(
+    dir: &Path,
+) -> anyhow::Result<impl Iterator<Item = anyhow::Result<CaseSummary>>> {
+    let p = dir.join("results.jsonl");
+    let f = File::open(&p).with_context(|| format!("cannot read {}", p.display()))?;
+    Ok(BufReader::new(f).lines().enumerate().map(move |(i, l)| {
+        let l = l?;
+        serde_json::from_str(&l)
+            .with_context(|| format!("{}:{}: not a case summary", p.display(), i + 1))
+    }))
+}

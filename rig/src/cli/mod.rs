@@ -1,0 +1,17 @@
+//! The command line: what a person or a CI job types and reads.
+//!
+//! It owns the typed arguments ([`args`]), the run folder ([`run_folder`]), human-readable
+//! reports ([`report`]) and plots ([`plot`]), campaigns ([`campaign`]), the `rig can` tools
+//! ([`cantool`]) and standard output that never panics ([`stdout`]). Dispatch from a parsed
+//! command to the layers below is in `main.rs`.
+//!
+//! It may use the real-time side ([`crate::realtime`]) and the experiment core
+//! ([`crate::experiment`]); neither uses it.
+
+pub mod args;
+pub mod campaign;
+pub mod cantool;
+pub mod plot;
+pub mod report;
+pub mod run_folder;
+pub mod stdout;

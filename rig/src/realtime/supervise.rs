@@ -1,0 +1,1355 @@
+//! `rig run`: a scenario on real processes over a real bus.
+//!
+//! The rig starts the `plant` and `controller` processes (the binaries next to its own), waits
+//! until both announce `Ready` on the bus, sends `Start`, watches their status frames and records
+//! the raw bus as a candump log, and stops them at the end or on a signal. A guard kills any child
+//! still running when the rig returns, whatever the path out. Then it evaluates the recorded
+//! trace exactly as `rig sim` does and adds what only a real run has: the jump loads against the
+//! in-process engine on the same scenario, wake-up latency percentiles, deadline misses,
+//! receive counters and the bus load.
+
+use crate::experiment::bus::{BusEvent, Transport};
+use crate::experiment::scenario::Scenario;
+use crate::realtime::candump::write_frame;
+use crate::realtime::socketcan::SocketCanBus;
+use anyhow::{bail, Context, Result};
+use ifoc_protocol::bundled_codec as codec;
+use ifoc_protocol::{Message, MessageKind, NodeState, RigCommand, RigControl};
+use serde_json::{json, Value};
+use std::io::{BufRead, Write};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+/// How `rig run` runs.
+#[derive(Debug, Clone)]
+pub struct RunOptions {
+    /// CAN interface.
+    pub bus: String,
+    /// Simulated seconds per wall second.
+    pub time_scale: f64,
+    /// Extra arguments for both node processes (real-time settings).
+    pub node_args: Vec<String>,
+    /// Output folder.
+    pub out: PathBuf,
+    /// The controller's CAN interface when the scenario's bus faults put `rig gateway` between
+    /// the plant (on `bus`) and the controller (on this one).
+    pub controller_bus: String,
+    /// Extra arguments for the gateway (real-time settings).
+    pub gateway_args: Vec<String>,
+}
+
+/// Whether a run of `s` puts `rig gateway` between the nodes: when it has bus faults or a
+/// bitrate (the wire model).
+pub fn needs_gateway(s: &Scenario) -> bool {
+    crate::realtime::gateway::GatewaySetup::needed(s)
+}
+
+/// Kills the children it holds when dropped.
+struct Children(Vec<(String, Child)>);
+
+impl Drop for Children {
+    fn drop(&mut self) {
+        for (_, c) in &mut self.0 {
+            if let Ok(None) = c.try_wait() {
+                let _ = c.kill();
+                let _ = c.wait();
+            }
+        }
+    }
+}
+
+/// The node binaries: next to the running executable.
+fn node_binary(name: &str) -> Result<PathBuf> {
+    let exe = std::env::current_exe().context("cannot find the rig executable")?;
+    let p = exe.with_file_name(name);
+    if !p.exists() {
+        bail!(
+            "no {name} binary next to {} (build with `cargo build --release`)",
+            exe.display()
+        );
+    }
+    Ok(p)
+}
+
+/// What the bus monitor saw.
+#[derive(Debug, Default, Clone)]
+pub struct BusLog {
+    /// Frames seen, by message.
+    pub frames: std::collections::BTreeMap<String, u64>,
+    /// Last state each node reported.
+    pub plant_state: Option<NodeState>,
+    /// Last state the controller reported.
+    pub controller_state: Option<NodeState>,
+    /// Data frames in total and wire bits (standard id, no stuffing: 47 + 8n).
+    pub bits: u64,
+    /// Frames the kernel dropped from the monitor's queue (a full queue): the candump log and
+    /// the counts miss exactly these. Known once a later frame gets through (the nodes' last
+    /// status frames come after everything else).
+    pub dropped: u64,
+}
+
+/// Pairs each `SpeedFeedback` with the `CurrentCommand` it answers (its `CmdEcho` is that
+/// command's alive counter) and measures the time between the two as the monitor saw them.
+#[derive(Debug, Default, Clone)]
+pub struct RoundTripMonitor {
+    /// When each alive counter value was last seen on a command (the kernel's receive time,
+    /// ns, 0: never).
+    sent_ns: [i64; 16],
+    last_echo: Option<u8>,
+    /// Command-to-feedback times (ns).
+    pub hist: crate::realtime::rt::LatencyHistogram,
+}
+
+impl RoundTripMonitor {
+    /// Takes a frame the kernel received at `now_ns`.
+    pub fn on_frame(&mut self, f: &ifoc_protocol::Frame, now_ns: i64) {
+        let c = codec();
+        if f.id == c.id(MessageKind::CurrentCommand) {
+            let k = codec().alive_counter(MessageKind::CurrentCommand, f);
+            self.sent_ns[usize::from(k & 0x0F)] = now_ns;
+        } else if f.id == c.id(MessageKind::SpeedFeedback) {
+            if let Ok(Message::SpeedFeedback(fb)) = c.decode(f) {
+                // The first feedback that carries a new echo answers that command.
+                if self.last_echo != Some(fb.cmd_echo) {
+                    let sent = self.sent_ns[usize::from(fb.cmd_echo & 0x0F)];
+                    if sent > 0 && now_ns >= sent {
+                        self.hist.record(now_ns - sent);
+                    }
+                    self.last_echo = Some(fb.cmd_echo);
+                }
+            }
+        }
+    }
+}
+
+/// Wakes the rig's own threads in the middle of the control period, away from its start, where
+/// the controller sends its command and the plant answers: on a machine with few CPUs even the
+/// timer interrupt that wakes a housekeeping thread would otherwise land in the middle of the
+/// command-to-feedback exchange now and then. The period's phase comes from the commands on the
+/// bus (their kernel receive times, as the bus monitor reads them); until the first one, and
+/// for a controller that has stopped sending, it is plain sleeping.
+#[derive(Debug)]
+pub struct QuietPhase {
+    /// Kernel receive time of the latest command seen (CLOCK_REALTIME ns; 0: none yet).
+    last_command_ns: std::sync::atomic::AtomicI64,
+    /// The control period in wall time (ns).
+    period_ns: i64,
+}
+
+impl QuietPhase {
+    /// For a control loop of `period` (wall time).
+    pub fn new(period: Duration) -> Self {
+        Self {
+            last_command_ns: std::sync::atomic::AtomicI64::new(0),
+            period_ns: (period.as_nanos() as i64).max(1),
+        }
+    }
+
+    /// A command was on the bus at `t_ns` (CLOCK_REALTIME ns).
+    pub fn command_at(&self, t_ns: i64) {
+        self.last_command_ns.store(t_ns, Ordering::Relaxed);
+    }
+
+    /// The first mid-period instant at least `at_least` after `now_ns`, given a command at
+    /// `last_ns`; `None` without a recent command (none, or none for the last second).
+    pub fn next_quiet(&self, last_ns: i64, now_ns: i64, at_least: Duration) -> Option<i64> {
+        let p = self.period_ns;
+        if last_ns == 0 || now_ns - last_ns > 1_000_000_000 {
+            return None;
+        }
+        let earliest = now_ns + at_least.as_nanos() as i64;
+        let k = (earliest - last_ns - p / 2 + p - 1).div_euclid(p).max(0);
+        Some(last_ns + p / 2 + k * p)
+    }
+
+    /// Sleeps at least `at_least`, until the middle of a control period when the phase is
+    /// known.
+    pub fn sleep(&self, at_least: Duration) {
+        use nix::time::{clock_nanosleep, ClockId, ClockNanosleepFlags};
+        let last = self.last_command_ns.load(Ordering::Relaxed);
+        match self.next_quiet(last, crate::realtime::rt::realtime_ns(), at_least) {
+            Some(t) => {
+                let ts = nix::sys::time::TimeSpec::new(t / 1_000_000_000, t % 1_000_000_000);
+                // An interrupted sleep only wakes early; the callers loop anyway.
+                let _ = clock_nanosleep(
+                    ClockId::CLOCK_REALTIME,
+                    ClockNanosleepFlags::TIMER_ABSTIME,
+                    &ts,
+                );
+            }
+            None => std::thread::sleep(at_least),
+        }
+    }
+}
+
+/// How often the bus monitor drains its socket. It sleeps in between instead of waking for
+/// every frame (each frame carries the kernel's receive time, so nothing is lost by waiting): a
+/// thread woken twice per control period would compete with the nodes for the CPU.
+const MONITOR_POLL: Duration = Duration::from_millis(5);
+/// The monitor's receive queue (bytes asked of the kernel): over a thousand frames, about
+/// 0.5 s of the full-rate 1 kHz loop. Frames the kernel still drops are counted and reported.
+const MONITOR_QUEUE_BYTES: usize = 1 << 20;
+
+/// The bus log is written in whole lines, this many bytes at a time at least ...
+const LOG_WRITE_BYTES: usize = 8 * 1024;
+/// ... or at least this often.
+const LOG_WRITE_EVERY: Duration = Duration::from_secs(1);
+
+fn monitor(
+    bus: &str,
+    log_path: &Path,
+    stop: Arc<AtomicBool>,
+    seen: Arc<Mutex<BusLog>>,
+    quiet: Arc<QuietPhase>,
+) -> Result<std::thread::JoinHandle<Result<RoundTripMonitor>>> {
+    let mut port = SocketCanBus::open(bus)?;
+    port.enable_logging(MONITOR_QUEUE_BYTES)?;
+    let file = std::fs::File::create(log_path)
+        .with_context(|| format!("cannot create {}", log_path.display()))?;
+    let bus = bus.to_string();
+    let command_id = codec().id(MessageKind::CurrentCommand);
+    Ok(std::thread::spawn(move || {
+        // Whole lines only reach the file: lines are gathered here and written with one
+        // `write_all` of complete lines once 8 KiB or a second's worth have gathered (a write
+        // per batch would cost a system call every few milliseconds, which a slow file system
+        // such as a VM's 9p share turns into CPU time the nodes miss), so a rig killed at any
+        // instant leaves a log that ends at a line end (a kill during a write that spans pages
+        // can still cut it, which the log's readers report: `candump::read_log_tolerant`).
+        let mut file = file;
+        let mut w: Vec<u8> = Vec::with_capacity(2 * LOG_WRITE_BYTES);
+        let mut last_write = Instant::now();
+        let mut rtt = RoundTripMonitor::default();
+        loop {
+            // Read after the flag: what was on the bus before the stop is drained once more.
+            let stopping = stop.load(Ordering::Acquire);
+            let mut s = seen.lock().expect("bus log");
+            while let Some(st) = port.try_recv_stamped()? {
+                if let Some(d) = st.dropped {
+                    s.dropped = d;
+                }
+                let BusEvent::Frame(f) = st.event else {
+                    continue;
+                };
+                write_frame(&mut w, (st.t_ns / 1000) as u64, &bus, &f)?;
+                rtt.on_frame(&f, st.t_ns);
+                if f.id == command_id {
+                    quiet.command_at(st.t_ns);
+                }
+                let kind = codec().kind_of(f.id);
+                let name = kind.map_or("unknown", |k| k.name());
+                match s.frames.get_mut(name) {
+                    Some(n) => *n += 1,
+                    None => {
+                        s.frames.insert(name.to_string(), 1);
+                    }
+                }
+                s.bits += 47 + 8 * u64::from(f.len);
+                let is_status = matches!(
+                    kind,
+                    Some(MessageKind::PlantStatus | MessageKind::ControllerStatus)
+                );
+                if is_status {
+                    if let Ok(Message::Status { node, status }) = codec().decode(&f) {
+                        match node {
+                            ifoc_protocol::Node::Plant => s.plant_state = Some(status.state),
+                            ifoc_protocol::Node::Controller => {
+                                s.controller_state = Some(status.state)
+                            }
+                        }
+                    }
+                }
+            }
+            drop(s);
+            if w.len() >= LOG_WRITE_BYTES
+                || (stopping || last_write.elapsed() >= LOG_WRITE_EVERY) && !w.is_empty()
+            {
+                file.write_all(&w)?;
+                w.clear();
+                last_write = Instant::now();
+            }
+            if stopping {
+                break;
+            }
+            quiet.sleep(MONITOR_POLL);
+        }
+        file.flush()?;
+        Ok(rtt)
+    }))
+}
+
+/// Sends a `RigControl` frame of the run whose sender (and so whose run identity and alive
+/// counter) is `sender`: one sender per run, so Start and Stop carry successive counters.
+fn rig_control(
+    port: &mut SocketCanBus,
+    sender: &mut ifoc_protocol::E2eSender,
+    command: RigCommand,
+    time_scale: f64,
+) -> Result<()> {
+    let c = codec();
+    let mut f = c
+        .encode(&Message::RigControl(RigControl {
+            command,
+            run_id: (sender.run() & 0xFFFF) as u16,
+            time_scale,
+        }))
+        .frame;
+    let _ = sender.stamp(&mut f);
+    port.send(&f)?;
+    Ok(())
+}
+
+/// A random run identity, never 0 (the tools' unbound identity): from the standard library's
+/// randomly keyed hasher (seeded from the operating system's random source), mixed with the
+/// process id and the time, so two rigs started together on one bus do not share one.
+pub fn random_run_identity() -> u32 {
+    use std::hash::{BuildHasher, Hasher};
+    let mut h = std::collections::hash_map::RandomState::new().build_hasher();
+    h.write_u32(std::process::id());
+    h.write_i64(crate::realtime::rt::realtime_ns());
+    let v = h.finish();
+    ((v ^ (v >> 32)) as u32).max(1)
+}
+
+/// How long `rig run` listens before it starts anything. A node waiting for its Start announces
+/// `Ready` every 100 ms of wall time, whatever the time scale, so 300 ms hears at least two of
+/// those; a running loop sends a command every 1 ms of simulated time, so it is heard at any time
+/// scale above 1/300 (and its status every 100 ms of simulated time on top).
+pub const BUSY_LISTEN: Duration = Duration::from_millis(300);
+
+/// The bus is in use: frames of the message set were heard on it before the run started.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("bus {bus} is in use: {total} frames of the message set in {window_ms} ms before the start ({seen}); another run or node is on it, so this run starts nothing")]
+pub struct BusBusy {
+    /// The interface.
+    pub bus: String,
+    /// Frames heard.
+    pub total: u64,
+    /// The frames by message, as text (`CurrentCommand 300, PlantStatus 3`).
+    pub seen: String,
+    /// How long the rig listened (ms).
+    pub window_ms: u64,
+}
+
+/// Listens on `bus` for `window` for frames of the message set (command, feedback, both
+/// statuses, rig control); any heard is an error naming them.
+pub fn ensure_bus_idle(bus: &str, window: Duration) -> Result<()> {
+    let c = codec();
+    let ids: Vec<u32> = MessageKind::ALL.iter().map(|k| c.id(*k)).collect();
+    let mut port = SocketCanBus::open(bus)?;
+    port.set_filters(&ids)?;
+    let mut seen = std::collections::BTreeMap::<&'static str, u64>::new();
+    let deadline = Instant::now() + window;
+    loop {
+        let left = deadline.saturating_duration_since(Instant::now());
+        if left.is_zero() {
+            break;
+        }
+        if let Some(BusEvent::Frame(f)) = port.recv(left)? {
+            if let Some(k) = c.kind_of(f.id) {
+                *seen.entry(k.name()).or_default() += 1;
+            }
+        }
+    }
+    if seen.is_empty() {
+        return Ok(());
+    }
+    Err(BusBusy {
+        bus: bus.to_string(),
+        total: seen.values().sum(),
+        seen: seen
+            .iter()
+            .map(|(k, n)| format!("{k} {n}"))
+            .collect::<Vec<_>>()
+            .join(", "),
+        window_ms: window.as_millis() as u64,
+    }
+    .into())
+}
+
+/// The signals that stop a run in order: SIGINT (Ctrl-C), SIGTERM and SIGHUP. The first one
+/// is recorded and the run stops as at its end (the nodes get `Stop`, the recording and the bus
+/// log are closed, the results folder is written, marked incomplete); a second one ends the
+/// rig at once (exit 4), and the nodes with it ([`crate::realtime::node_process::die_with_parent`]).
+pub struct Interruption {
+    caught: Arc<std::sync::atomic::AtomicUsize>,
+    any: Arc<AtomicBool>,
+    ids: Vec<signal_hook::SigId>,
+}
+
+impl Interruption {
+    /// Installs the handlers (until dropped).
+    pub fn register() -> Result<Self> {
+        use signal_hook::consts::{SIGHUP, SIGINT, SIGTERM};
+        let caught = Arc::new(std::sync::atomic::AtomicUsize::new(0));
+        let any = Arc::new(AtomicBool::new(false));
+        let mut ids = Vec::new();
+        for sig in [SIGINT, SIGTERM, SIGHUP] {
+            // Checked before the flag is set: only a second signal ends the rig at once.
+            ids.push(signal_hook::flag::register_conditional_shutdown(
+                sig,
+                i32::from(crate::experiment::exit::INCOMPLETE),
+                Arc::clone(&any),
+            )?);
+            ids.push(signal_hook::flag::register_usize(
+                sig,
+                Arc::clone(&caught),
+                sig as usize,
+            )?);
+            ids.push(signal_hook::flag::register(sig, Arc::clone(&any))?);
+        }
+        Ok(Interruption { caught, any, ids })
+    }
+
+    /// The signal that interrupted the run, if one did.
+    pub fn caught(&self) -> Option<&'static str> {
+        use signal_hook::consts::{SIGHUP, SIGINT, SIGTERM};
+        if !self.any.load(Ordering::SeqCst) {
+            return None;
+        }
+        Some(match self.caught.load(Ordering::SeqCst) as i32 {
+            SIGINT => "SIGINT",
+            SIGTERM => "SIGTERM",
+            SIGHUP => "SIGHUP",
+            _ => "a signal",
+        })
+    }
+}
+
+impl Drop for Interruption {
+    fn drop(&mut self) {
+        for id in self.ids.drain(..) {
+            signal_hook::low_level::unregister(id);
+        }
+    }
+}
+
+/// The run's iceoryx2 state folder ([`crate::realtime::telemetry::runs_root`]): removed, with its
+/// shared-memory segments, whatever the way out of [`run_processes`].
+struct StateDir(PathBuf);
+
+impl StateDir {
+    /// Removes the folder and the run's segments; what was removed.
+    fn remove(&self) -> std::io::Result<crate::realtime::telemetry::CleanupReport> {
+        let r = crate::realtime::telemetry::cleanup(&self.0)?;
+        if self.0.exists() {
+            std::fs::remove_dir_all(&self.0)?;
+        }
+        Ok(r)
+    }
+}
+
+impl Drop for StateDir {
+    fn drop(&mut self) {
+        let _ = self.remove();
+    }
+}
+
+/// How long the nodes have to stop by themselves after the rig's `Stop` (wall time) before the
+/// rig kills them.
+const STOP_GRACE: Duration = Duration::from_secs(5);
+
+/// The outcome of the processes of one run.
+#[derive(Debug, Clone)]
+pub struct ProcessRun {
+    /// Each node's final summary (none if it printed none it could be read as).
+    pub plant: Option<crate::realtime::node_process::NodeSummary>,
+    /// The controller's.
+    pub controller: Option<crate::realtime::node_process::NodeSummary>,
+    /// With bus faults: the gateway's interfaces, what the controller-side monitor saw and
+    /// the gateway's summary.
+    pub gateway: Option<Value>,
+    /// Exit statuses, as text.
+    pub exits: Vec<String>,
+    /// What the bus monitor saw.
+    pub bus: BusLog,
+    /// Wall time of the run (s).
+    pub wall_s: f64,
+    /// The run identity.
+    pub run_id: u32,
+    /// The signal that interrupted the run (`SIGINT`, `SIGTERM`, `SIGHUP`), if one did.
+    pub interrupted: Option<&'static str>,
+    /// Why the run did not complete, one line each: a node that died without a `kill_process`
+    /// fault scheduling it, an interruption, the wall-time budget. Empty: the processes ran to
+    /// the end (the trace's coverage is checked on top, by `experiment::evaluate`).
+    pub incomplete: Vec<String>,
+    /// When the scenario's `kill_process` fault killed the plant (simulated s), if it did.
+    pub plant_killed_at: Option<f64>,
+    /// The telemetry recorded (counts and trace rows).
+    pub recording: crate::realtime::telemetry::Recording,
+    /// What removing the run's iceoryx2 files did.
+    pub cleanup: String,
+    /// The run's iceoryx2 state folder (gone after the run) and the prefix of its segments in
+    /// `/dev/shm`.
+    pub state: (PathBuf, String),
+    /// The state of dead runs found at the start and removed.
+    pub stale_runs: Vec<crate::realtime::telemetry::StaleRun>,
+    /// Command-to-feedback times as the bus monitor saw them.
+    pub round_trip: RoundTripMonitor,
+    /// The scheduling policy of the rig's own threads (monitor, recorder, supervision), and
+    /// the real-time policy it was started with and left, if any.
+    pub rig_policy: (String, Option<String>),
+}
+
+/// Starts both nodes on `opts.bus`, runs the scenario `s` (a file's, a campaign case's or a
+/// sweep point's alike: the nodes are given their resolved setups, `plant.json` and
+/// `controller.json` in `dir`) and stops them, writing `bus.log` and `telemetry.mcap` into
+/// `dir`. A `kill_process` fault of the scenario is carried
+/// out by the rig at its simulated time. A signal of [`Interruption`] stops the run in order.
+pub fn run_processes(
+    s: &Scenario,
+    opts: &RunOptions,
+    dir: &Path,
+    signals: &Interruption,
+) -> Result<ProcessRun> {
+    // The rig's own threads never compete with the nodes' loops: whatever policy the rig was
+    // started with, it and every thread and process it starts from here run SCHED_OTHER (the
+    // nodes take their own priority, `--rt-priority`).
+    let left = crate::realtime::rt::drop_realtime().map_err(|e| anyhow::anyhow!(e))?;
+    if let Some(p) = &left {
+        eprintln!("rig run: started under {p}; its own threads run SCHED_OTHER, the nodes take --rt-priority");
+    }
+    let rig_policy = (crate::realtime::rt::thread_policy(), left);
+    // Nothing starts on a bus another run (or a stray node) is using.
+    ensure_bus_idle(&opts.bus, BUSY_LISTEN)?;
+    // What dead runs left behind (a rig killed before it could clean up) goes first.
+    let runs_root = crate::realtime::telemetry::runs_root();
+    let stale_runs =
+        crate::realtime::telemetry::cleanup_stale_runs(&runs_root).with_context(|| {
+            format!(
+                "cannot remove the state of dead runs in {}",
+                runs_root.display()
+            )
+        })?;
+    for r in &stale_runs {
+        eprintln!(
+            "rig run: removed what a dead run (rig pid {}) left: {} shared-memory segments, {} iceoryx2 files ({})",
+            r.owner.pid,
+            r.removed.shm_segments,
+            r.removed.files,
+            r.dir.display()
+        );
+    }
+    let gateway = needs_gateway(s);
+    if gateway {
+        if opts.controller_bus == opts.bus {
+            bail!(
+                "the scenario has bus faults or a bitrate, which `rig run` applies in `rig gateway` between two interfaces: the controller's (--controller-bus) must differ from the plant's ({})",
+                opts.bus
+            );
+        }
+        ensure_bus_idle(&opts.controller_bus, BUSY_LISTEN)?;
+    }
+    let controller_bus = if gateway {
+        &opts.controller_bus
+    } else {
+        &opts.bus
+    };
+    let run_id = random_run_identity();
+    let mut control = codec().sender(MessageKind::RigControl).for_run(run_id);
+    let mut port = SocketCanBus::open(&opts.bus)?;
+    // The control port only sends: with no filter the kernel would queue it a copy of every
+    // frame on the bus, which nothing reads.
+    port.set_filters(&[])?;
+    std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    let stop = Arc::new(AtomicBool::new(false));
+    let seen = Arc::new(Mutex::new(BusLog::default()));
+    let quiet = Arc::new(QuietPhase::new(Duration::from_secs_f64(
+        1.0 / s.rates.control_hz / opts.time_scale,
+    )));
+    let mon = monitor(
+        &opts.bus,
+        &dir.join("bus.log"),
+        Arc::clone(&stop),
+        Arc::clone(&seen),
+        Arc::clone(&quiet),
+    )?;
+    // With a gateway, the controller's side is logged too: the two logs show what the faults
+    // dropped, altered or delayed.
+    let seen_controller_side = Arc::new(Mutex::new(BusLog::default()));
+    let mon_controller_side = if gateway {
+        Some(monitor(
+            controller_bus,
+            &dir.join("bus-controller.log"),
+            Arc::clone(&stop),
+            Arc::clone(&seen_controller_side),
+            Arc::clone(&quiet),
+        )?)
+    } else {
+        None
+    };
+    // The recorder subscribes before the nodes start publishing.
+    let run_name = format!("{}-{:08x}", std::process::id(), run_id);
+    let owner = crate::realtime::telemetry::RunOwner::current()?;
+    let state = StateDir(runs_root.join(owner.folder_name()));
+    let iox_dir = state.0.clone();
+    let tcfg = crate::realtime::telemetry::TelemetryConfig::new(&iox_dir, &run_name);
+    let shm_prefix = tcfg
+        .prefix()
+        .with_context(|| format!("cannot create {}", iox_dir.display()))?;
+    let ropts = crate::realtime::telemetry::RecorderOptions {
+        mcap: Some(dir.join("telemetry.mcap")),
+        trace: Some(crate::realtime::telemetry::TraceOptions {
+            decimation: (s.rates.plant_hz / 1000.0).round().max(1.0) as u64,
+            u2_0: s.drive.u2_0,
+            c1: s.motor.c1,
+        }),
+        ..Default::default()
+    };
+    let rec_stop = Arc::new(AtomicBool::new(false));
+    let (ready_tx, ready_rx) = std::sync::mpsc::channel::<Result<(), String>>();
+    // iceoryx2 ports live on the thread that made them: the recorder is opened in its thread,
+    // which says when its subscribers exist.
+    let rec_thread = {
+        let stop = Arc::clone(&rec_stop);
+        let quiet = Arc::clone(&quiet);
+        std::thread::spawn(move || -> Result<crate::realtime::telemetry::Recording> {
+            let mut recorder = match crate::realtime::telemetry::Recorder::open(&tcfg, &ropts) {
+                Ok(r) => {
+                    let _ = ready_tx.send(Ok(()));
+                    r
+                }
+                Err(e) => {
+                    let _ = ready_tx.send(Err(e.to_string()));
+                    return Err(e.into());
+                }
+            };
+            recorder.run_until_with(&stop, |d| quiet.sleep(d))?;
+            Ok(recorder.finish()?)
+        })
+    };
+    match ready_rx.recv() {
+        Ok(Ok(())) => {}
+        Ok(Err(e)) => bail!("cannot open the telemetry recorder: {e}"),
+        Err(_) => bail!("the telemetry recorder thread died"),
+    }
+    // Started from this thread, which waits for them: a node's parent-death signal comes when
+    // the thread that started it ends.
+    let mut children = Children(Vec::new());
+    // Each node is given its own setup, resolved here once: the controller's holds no motor
+    // parameter. Kept in the run folder, so the report shows what each node was told.
+    let resolved = crate::experiment::nodes::resolve(s);
+    let setups = [
+        ("plant", serde_json::to_string_pretty(&resolved.plant)?),
+        (
+            "controller",
+            serde_json::to_string_pretty(&resolved.controller)?,
+        ),
+    ];
+    for (name, text) in &setups {
+        let p = dir.join(format!("{name}.json"));
+        std::fs::write(&p, text).with_context(|| format!("cannot write {}", p.display()))?;
+    }
+    // The gateway first: the nodes' Ready and the rig's Start pass through it.
+    let mut gw = Children(Vec::new());
+    if gateway {
+        let setup = dir.join("gateway.json");
+        std::fs::write(
+            &setup,
+            serde_json::to_string_pretty(&crate::realtime::gateway::GatewaySetup::of(s))?,
+        )
+        .with_context(|| format!("cannot write {}", setup.display()))?;
+        let exe = std::env::current_exe().context("cannot find the rig executable")?;
+        let mut cmd = Command::new(exe);
+        cmd.arg("gateway")
+            .args(["--plant-side", &opts.bus])
+            .args(["--controller-side", controller_bus])
+            .arg("--setup")
+            .arg(&setup)
+            .args(["--run-id", &run_id.to_string()])
+            .args(["--time-scale", &opts.time_scale.to_string()])
+            .args(["--parent-pid", &std::process::id().to_string()])
+            .args(&opts.gateway_args);
+        std::os::unix::process::CommandExt::process_group(&mut cmd, 0);
+        let mut child = cmd
+            .stdin(Stdio::piped())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .context("cannot start rig gateway")?;
+        let mut line = String::new();
+        if let Some(out) = child.stdout.as_mut() {
+            // One line, read byte by byte: the summary that follows at the end stays unread.
+            let mut b = [0u8; 1];
+            while std::io::Read::read(out, &mut b).unwrap_or(0) == 1 && b[0] != b'\n' {
+                line.push(char::from(b[0]));
+            }
+        }
+        if line.trim() != "ready" {
+            let st = child.wait()?;
+            bail!("rig gateway did not start ({st}); see its message above");
+        }
+        gw.0.push(("gateway".into(), child));
+    }
+    for name in ["plant", "controller"] {
+        let bus = if name == "controller" {
+            controller_bus
+        } else {
+            &opts.bus
+        };
+        let mut cmd = Command::new(node_binary(name)?);
+        cmd.arg("--setup")
+            .arg(dir.join(format!("{name}.json")))
+            .args(["--bus", bus])
+            .args(["--run-id", &run_id.to_string()])
+            .args(["--time-scale", &opts.time_scale.to_string()])
+            .args(["--parent-pid", &std::process::id().to_string()])
+            .args(&opts.node_args);
+        cmd.arg("--telemetry-dir")
+            .arg(&iox_dir)
+            .args(["--run-name", &run_name]);
+        // A process group of their own: a Ctrl-C at the terminal reaches the rig alone, which
+        // stops the nodes in order.
+        std::os::unix::process::CommandExt::process_group(&mut cmd, 0);
+        let child = cmd
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .with_context(|| format!("cannot start {name}"))?;
+        children.0.push((name.to_string(), child));
+    }
+    // Both announce Ready before anything starts.
+    let ready_deadline = Instant::now() + Duration::from_secs(30);
+    let mut started = true;
+    loop {
+        if signals.caught().is_some() {
+            started = false;
+            break;
+        }
+        let s = seen.lock().expect("bus log").clone();
+        if s.plant_state == Some(NodeState::Ready) && s.controller_state == Some(NodeState::Ready) {
+            break;
+        }
+        for (name, c) in &mut children.0 {
+            if let Some(st) = c.try_wait()? {
+                bail!("{name} exited before the start ({st})");
+            }
+        }
+        if Instant::now() > ready_deadline {
+            bail!(
+                "the nodes did not report Ready within 30 s (plant {:?}, controller {:?})",
+                s.plant_state,
+                s.controller_state
+            );
+        }
+        quiet.sleep(Duration::from_millis(20));
+    }
+    let start = Instant::now();
+    let sim_now = |start: Instant| start.elapsed().as_secs_f64() * opts.time_scale;
+    if started {
+        rig_control(&mut port, &mut control, RigCommand::Start, opts.time_scale)?;
+    }
+    let wall_budget = Duration::from_secs_f64(s.duration / opts.time_scale * 1.5 + 30.0);
+    let kill_at: Vec<(String, f64)> = s
+        .faults
+        .iter()
+        .filter(|f| f.kind == crate::experiment::scenario::FaultKind::KillProcess)
+        .filter_map(|f| f.target.clone().map(|t| (t, f.at / opts.time_scale)))
+        .collect();
+    let mut exits = Vec::new();
+    // Nodes the scenario's faults killed (expected), and nodes that died otherwise (reported).
+    let mut scheduled: Vec<(String, f64)> = Vec::new();
+    let mut died: Vec<String> = Vec::new();
+    let mut stopped: Option<String> = None;
+    let note_deaths = |children: &mut Children,
+                       scheduled: &[(String, f64)],
+                       died: &mut Vec<String>,
+                       t_sim: f64| {
+        for (name, c) in &mut children.0 {
+            let seen_dead = died.iter().any(|d| d.starts_with(name.as_str()));
+            let expected = scheduled.iter().any(|(n, _)| n == name);
+            if let Ok(Some(st)) = c.try_wait() {
+                if !st.success() && !expected && !seen_dead {
+                    died.push(format!(
+                        "{name} died ({st}) at about t = {t_sim:.3} s (simulated), with no kill_process fault scheduling it"
+                    ));
+                }
+            }
+        }
+    };
+    if !started {
+        stopped = signals
+            .caught()
+            .map(|sig| format!("interrupted by {sig} before the start"));
+    }
+    while started && stopped.is_none() {
+        let elapsed = start.elapsed();
+        for (who, at) in &kill_at {
+            if elapsed.as_secs_f64() >= *at {
+                if let Some((_, c)) = children.0.iter_mut().find(|(n, _)| n == who) {
+                    if let Ok(None) = c.try_wait() {
+                        let _ = c.kill();
+                        scheduled.push((who.clone(), at * opts.time_scale));
+                        exits.push(format!(
+                            "{who} killed by the rig at t = {:.3} s (simulated)",
+                            at * opts.time_scale
+                        ));
+                    }
+                }
+            }
+        }
+        note_deaths(&mut children, &scheduled, &mut died, sim_now(start));
+        note_deaths(&mut gw, &[], &mut died, sim_now(start));
+        if let Some(sig) = signals.caught() {
+            stopped = Some(format!(
+                "interrupted by {sig} at about t = {:.3} s (simulated)",
+                sim_now(start)
+            ));
+            break;
+        }
+        if children
+            .0
+            .iter_mut()
+            .all(|(_, c)| matches!(c.try_wait(), Ok(Some(_))))
+        {
+            break;
+        }
+        if elapsed > wall_budget {
+            stopped = Some(format!(
+                "stopped by the wall-time budget ({:.0} s) at about t = {:.3} s (simulated)",
+                wall_budget.as_secs_f64(),
+                sim_now(start)
+            ));
+            exits.push("the run overran its wall-time budget and was stopped".into());
+            break;
+        }
+        quiet.sleep(Duration::from_millis(20));
+    }
+    if stopped.is_some() {
+        // The nodes stop at once on `Stop` and print their summaries; what is still running
+        // after the grace time is killed below.
+        if let Err(e) = rig_control(&mut port, &mut control, RigCommand::Stop, opts.time_scale) {
+            eprintln!("rig run: cannot send Stop: {e:#}");
+        }
+        let grace = Instant::now() + STOP_GRACE;
+        while Instant::now() < grace
+            && children
+                .0
+                .iter_mut()
+                .any(|(_, c)| matches!(c.try_wait(), Ok(None)))
+        {
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    } else if started {
+        note_deaths(&mut children, &scheduled, &mut died, sim_now(start));
+    }
+    let wall_s = start.elapsed().as_secs_f64();
+    let mut summaries: [Option<crate::realtime::node_process::NodeSummary>; 2] = [None, None];
+    for (i, (name, c)) in children.0.iter_mut().enumerate() {
+        if let Ok(None) = c.try_wait() {
+            let _ = c.kill();
+            exits.push(format!(
+                "{name} did not stop within {} s of the rig's Stop and was killed",
+                STOP_GRACE.as_secs()
+            ));
+        }
+        let status = c.wait()?;
+        exits.push(format!("{name}: {status}"));
+        if let Some(out) = c.stdout.take() {
+            let lines = std::io::BufReader::new(out).lines().map_while(|l| l.ok());
+            summaries[i] = node_summary(name, lines, &mut exits);
+        }
+    }
+    // The gateway ends when its standard input closes, and prints its summary.
+    let mut gateway_summary = Value::Null;
+    for (_, c) in &mut gw.0 {
+        drop(c.stdin.take());
+        let deadline = Instant::now() + STOP_GRACE;
+        while matches!(c.try_wait(), Ok(None)) && Instant::now() < deadline {
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        if let Ok(None) = c.try_wait() {
+            let _ = c.kill();
+            exits.push("gateway did not end when told and was killed".into());
+        }
+        let status = c.wait()?;
+        exits.push(format!("gateway: {status}"));
+        if let Some(out) = c.stdout.take() {
+            for line in std::io::BufReader::new(out).lines().map_while(|l| l.ok()) {
+                if let Ok(v) = serde_json::from_str::<Value>(&line) {
+                    gateway_summary = v;
+                }
+            }
+        }
+    }
+    stop.store(true, Ordering::Release);
+    let round_trip = mon
+        .join()
+        .map_err(|_| anyhow::anyhow!("the bus monitor panicked"))??;
+    if let Some(m) = mon_controller_side {
+        m.join()
+            .map_err(|_| anyhow::anyhow!("the controller-side bus monitor panicked"))??;
+    }
+    rec_stop.store(true, Ordering::Relaxed);
+    let recording = rec_thread
+        .join()
+        .map_err(|_| anyhow::anyhow!("the telemetry recorder panicked"))??;
+    let cleanup = state
+        .remove()
+        .map(|c| format!("{c:?}"))
+        .unwrap_or_else(|e| format!("cleanup failed: {e}"));
+    let bus = seen.lock().expect("bus log").clone();
+    let [plant, controller] = summaries;
+    let mut incomplete = died;
+    incomplete.extend(stopped);
+    let controller_side = gateway.then(|| {
+        let b = seen_controller_side.lock().expect("bus log").clone();
+        json!({
+            "interface": controller_bus,
+            "by_message": b.frames,
+            "bus_log_dropped": b.dropped,
+        })
+    });
+    Ok(ProcessRun {
+        run_id,
+        plant,
+        controller,
+        gateway: gateway.then(|| {
+            json!({
+                "plant_side": opts.bus,
+                "controller_side": controller_side,
+                "summary": gateway_summary,
+            })
+        }),
+        exits,
+        bus,
+        wall_s,
+        interrupted: signals.caught(),
+        incomplete,
+        plant_killed_at: scheduled
+            .iter()
+            .find(|(n, _)| n == "plant")
+            .map(|(_, t)| *t),
+        recording,
+        cleanup,
+        state: (iox_dir, shm_prefix),
+        stale_runs,
+        round_trip,
+        rig_policy,
+    })
+}
+
+/// The start of the line `experiment::evaluate` gives a trace that ends before the scenario.
+const TRACE_ENDS_EARLY: &str = "the trace ends at t = ";
+
+/// Coverage when the scenario's `kill_process` fault killed the plant at `t_kill`: the motor
+/// ends there, and so does the trace (one row per plant sample). The run counts as covering
+/// its duration when everything that still existed did: the trace reaches the kill, the
+/// controller ran to the scenario's end (its `t_end`) and nothing else cut the run short. Then
+/// the trace's "ends before the duration" is no reason for incompleteness; expectations whose
+/// window lies after the kill still fail, with nothing to measure.
+fn judge_plant_kill(
+    report: &mut crate::experiment::checks::RunReport,
+    s: &Scenario,
+    rows: &[crate::experiment::trace::TraceRow],
+    t_kill: f64,
+    controller_t_end: Option<f64>,
+    other_reasons: bool,
+) {
+    let slack = crate::experiment::checks::coverage_slack(s, rows);
+    let reaches_kill = rows.last().is_some_and(|r| r.t >= t_kill - slack);
+    let controller_ran = controller_t_end.is_some_and(|t| t >= s.duration - slack);
+    let note = format!(
+        "the plant was killed by the scenario at t = {t_kill:.3} s: the trace (the motor's) covers up to it ({}), the controller up to t = {} s",
+        if reaches_kill { "it does" } else { "it does not" },
+        controller_t_end.map_or("(no summary)".into(), |t| format!("{t:.3}"))
+    );
+    report.extra["coverage"] = json!(note);
+    if !controller_ran && !other_reasons {
+        // The motor's trace may end at the kill; the rest of the run may not.
+        report.mark_incomplete(format!(
+            "the controller ran to t = {} s, not to the run's end at {} s",
+            controller_t_end.map_or("(no summary)".into(), |t| format!("{t:.3}")),
+            s.duration
+        ));
+        return;
+    }
+    if !reaches_kill || other_reasons {
+        return;
+    }
+    let v = &mut report.validity;
+    v.incomplete.retain(|r| !r.starts_with(TRACE_ENDS_EARLY));
+    v.complete = v.incomplete.is_empty();
+    report.passed = report.validity.ok() && report.expectations.iter().all(|e| e.pass);
+}
+
+/// Bus load figures of a run: frames per simulated second and the share of a 500 kbit/s and a
+/// 1 Mbit/s bus at full rate (time scale 1), without and with worst-case bit stuffing.
+pub fn bus_load(log: &BusLog, sim_s: f64) -> Value {
+    let frames: u64 = log.frames.values().sum();
+    let per_s = frames as f64 / sim_s.max(1e-9);
+    let typical_bits = log.bits as f64 / sim_s.max(1e-9);
+    let worst_bits = per_s * 135.0;
+    json!({
+        "frames": frames,
+        "frames_per_sim_s": per_s,
+        "by_message": log.frames,
+        "load_500k_typical": typical_bits / 500e3,
+        "load_500k_worst": worst_bits / 500e3,
+        "load_1m_typical": typical_bits / 1e6,
+        "load_1m_worst": worst_bits / 1e6,
+    })
+}
+
+/// Runs the processes with their logs in `dir` and evaluates the recorded trace like `rig sim`:
+/// the report and the trace, for the command line to write into the run folder
+/// ([`crate::cli::run_folder::run_bus`]). A run that did not complete (see
+/// [`ProcessRun::incomplete`]), an interrupted one too, is marked so in its report: it fails,
+/// and `rig run` exits 4.
+pub fn run_and_evaluate(
+    s: &Scenario,
+    opts: &RunOptions,
+    dir: &std::path::Path,
+) -> Result<(
+    crate::experiment::checks::RunReport,
+    Vec<crate::experiment::trace::TraceRow>,
+)> {
+    let signals = Interruption::register().context("cannot install the signal handlers")?;
+    let mut pr = run_processes(s, opts, dir, &signals)?;
+    // The controller publishes its own ĉ1; the recorder, given the true c1, traces κ = ĉ1 / c1.
+    let rows = std::mem::take(&mut pr.recording.trace);
+    let counts = pr.recording.counts;
+    let scale = ifoc_theory::ClosedLoop {
+        motor: s.motor,
+        drive: s.drive,
+        w_ref: s.speed_ref.initial,
+        kappa: s.kappa.initial,
+    }
+    .torque_scale();
+    let cfg = crate::experiment::analysis::JumpConfig::default();
+    // The same scenario in-process, for the HIL-vs-simulation comparison of the jumps (streamed
+    // through the detector: no second trace is held).
+    let mut sim_detector = crate::experiment::analysis::StreamingJumps::new(scale, cfg);
+    crate::experiment::sim::simulate(
+        s,
+        &crate::experiment::sim::SimOptions { decimation: 10 },
+        |r| sim_detector.push(r),
+    );
+    let hil_jumps = crate::experiment::analysis::detect_jumps(&rows, scale, &cfg);
+    let sim_jumps = sim_detector.finish();
+    let jump_compare: Vec<Value> = hil_jumps
+        .iter()
+        .zip(&sim_jumps)
+        .map(|(h, m)| json!({"direction": h.direction, "hil_load_nm": h.load_nm, "sim_load_nm": m.load_nm, "relative_difference": (h.load_nm - m.load_nm).abs() / m.load_nm.abs()}))
+        .collect();
+    let stale: Vec<Value> = pr
+        .stale_runs
+        .iter()
+        .map(|r| json!({"rig_pid": r.owner.pid, "dir": r.dir, "shm_segments": r.removed.shm_segments, "files": r.removed.files}))
+        .collect();
+    let extra = json!({
+        "telemetry": {
+            "plant_received": counts.plant_received, "plant_lost": counts.plant_lost,
+            "controller_received": counts.controller_received, "controller_lost": counts.controller_lost,
+            "out_of_order": counts.plant_out_of_order + counts.controller_out_of_order,
+            "cleanup": pr.cleanup,
+            "state_dir": pr.state.0,
+            "shm_prefix": pr.state.1,
+            "stale_runs_removed": stale,
+        },
+        "hil_vs_sim": {"hil_jumps": hil_jumps.len(), "sim_jumps": sim_jumps.len(), "jumps": jump_compare},
+        "plant": pr.plant,
+        "controller": pr.controller,
+        // Bus faults are applied by `rig gateway` between the plant's and the controller's
+        // interfaces; null: the nodes shared one interface and no fault was on the bus.
+        "gateway": pr.gateway,
+        "exits": pr.exits,
+        "bus": bus_load(&pr.bus, s.duration),
+        "bus_log_dropped": pr.bus.dropped,
+        // Wall time from a command on the bus to the first feedback that echoes it, on the kernel's
+        // receive times of the two frames. A free-running
+        // plant takes a command at its next step and reports at its next feedback instant, so
+        // this includes up to one plant period plus one feedback period (wall); in lockstep the
+        // plant answers at once, and the controller's own figure (`controller.round_trip_us`)
+        // adds its send and receive.
+        "can_round_trip_us": pr.round_trip.hist.to_json(),
+        "lockstep": opts.node_args.iter().any(|a| a == "--lockstep"),
+        // The run identity every frame of the run is protected under (for `rig can … --run-id`).
+        "run_id": pr.run_id,
+        "rig_policy": pr.rig_policy.0,
+        "rig_started_under": pr.rig_policy.1,
+        "wall_s": pr.wall_s,
+        "time_scale": opts.time_scale,
+        "interrupted": pr.interrupted.is_some(),
+        "interrupted_by": pr.interrupted,
+    });
+    let mut report = crate::experiment::checks::evaluate_with_events(
+        s,
+        crate::experiment::checks::RunMode::Bus,
+        &rows,
+        &[&extra["plant"]["events"], &extra["controller"]["events"]],
+        extra.clone(),
+    );
+    if let Some(t_kill) = pr.plant_killed_at {
+        let controller_t_end = pr.controller.as_ref().map(|c| c.t_end);
+        judge_plant_kill(
+            &mut report,
+            s,
+            &rows,
+            t_kill,
+            controller_t_end,
+            !pr.incomplete.is_empty(),
+        );
+    }
+    for why in &pr.incomplete {
+        report.mark_incomplete(why.clone());
+    }
+    // A babbling source on the command id that no fault of the scenario explains (foreign
+    // traffic): the plant went to its safe state, and the run did not complete as the
+    // experiment it describes. One the scenario's bus faults cause (a babbling fault, a burst
+    // of held-back frames after one) is the reaction under test, judged as in simulation.
+    let explained = |t: f64| {
+        let slack = s.safety.command_timeout.max(0.05) + 10.0 / s.rates.control_hz;
+        s.faults
+            .iter()
+            .filter(|f| crate::experiment::faults::is_bus_fault(f))
+            .any(|f| t >= f.at && t <= f.at + f.duration.unwrap_or(0.0) + slack)
+    };
+    if let Some(t) = report.extra["plant"]["command_guard"]["babbling_at"]
+        .as_f64()
+        .filter(|&t| !explained(t))
+    {
+        report.mark_incomplete(format!(
+            "the plant detected a babbling source on the command id at t = {t:.4} s (simulated) and went to its safe state"
+        ));
+    }
+    Ok((report, rows))
+}
+
+/// A node process's summary: the last line of its standard output that reads as one. A line
+/// that looks like one (a JSON object) but does not read is noted in `exits`, with the reason.
+fn node_summary(
+    name: &str,
+    lines: impl Iterator<Item = String>,
+    exits: &mut Vec<String>,
+) -> Option<crate::realtime::node_process::NodeSummary> {
+    let mut summary = None;
+    for line in lines {
+        match serde_json::from_str::<crate::realtime::node_process::NodeSummary>(&line) {
+            Ok(v) => summary = Some(v),
+            Err(e) if line.trim_start().starts_with('{') => {
+                exits.push(format!("{name}: its summary does not read: {e}"))
+            }
+            Err(_) => {}
+        }
+    }
+    summary
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn a_node_summary_that_does_not_read_is_noted_and_not_used() {
+        let latency = crate::realtime::node_process::Latency {
+            count: 10,
+            p50: Some(12.0),
+            p99: Some(40.0),
+            max: 55.0,
+        };
+        let good = crate::realtime::node_process::NodeSummary {
+            node: "plant".into(),
+            steps: 1001,
+            t_end: 0.1,
+            period_wall_us: 100.0,
+            wakeup_latency_us: latency,
+            overruns: 0,
+            rx: (&ifoc_protocol::RxStats::default()).into(),
+            events: vec![crate::realtime::node_process::NodeEventEntry {
+                t: 0.05,
+                what: "plant: command timeout".into(),
+            }],
+            events_dropped: 0,
+            stopped_by_rig: false,
+            policy: "SCHED_OTHER".into(),
+            answer_us: None,
+            round_trip_us: None,
+            round_trip_late: None,
+            command_guard: None,
+        };
+        let line = serde_json::to_string(&good).unwrap();
+        let mut exits = Vec::new();
+        let got = node_summary(
+            "plant",
+            ["plant: starting".to_string(), line.clone()].into_iter(),
+            &mut exits,
+        );
+        assert_eq!(got.as_ref(), Some(&good));
+        assert!(exits.is_empty(), "{exits:?}");
+        // Cut short, or with a field of the wrong type: noted with serde's reason, not used.
+        let cut = line[..line.len() / 2].to_string();
+        let wrong = line.replacen("\"steps\":", "\"steps\":\"many\",\"x\":", 1);
+        for bad in [cut, wrong] {
+            let mut exits = Vec::new();
+            assert_eq!(
+                node_summary("plant", std::iter::once(bad.clone()), &mut exits),
+                None,
+                "{bad}"
+            );
+            assert_eq!(exits.len(), 1, "{exits:?}");
+            assert!(
+                exits[0].starts_with("plant: its summary does not read: "),
+                "{exits:?}"
+            );
+        }
+    }
+
+    use super::*;
+    use ifoc_protocol::{CurrentCommand, SpeedFeedback};
+
+    fn command(sender: &mut ifoc_protocol::E2eSender) -> ifoc_protocol::Frame {
+        let mut f = codec()
+            .encode(&Message::CurrentCommand(CurrentCommand {
+                slip: 1.0,
+                id: 4.0,
+                iq: 1.0,
+            }))
+            .frame;
+        sender.stamp(&mut f).unwrap();
+        f
+    }
+
+    fn feedback(echo: u8) -> ifoc_protocol::Frame {
+        codec()
+            .encode(&Message::SpeedFeedback(SpeedFeedback {
+                speed: 100.0,
+                plant_time: 0.0,
+                cmd_echo: echo,
+            }))
+            .frame
+    }
+
+    fn scenario(expect: &str) -> Scenario {
+        let src = format!(
+            "name = \"k\"\nduration = 4.0\nkappa = 1.0\nspeed_ref = 100.0\nload = 1.0\n\n[drive]\nu2_0 = 4.0\nkp = 0.1\nki = 2.0\n\n[[fault]]\nkind = \"kill_process\"\ntarget = \"plant\"\nat = 2.0\n{expect}"
+        );
+        Scenario::from_str_at(&src, Path::new("k.toml")).unwrap()
+    }
+
+    /// Rows every 1 ms up to `until` (s), the speed on its reference.
+    fn rows_until(until: f64) -> Vec<crate::experiment::trace::TraceRow> {
+        (0..=(until * 1000.0).round() as usize)
+            .map(|k| crate::experiment::trace::TraceRow {
+                t: k as f64 * 1e-3,
+                w: 100.0,
+                w_ref: 100.0,
+                ..Default::default()
+            })
+            .collect()
+    }
+
+    #[test]
+    fn a_plant_killed_by_the_scenario_counts_as_covered_only_when_the_rest_ran_to_the_end() {
+        let s = scenario("\n[[expect]]\nkind = \"speed_error\"\nmax = 0.5\nafter = 1.0\n");
+        let rows = rows_until(2.0);
+        let fresh = || {
+            crate::experiment::checks::evaluate(
+                &s,
+                crate::experiment::checks::RunMode::Bus,
+                &rows,
+                json!({}),
+            )
+        };
+        // The trace stops at the kill the scenario schedules: the evaluator counts it as
+        // covering the run's motor part.
+        let r = fresh();
+        assert!(r.validity.complete, "{:?}", r.validity);
+        // The controller ran to the end, nothing else went wrong: complete, and it passes.
+        let mut r = fresh();
+        judge_plant_kill(&mut r, &s, &rows, 2.0, Some(4.001), false);
+        assert!(r.validity.complete, "{:?}", r.validity);
+        assert!(r.passed);
+        assert!(r.extra["coverage"]
+            .as_str()
+            .unwrap()
+            .contains("killed by the scenario"));
+        // The controller stopped early, there was no summary, another reason, or the trace
+        // stops before the kill: incomplete.
+        for (rows, t_end, other) in [
+            (rows.clone(), Some(3.0), false),
+            (rows.clone(), None, false),
+            (rows.clone(), Some(4.001), true),
+            (rows_until(1.5), Some(4.001), false),
+        ] {
+            let mut r = crate::experiment::checks::evaluate(
+                &s,
+                crate::experiment::checks::RunMode::Bus,
+                &rows,
+                json!({}),
+            );
+            judge_plant_kill(&mut r, &s, &rows, 2.0, t_end, other);
+            if other {
+                // As `run_and_evaluate` does with the run's other reasons.
+                r.mark_incomplete("another reason");
+            }
+            assert!(!r.validity.complete, "{t_end:?} {other}");
+            assert!(!r.passed);
+        }
+        // An expectation whose window lies after the kill measures nothing and fails.
+        let late = scenario("\n[[expect]]\nkind = \"speed_error\"\nmax = 0.5\nafter = 3.0\n");
+        let mut r = crate::experiment::checks::evaluate(
+            &late,
+            crate::experiment::checks::RunMode::Bus,
+            &rows,
+            json!({}),
+        );
+        judge_plant_kill(&mut r, &late, &rows, 2.0, Some(4.001), false);
+        assert!(r.validity.complete);
+        assert!(!r.passed, "{:?}", r.expectations);
+    }
+
+    #[test]
+    fn housekeeping_wakes_in_the_middle_of_a_control_period() {
+        let ms = 1_000_000i64;
+        let q = QuietPhase::new(Duration::from_millis(10));
+        let last = 1_000_000 * ms;
+        let at = |now_after: i64, at_least_ms: u64| {
+            q.next_quiet(last, last + now_after, Duration::from_millis(at_least_ms))
+        };
+        // The next mid-period instant that is far enough away.
+        assert_eq!(at(ms / 10, 1), Some(last + 5 * ms));
+        assert_eq!(at(2 * ms, 5), Some(last + 15 * ms));
+        assert_eq!(at(0, 5), Some(last + 5 * ms));
+        assert_eq!(at(0, 20), Some(last + 25 * ms));
+        assert_eq!(at(33 * ms, 5), Some(last + 45 * ms));
+        for now_after in (0..500).map(|i| i * 337_000) {
+            for at_least in [1, 5, 20] {
+                let t = at(now_after, at_least).unwrap();
+                assert!(t >= last + now_after + at_least as i64 * ms);
+                assert!(t < last + now_after + at_least as i64 * ms + 10 * ms);
+                assert_eq!((t - last).rem_euclid(10 * ms), 5 * ms);
+            }
+        }
+        // No command yet, or none for a second: plain sleeping.
+        assert_eq!(q.next_quiet(0, last, Duration::from_millis(5)), None);
+        assert_eq!(at(1_001 * ms, 5), None);
+    }
+
+    #[test]
+    fn the_monitor_pairs_each_command_with_the_first_feedback_that_echoes_it() {
+        let mut m = RoundTripMonitor::default();
+        let mut tx = codec().sender(MessageKind::CurrentCommand);
+        // 40 commands (the counter wraps twice), each answered 250 µs later, then a repeat of
+        // the same echo 10 ms later that answers nothing new.
+        for k in 0..40i64 {
+            let c = command(&mut tx);
+            let echo = codec().alive_counter(MessageKind::CurrentCommand, &c);
+            let t = 1_000_000 + k * 20_000_000;
+            m.on_frame(&c, t);
+            m.on_frame(&feedback(echo), t + 250_000);
+            m.on_frame(&feedback(echo), t + 10_250_000);
+        }
+        assert_eq!(m.hist.count(), 40);
+        assert_eq!(m.hist.quantile_us(0.5), Some(251.0));
+        assert_eq!(m.hist.max_ns(), 250_000);
+    }
+
+    #[test]
+    fn a_feedback_before_any_command_measures_nothing() {
+        let mut m = RoundTripMonitor::default();
+        m.on_frame(&feedback(3), 5_000);
+        assert_eq!(m.hist.count(), 0);
+    }
+}
