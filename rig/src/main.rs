@@ -9,6 +9,7 @@ use anyhow::{Context, Result};
 use clap::{Args, Parser, Subcommand};
 use ifoc_rig::cli::args::{self, SystemArgs};
 use ifoc_rig::experiment::domain;
+use ifoc_rig::experiment::exit;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -395,23 +396,7 @@ fn main() -> ExitCode {
         Ok(code) => code,
         Err(e) => {
             eprintln!("error: {e:#}");
-            // A bus another run is using is missing from the environment, not bad input.
-            if e.downcast_ref::<ifoc_rig::realtime::supervise::BusBusy>()
-                .is_some()
-            {
-                return ifoc_rig::experiment::exit::code(ifoc_rig::experiment::exit::ENVIRONMENT);
-            }
-            // So is a kernel without CAN, or an interface that does not exist.
-            if matches!(
-                e.downcast_ref::<ifoc_rig::experiment::bus::TransportError>(),
-                Some(
-                    ifoc_rig::experiment::bus::TransportError::NoCanSupport(_)
-                        | ifoc_rig::experiment::bus::TransportError::NoSuchInterface { .. }
-                )
-            ) {
-                return ifoc_rig::experiment::exit::code(ifoc_rig::experiment::exit::ENVIRONMENT);
-            }
-            ExitCode::from(2)
+            exit::code(exit::of_error(&e))
         }
     }
 }
@@ -517,7 +502,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
                 // Checked before the flag is set: only a second signal ends it at once.
                 signal_hook::flag::register_conditional_shutdown(
                     sig,
-                    i32::from(ifoc_rig::experiment::exit::INCOMPLETE),
+                    i32::from(exit::INCOMPLETE),
                     std::sync::Arc::clone(&stop),
                 )
                 .and_then(|_| signal_hook::flag::register(sig, std::sync::Arc::clone(&stop)))
@@ -548,10 +533,10 @@ fn run(cli: Cli) -> Result<ExitCode> {
                     let opts = ifoc_rig::realtime::supervise::RunOptions {
                         bus: args.bus.clone(),
                         time_scale: args.time_scale,
-                        node_args: Vec::new(),
+                        rt: Default::default(),
+                        lockstep: false,
                         out: PathBuf::new(),
                         controller_bus: args.controller_bus.clone(),
-                        gateway_args: Vec::new(),
                     };
                     ifoc_rig::cli::campaign::run_on_bus(&c, &opts, staging.path(), &stop, || {
                         bar.inc(1)
@@ -562,17 +547,13 @@ fn run(cli: Cli) -> Result<ExitCode> {
             staging.commit()?;
             ifoc_rig::out!("{}", r.digest)?;
             ifoc_rig::outln!("\nwritten to {}", dir.display())?;
-            Ok(if r.interrupted {
+            if r.interrupted {
                 eprintln!(
                     "rig campaign: interrupted: {} of {} cases did not run",
                     r.not_run, r.cases
                 );
-                ifoc_rig::experiment::exit::code(ifoc_rig::experiment::exit::INCOMPLETE)
-            } else if r.all_passed() {
-                ExitCode::SUCCESS
-            } else {
-                ExitCode::from(ifoc_rig::experiment::exit::FAILED)
-            })
+            }
+            Ok(exit::code(exit::of_campaign(r.interrupted, r.all_passed())))
         }
         Command::Run(args) => {
             let scenario = ifoc_rig::experiment::scenario::Scenario::from_file(&args.scenario)?;
@@ -588,24 +569,16 @@ fn run(cli: Cli) -> Result<ExitCode> {
                 let report = ifoc_rig::cli::run_folder::run_sim(&scenario, 10, &dir)?;
                 return report_outcome(&report, &dir);
             }
-            let mut node_args = Vec::new();
-            if let Some(p) = args.rt_priority {
-                node_args.extend(["--rt-priority".to_string(), p.to_string()]);
-            }
-            if args.lock_memory {
-                node_args.push("--lock-memory".into());
-            }
-            let gateway_args = node_args.clone();
-            if args.lockstep {
-                node_args.push("--lockstep".into());
-            }
             let opts = ifoc_rig::realtime::supervise::RunOptions {
                 bus: args.bus.clone(),
                 time_scale: args.time_scale,
-                node_args,
+                rt: ifoc_rig::realtime::supervise::RtRequest {
+                    fifo_priority: args.rt_priority,
+                    lock_memory: args.lock_memory,
+                },
+                lockstep: args.lockstep,
                 out: dir.clone(),
                 controller_bus: args.controller_bus.clone(),
-                gateway_args,
             };
             let report = ifoc_rig::cli::run_folder::run_bus(&scenario, &opts)?;
             report_outcome(&report, &dir)
@@ -636,11 +609,9 @@ fn run(cli: Cli) -> Result<ExitCode> {
                 std::fs::write(out.join("summary.md"), &md)?;
                 ifoc_rig::out!("{md}")?;
                 ifoc_rig::outln!("\nwritten to {}", out.display())?;
-                Ok(if r.jitter.within && r.round_trip.within {
-                    ExitCode::SUCCESS
-                } else {
-                    ExitCode::from(1)
-                })
+                Ok(exit::code(exit::of_check(
+                    r.jitter.within && r.round_trip.within,
+                )))
             }
             BenchAction::Telemetry {
                 plant_hz,
@@ -667,11 +638,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
                     r.lost,
                     100.0 * r.recorder_cpu_share
                 )?;
-                Ok(if r.lost == 0 {
-                    ExitCode::SUCCESS
-                } else {
-                    ExitCode::from(1)
-                })
+                Ok(exit::code(exit::of_check(r.lost == 0)))
             }
             BenchAction::TelemetryPublisher {
                 dir,
@@ -734,11 +701,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
             }
             CanAction::Decode { log, json, run_id } => {
                 let bad = ifoc_rig::cli::cantool::decode_log(&log, json, run_id)?;
-                Ok(if bad == 0 {
-                    ExitCode::SUCCESS
-                } else {
-                    ExitCode::from(1)
-                })
+                Ok(exit::code(exit::of_check(bad == 0)))
             }
         },
         Command::Sweep(args) => {
@@ -765,12 +728,10 @@ fn run(cli: Cli) -> Result<ExitCode> {
             } else {
                 ifoc_rig::out!("{}", ifoc_rig::cli::report::sweep_table(&r))?;
             }
-            Ok(match r.extrapolation_error {
-                Some(e) if e <= ifoc_rig::experiment::sweep::EXTRAPOLATION_TOLERANCE => {
-                    ExitCode::SUCCESS
-                }
-                _ => ExitCode::from(1),
-            })
+            Ok(exit::code(exit::of_check(
+                r.extrapolation_error
+                    .is_some_and(|e| e <= ifoc_rig::experiment::sweep::EXTRAPOLATION_TOLERANCE),
+            )))
         }
     }
 }
@@ -786,7 +747,5 @@ fn report_outcome(
     if let Some(why) = report.invalid_reason() {
         eprintln!("rig: the run is not valid: {why}");
     }
-    Ok(ifoc_rig::experiment::exit::code(
-        ifoc_rig::experiment::exit::of_report(report),
-    ))
+    Ok(exit::code(exit::of_report(report)))
 }

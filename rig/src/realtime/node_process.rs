@@ -315,7 +315,7 @@ pub fn finish_process(node: &str, run: Result<NodeSummary>) -> std::process::Exi
         }
         Err(e) => {
             eprintln!("{node}: error: {e:#}");
-            std::process::ExitCode::from(2)
+            crate::experiment::exit::code(crate::experiment::exit::BAD_INPUT)
         }
     }
 }

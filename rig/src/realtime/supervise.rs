@@ -8,7 +8,7 @@
 //! in-process engine on the same scenario, wake-up latency percentiles, deadline misses,
 //! receive counters and the bus load.
 
-use crate::experiment::bus::{BusEvent, Transport};
+use crate::experiment::bus::{BusBusy, BusEvent, Transport};
 use crate::experiment::scenario::Scenario;
 use crate::realtime::candump::write_frame;
 use crate::realtime::socketcan::SocketCanBus;
@@ -30,15 +30,51 @@ pub struct RunOptions {
     pub bus: String,
     /// Simulated seconds per wall second.
     pub time_scale: f64,
-    /// Extra arguments for both node processes (real-time settings).
-    pub node_args: Vec<String>,
+    /// The real-time settings of the node processes and the gateway (the CPU is not passed on:
+    /// each process is pinned, if at all, by its own flags).
+    pub rt: RtRequest,
+    /// Lockstep: the plant integrates one control period per command and answers it at once.
+    pub lockstep: bool,
     /// Output folder.
     pub out: PathBuf,
     /// The controller's CAN interface when the scenario's bus faults put `rig gateway` between
     /// the plant (on `bus`) and the controller (on this one).
     pub controller_bus: String,
-    /// Extra arguments for the gateway (real-time settings).
-    pub gateway_args: Vec<String>,
+}
+
+/// The real-time settings `rig run` asks of the processes it starts.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct RtRequest {
+    /// SCHED_FIFO priority (1–99).
+    pub fifo_priority: Option<u8>,
+    /// Lock the processes' memory.
+    pub lock_memory: bool,
+}
+
+impl RtRequest {
+    /// The flags of the `plant`, `controller` and `rig gateway` processes that ask for these
+    /// settings: the one place the typed settings become a child's arguments.
+    pub fn flags(&self) -> Vec<String> {
+        let mut v = Vec::new();
+        if let Some(p) = self.fifo_priority {
+            v.extend(["--rt-priority".to_string(), p.to_string()]);
+        }
+        if self.lock_memory {
+            v.push("--lock-memory".into());
+        }
+        v
+    }
+}
+
+impl RunOptions {
+    /// The node processes' flags for these options: real-time settings and lockstep.
+    fn node_flags(&self) -> Vec<String> {
+        let mut v = self.rt.flags();
+        if self.lockstep {
+            v.push("--lockstep".into());
+        }
+        v
+    }
 }
 
 /// Whether a run of `s` puts `rig gateway` between the nodes: when it has bus faults or a
@@ -318,20 +354,6 @@ pub fn random_run_identity() -> u32 {
 /// those; a running loop sends a command every 1 ms of simulated time, so it is heard at any time
 /// scale above 1/300 (and its status every 100 ms of simulated time on top).
 pub const BUSY_LISTEN: Duration = Duration::from_millis(300);
-
-/// The bus is in use: frames of the message set were heard on it before the run started.
-#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-#[error("bus {bus} is in use: {total} frames of the message set in {window_ms} ms before the start ({seen}); another run or node is on it, so this run starts nothing")]
-pub struct BusBusy {
-    /// The interface.
-    pub bus: String,
-    /// Frames heard.
-    pub total: u64,
-    /// The frames by message, as text (`CurrentCommand 300, PlantStatus 3`).
-    pub seen: String,
-    /// How long the rig listened (ms).
-    pub window_ms: u64,
-}
 
 /// Listens on `bus` for `window` for frames of the message set (command, feedback, both
 /// statuses, rig control); any heard is an error naming them.
@@ -661,7 +683,7 @@ pub fn run_processes(
             .args(["--run-id", &run_id.to_string()])
             .args(["--time-scale", &opts.time_scale.to_string()])
             .args(["--parent-pid", &std::process::id().to_string()])
-            .args(&opts.gateway_args);
+            .args(opts.rt.flags());
         std::os::unix::process::CommandExt::process_group(&mut cmd, 0);
         let mut child = cmd
             .stdin(Stdio::piped())
@@ -696,7 +718,7 @@ pub fn run_processes(
             .args(["--run-id", &run_id.to_string()])
             .args(["--time-scale", &opts.time_scale.to_string()])
             .args(["--parent-pid", &std::process::id().to_string()])
-            .args(&opts.node_args);
+            .args(opts.node_flags());
         cmd.arg("--telemetry-dir")
             .arg(&iox_dir)
             .args(["--run-name", &run_name]);
@@ -1066,7 +1088,7 @@ pub fn run_and_evaluate(
         // plant answers at once, and the controller's own figure (`controller.round_trip_us`)
         // adds its send and receive.
         "can_round_trip_us": pr.round_trip.hist.to_json(),
-        "lockstep": opts.node_args.iter().any(|a| a == "--lockstep"),
+        "lockstep": opts.lockstep,
         // The run identity every frame of the run is protected under (for `rig can … --run-id`).
         "run_id": pr.run_id,
         "rig_policy": pr.rig_policy.0,
@@ -1141,6 +1163,31 @@ fn node_summary(
 
 #[cfg(test)]
 mod tests {
+
+    #[test]
+    fn typed_run_options_become_the_childrens_flags() {
+        let rt = RtRequest {
+            fifo_priority: Some(80),
+            lock_memory: true,
+        };
+        assert_eq!(rt.flags(), ["--rt-priority", "80", "--lock-memory"]);
+        assert!(RtRequest::default().flags().is_empty());
+        let mut o = RunOptions {
+            bus: "vcan0".into(),
+            time_scale: 1.0,
+            rt,
+            lockstep: true,
+            out: PathBuf::new(),
+            controller_bus: "vcan1".into(),
+        };
+        assert_eq!(
+            o.node_flags(),
+            ["--rt-priority", "80", "--lock-memory", "--lockstep"]
+        );
+        o.lockstep = false;
+        o.rt.fifo_priority = None;
+        assert_eq!(o.node_flags(), ["--lock-memory"]);
+    }
     #[test]
     fn a_node_summary_that_does_not_read_is_noted_and_not_used() {
         let latency = crate::realtime::node_process::Latency {

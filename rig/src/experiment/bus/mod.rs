@@ -62,3 +62,17 @@ pub trait Transport {
     /// came in time (a zero timeout only takes what is already there).
     fn recv(&mut self, timeout: Duration) -> Result<Option<BusEvent>, TransportError>;
 }
+
+/// The bus is in use: frames of the message set were heard on it before the run started.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("bus {bus} is in use: {total} frames of the message set in {window_ms} ms before the start ({seen}); another run or node is on it, so this run starts nothing")]
+pub struct BusBusy {
+    /// The interface.
+    pub bus: String,
+    /// Frames heard.
+    pub total: u64,
+    /// The frames by message, as text (`CurrentCommand 300, PlantStatus 3`).
+    pub seen: String,
+    /// How long the rig listened (ms).
+    pub window_ms: u64,
+}
