@@ -93,9 +93,10 @@ impl std::fmt::Display for InvalidSetting {
 
 impl std::error::Error for InvalidSetting {}
 
-/// The current command sent to the inverter.
+/// The control input `u = (u1, u2, u3)` of equations (4)–(6), in the controller's own units:
+/// what goes out as the `CurrentCommand` frame (whose fields are named by the DBC's signals).
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
-pub struct CurrentCommand {
+pub struct ControlInput {
     /// Slip frequency `u1` (rad/s).
     pub u1: f64,
     /// d-axis current `u2` (A).
@@ -158,7 +159,7 @@ impl Ifoc {
 
     /// One control sample: measured speed `w` and reference `w_ref` (rad/s) in, command out.
     #[inline]
-    pub fn step(&mut self, w: f64, w_ref: f64) -> CurrentCommand {
+    pub fn step(&mut self, w: f64, w_ref: f64) -> ControlInput {
         let s = &self.settings;
         let e = w_ref - w;
         let unclamped = s.kp * e + s.ki * self.integral;
@@ -172,7 +173,7 @@ impl Ifoc {
             self.integral += self.period * e;
         }
         self.saturated = sat;
-        CurrentCommand {
+        ControlInput {
             u1: self.c1_hat * u3 / s.u2_0,
             u2: s.u2_0,
             u3,

@@ -11,8 +11,8 @@ fn codec(c: &mut Criterion) {
     let codec = Codec::new();
     let command = Message::CurrentCommand(CurrentCommand {
         slip: 2.345,
-        id: 4.0,
-        iq: -1.234,
+        i_d: 4.0,
+        i_q: -1.234,
     });
     let feedback = Message::SpeedFeedback(SpeedFeedback {
         speed: 104.719_755,

@@ -209,8 +209,8 @@ impl Codec {
         match message {
             Message::CurrentCommand(c) => {
                 w.quantity(field::SLIP, c.slip);
-                w.quantity(field::ID, c.id);
-                w.quantity(field::IQ, c.iq);
+                w.quantity(field::ID, c.i_d);
+                w.quantity(field::IQ, c.i_q);
             }
             Message::SpeedFeedback(f) => {
                 w.quantity(field::SPEED, f.speed);
@@ -260,8 +260,8 @@ impl Codec {
         Ok(match kind {
             MessageKind::CurrentCommand => Message::CurrentCommand(CurrentCommand {
                 slip: r.quantity(field::SLIP)?,
-                id: r.quantity(field::ID)?,
-                iq: r.quantity(field::IQ)?,
+                i_d: r.quantity(field::ID)?,
+                i_q: r.quantity(field::IQ)?,
             }),
             MessageKind::SpeedFeedback => Message::SpeedFeedback(SpeedFeedback {
                 speed: r.quantity(field::SPEED)?,

@@ -455,8 +455,8 @@ mod tests {
         codec
             .encode(&Message::CurrentCommand(CurrentCommand {
                 slip,
-                id: 4.0,
-                iq: 1.5,
+                i_d: 4.0,
+                i_q: 1.5,
             }))
             .frame
     }

@@ -87,7 +87,7 @@
 //! let codec = Codec::new();
 //! // Controller side.
 //! let mut tx = codec.sender(MessageKind::CurrentCommand);
-//! let command = CurrentCommand { slip: 2.5, id: 4.0, iq: 1.2 };
+//! let command = CurrentCommand { slip: 2.5, i_d: 4.0, i_q: 1.2 };
 //! let mut out = codec.encode(&Message::CurrentCommand(command));
 //! assert!(!out.saturated.any());
 //! tx.stamp(&mut out.frame)?;
@@ -97,7 +97,7 @@
 //! let status = rx.check(&out.frame, 0.0);
 //! assert_eq!(status, E2eStatus::Ok);
 //! let Message::CurrentCommand(received) = codec.decode(&out.frame)? else { unreachable!() };
-//! assert!((received.iq - 1.2).abs() <= 0.0005);
+//! assert!((received.i_q - 1.2).abs() <= 0.0005);
 //! # Ok::<(), Box<dyn std::error::Error>>(())
 //! ```
 

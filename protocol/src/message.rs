@@ -57,10 +57,10 @@ impl MessageKind {
 pub struct CurrentCommand {
     /// Slip frequency `u1` (rad/s).
     pub slip: f64,
-    /// Direct-axis stator current `u2`, the flux current (A).
-    pub id: f64,
-    /// Quadrature-axis stator current `u3`, the torque current (A).
-    pub iq: f64,
+    /// Direct-axis stator current `u2`, the flux current (A): the DBC's signal `Id`.
+    pub i_d: f64,
+    /// Quadrature-axis stator current `u3`, the torque current (A): the DBC's signal `Iq`.
+    pub i_q: f64,
 }
 
 /// The plant's speed sample.

@@ -26,8 +26,8 @@ fn assert_within_half_step(decoded: f64, sent: f64, step: f64, what: &str) {
     );
 }
 
-fn command(slip: f64, id: f64, iq: f64) -> Message {
-    Message::CurrentCommand(CurrentCommand { slip, id, iq })
+fn command(slip: f64, i_d: f64, i_q: f64) -> Message {
+    Message::CurrentCommand(CurrentCommand { slip, i_d, i_q })
 }
 
 fn feedback(speed: f64, plant_time: f64) -> Message {
@@ -150,8 +150,8 @@ fn current_command_round_trips_within_half_a_step() {
             panic!("{decoded:?}")
         };
         assert_within_half_step(c.slip, slip, 0.01, "slip");
-        assert_within_half_step(c.id, id, 0.001, "id");
-        assert_within_half_step(c.iq, iq, 0.001, "iq");
+        assert_within_half_step(c.i_d, id, 0.001, "id");
+        assert_within_half_step(c.i_q, iq, 0.001, "iq");
     }
 }
 
@@ -369,7 +369,7 @@ fn quantization_error_is_at_most_half_a_step_over_every_range() {
             field::ID,
             |v| command(0.0, v, 0.0),
             |m| match m {
-                Message::CurrentCommand(c) => c.id,
+                Message::CurrentCommand(c) => c.i_d,
                 _ => f64::NAN,
             },
         ),
@@ -378,7 +378,7 @@ fn quantization_error_is_at_most_half_a_step_over_every_range() {
             field::IQ,
             |v| command(0.0, 0.0, v),
             |m| match m {
-                Message::CurrentCommand(c) => c.iq,
+                Message::CurrentCommand(c) => c.i_q,
                 _ => f64::NAN,
             },
         ),
@@ -622,8 +622,8 @@ proptest! {
         prop_assert!(!saturated.any());
         let Message::CurrentCommand(c) = decoded else { panic!("{decoded:?}") };
         assert_within_half_step(c.slip, slip, 0.01, "slip");
-        assert_within_half_step(c.id, id, 0.001, "id");
-        assert_within_half_step(c.iq, iq, 0.001, "iq");
+        assert_within_half_step(c.i_d, id, 0.001, "id");
+        assert_within_half_step(c.i_q, iq, 0.001, "iq");
         let (decoded, saturated) = round_trip(&feedback(speed, plant_time));
         prop_assert!(!saturated.any());
         let Message::SpeedFeedback(f) = decoded else { panic!("{decoded:?}") };

@@ -245,8 +245,8 @@ fn can_decode_checks_the_frames_of_the_run_it_is_given() {
         let mut f = c
             .encode(&Message::CurrentCommand(CurrentCommand {
                 slip: 1.0,
-                id: 4.0,
-                iq: 0.5,
+                i_d: 4.0,
+                i_q: 0.5,
             }))
             .frame;
         sender.stamp(&mut f).unwrap();

@@ -146,8 +146,8 @@ fn frames_of_another_run_are_rejected_and_counted() {
     let mut foreign = codec().sender(MessageKind::CurrentCommand).for_run(run_b);
     let cmd = CurrentCommand {
         slip: 5.0,
-        id: 4.0,
-        iq: 1.0,
+        i_d: 4.0,
+        i_q: 1.0,
     };
     // One every two periods of the plant's clock (4 ms wall at half real time).
     for _ in 0..200 {
@@ -376,8 +376,8 @@ fn a_cangen_flood_on_the_command_id_applies_no_forged_command() {
     let mut genuine = codec().sender(MessageKind::CurrentCommand).for_run(run);
     let cmd = CurrentCommand {
         slip: 5.0,
-        id: 4.0,
-        iq: 1.0,
+        i_d: 4.0,
+        i_q: 1.0,
     };
     let period = Duration::from_secs_f64(1e-3 / time_scale);
     let start = Instant::now();
@@ -459,8 +459,8 @@ fn the_cantools_witness_computes_the_same_crc_under_a_run_identity() {
             &mut s,
             CurrentCommand {
                 slip,
-                id: 4.0,
-                iq: 1.173,
+                i_d: 4.0,
+                i_q: 1.173,
             },
         );
         let o = Command::new(ifoc_tests::python())

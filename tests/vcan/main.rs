@@ -37,13 +37,13 @@ fn messages() -> Vec<Message> {
     vec![
         Message::CurrentCommand(CurrentCommand {
             slip: 16.04,
-            id: 4.0,
-            iq: 1.173,
+            i_d: 4.0,
+            i_q: 1.173,
         }),
         Message::CurrentCommand(CurrentCommand {
             slip: -250.5,
-            id: 0.0,
-            iq: -31.9,
+            i_d: 0.0,
+            i_q: -31.9,
         }),
         Message::SpeedFeedback(SpeedFeedback {
             speed: 99.987,
@@ -89,7 +89,7 @@ fn close(a: &Message, b: &Message) -> bool {
     let near = |x: f64, y: f64, step: f64| (x - y).abs() <= 0.5 * step + 1e-12;
     match (a, b) {
         (Message::CurrentCommand(x), Message::CurrentCommand(y)) => {
-            near(x.slip, y.slip, 0.01) && near(x.id, y.id, 0.001) && near(x.iq, y.iq, 0.001)
+            near(x.slip, y.slip, 0.01) && near(x.i_d, y.i_d, 0.001) && near(x.i_q, y.i_q, 0.001)
         }
         (Message::SpeedFeedback(x), Message::SpeedFeedback(y)) => {
             near(x.speed, y.speed, 0.001)
@@ -133,8 +133,8 @@ fn injected_bad_frames_are_classified() {
     let cmd = c
         .encode(&Message::CurrentCommand(CurrentCommand {
             slip: 1.0,
-            id: 4.0,
-            iq: 0.5,
+            i_d: 4.0,
+            i_q: 0.5,
         }))
         .frame;
     let stamped = |s: &mut ifoc_protocol::E2eSender| {
@@ -252,8 +252,8 @@ fn candump_records_what_the_rig_sends_and_the_rig_reads_it_back() {
     let dir = temp_dir("vcan-candump");
     let m = Message::CurrentCommand(CurrentCommand {
         slip: 16.04,
-        id: 4.0,
-        iq: 1.173,
+        i_d: 4.0,
+        i_q: 1.173,
     });
     let frames = protected(&m, 0, 16);
     let candump = Command::new("candump")

@@ -21,8 +21,8 @@ pub fn message_values(m: &Message) -> Map<String, Value> {
     match m {
         Message::CurrentCommand(c) => {
             v.insert("Slip".into(), json!(c.slip));
-            v.insert("Id".into(), json!(c.id));
-            v.insert("Iq".into(), json!(c.iq));
+            v.insert("Id".into(), json!(c.i_d));
+            v.insert("Iq".into(), json!(c.i_q));
         }
         Message::SpeedFeedback(f) => {
             v.insert("Speed".into(), json!(f.speed));
@@ -257,8 +257,8 @@ pub fn build_message(name: &str, values: &[String]) -> Result<Message> {
     let m = match name {
         "CurrentCommand" => Message::CurrentCommand(CurrentCommand {
             slip: num("Slip", None)?,
-            id: num("Id", None)?,
-            iq: num("Iq", None)?,
+            i_d: num("Id", None)?,
+            i_q: num("Iq", None)?,
         }),
         "SpeedFeedback" => Message::SpeedFeedback(SpeedFeedback {
             speed: num("Speed", None)?,
@@ -411,8 +411,8 @@ mod tests {
             m,
             Message::CurrentCommand(CurrentCommand {
                 slip: 1.5,
-                id: 4.0,
-                iq: -0.7
+                i_d: 4.0,
+                i_q: -0.7
             })
         );
         assert!(build_message("CurrentCommand", &["Slip=1".into()])

@@ -695,8 +695,8 @@ impl PlantNode {
                     if self.state == NodeState::Running {
                         self.applied = MotorInputs {
                             u1: c.slip,
-                            u2: c.id,
-                            u3: c.iq,
+                            u2: c.i_d,
+                            u3: c.i_q,
                         };
                         self.guard.applied(c);
                     }
@@ -896,8 +896,8 @@ impl ControllerNode {
             last_error: 0.0,
             last_command: CurrentCommand {
                 slip: 0.0,
-                id: 0.0,
-                iq: 0.0,
+                i_d: 0.0,
+                i_q: 0.0,
             },
             saturated_frames: 0,
             feedback_echo: None,
@@ -1000,14 +1000,14 @@ impl ControllerNode {
             let c = self.ifoc.step(self.speed, self.w_ref);
             CurrentCommand {
                 slip: c.u1,
-                id: c.u2,
-                iq: c.u3,
+                i_d: c.u2,
+                i_q: c.u3,
             }
         } else {
             CurrentCommand {
                 slip: 0.0,
-                id: 0.0,
-                iq: 0.0,
+                i_d: 0.0,
+                i_q: 0.0,
             }
         };
         self.last_command = cmd;
@@ -1141,7 +1141,7 @@ mod tests {
         let held = r.plant.config.initial_command;
         assert_eq!(
             (held.u1, held.u2, held.u3),
-            (first.slip, first.id, first.iq)
+            (first.slip, first.i_d, first.i_q)
         );
         // Both setups come back from their JSON unchanged.
         let back: Resolved = serde_json::from_str(&serde_json::to_string(&r).unwrap()).unwrap();
@@ -1286,7 +1286,7 @@ mod tests {
                         let u = *plant.applied();
                         only_sent &= sent
                             .iter()
-                            .any(|c| c.slip == u.u1 && c.id == u.u2 && c.iq == u.u3);
+                            .any(|c| c.slip == u.u1 && c.i_d == u.u2 && c.i_q == u.u3);
                     }
                 }
                 plant.step(t);

@@ -1250,8 +1250,8 @@ mod tests {
         let mut f = codec()
             .encode(&Message::CurrentCommand(CurrentCommand {
                 slip: 1.0,
-                id: 4.0,
-                iq: 1.0,
+                i_d: 4.0,
+                i_q: 1.0,
             }))
             .frame;
         sender.stamp(&mut f).unwrap();
