@@ -2,8 +2,9 @@
 //!
 //! Two steps, as in ripgrep: clap parses and validates what the user typed (every number is
 //! checked where it is read, so an error names the flag), then the real objects are built from
-//! it and the subcommand runs. Library errors are typed; this file turns them into messages and
-//! exit codes (0 success, 1 a check failed, 2 bad input).
+//! it and the subcommand runs. Library errors are typed; this file turns them into messages, and
+//! `ifoc_rig::experiment::exit` into exit codes (0 passed, 1 a check failed, 2 bad input, 3 the
+//! environment lacks something, 4 the run did not complete).
 
 use anyhow::{Context, Result};
 use clap::{Args, Parser, Subcommand};
@@ -43,8 +44,8 @@ enum Command {
     /// extrapolate the jump load to zero rate.
     Sweep(SweepArgs),
     /// Forward frames between the plant's and the controller's CAN interfaces, applying a
-    /// scenario's bus faults on the run's time (started by `rig run` when the scenario has bus
-    /// faults; see `rig/src/realtime/gateway.rs`).
+    /// scenario's bus faults and wire model on the run's time (started by `rig run` when the
+    /// scenario has bus faults or a `[bus] bitrate`; see `rig/src/realtime/gateway.rs`).
     Gateway(GatewayArgs),
     /// Resolve a scenario into what each node process is given (`plant.json`: motor, load,
     /// rates, timeouts; `controller.json`: drive settings and its estimate ĉ1(t), never the
@@ -81,8 +82,8 @@ struct RunArgs {
     /// CAN interface the nodes talk on (the plant's, when a gateway is put in).
     #[arg(long, default_value = "vcan0")]
     bus: String,
-    /// The controller's CAN interface when the scenario has bus faults: `rig gateway` then
-    /// forwards between `--bus` (the plant) and this one, applying the faults.
+    /// The controller's CAN interface when the scenario has bus faults or a bitrate: `rig
+    /// gateway` then forwards between `--bus` (the plant) and this one, applying them.
     #[arg(long, default_value = "vcan1")]
     controller_bus: String,
     /// Simulated seconds per wall second (slow down on a slow or emulated machine), in [1e-3, 1e3].
@@ -269,13 +270,13 @@ struct CampaignArgs {
     max_cases: u64,
     /// Where the cases run: in-process (`sim`, in parallel) or on the node processes over
     /// SocketCAN (`vcan`: one after another, each on fresh processes and a bus checked idle, a
-    /// gateway in where a case has bus faults).
+    /// gateway in where a case has bus faults or a bitrate).
     #[arg(long, value_enum, default_value_t = CampaignMode::Sim)]
     mode: CampaignMode,
     /// `--mode vcan`: the CAN interface of the nodes (the plant's, with a gateway).
     #[arg(long, default_value = "vcan0")]
     bus: String,
-    /// `--mode vcan`: the controller's interface when a case has bus faults.
+    /// `--mode vcan`: the controller's interface when a case has bus faults or a bitrate.
     #[arg(long, default_value = "vcan1")]
     controller_bus: String,
     /// `--mode vcan`: simulated seconds per wall second.

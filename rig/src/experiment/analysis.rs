@@ -1,4 +1,5 @@
-//! Jump detection from traces alone, and the checks of a run against the theory.
+//! Jump detection from traces alone, and the hysteresis width; the checks of a run against the
+//! theory are in [`crate::experiment::checks`].
 //!
 //! A *jump* is the operating point leaving its branch of equilibria for another one: the
 //! current level `r = u3/u2⁰` changes fast and by much while the load barely moves and κ and the

@@ -5,7 +5,7 @@
 //! | 0 | the run (or every case) passed |
 //! | 1 | a check failed: an expectation did not hold, or the trace diverged (NaN or inf) |
 //! | 2 | bad input: a flag, a scenario or campaign file, an output folder that cannot be used |
-//! | 3 | the environment lacks something the command needs (no SocketCAN, a missing tool) |
+//! | 3 | the environment lacks something the command needs: no SocketCAN, no such interface, the bus in use by another run ([`of_error`]) |
 //! | 4 | the run did not complete: interrupted, a node died without a fault scheduling it, a trace that stops before the scenario's end |
 
 use crate::experiment::checks::RunReport;

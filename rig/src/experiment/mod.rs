@@ -4,8 +4,8 @@
 //! model ([`faults`]), the pure nodes and the loops around them ([`nodes`], [`node_loop`]), the
 //! transport interface with the in-process bus and the wire model ([`bus`], [`wire`]), the
 //! simulation engine ([`sim`]), traces ([`trace`]), analysis of a trace ([`analysis`],
-//! [`sweep`]), the checks that make a verdict ([`checks`]) and the exit codes outcomes map to
-//! ([`exit`]).
+//! [`sweep`]), the checks that make a verdict ([`checks`]), the exit codes outcomes map to
+//! ([`exit`]) and the work sharing over threads that sweeps and campaigns run on ([`parallel`]).
 //!
 //! It must not touch what the layers above own: no sockets, no processes, no shared memory,
 //! no terminal. Its only I/O is reading a scenario file and writing a trace to a writer it is

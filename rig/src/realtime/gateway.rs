@@ -226,8 +226,6 @@ pub fn run(
             }
         }
     };
-    // Sends what the wire delivers by run time `until` (the clock reads `t`), recording how
-    // late each went out.
     // The gateway's wake-up latency (wall s): committed frames go out this much before their
     // delivery time, so that on average they leave when the model says (arbitration is still
     // decided at the true time: only what is already on the model's bus goes early).

@@ -10,7 +10,11 @@
 //! never a wall-clock reading: a late wake-up runs the missed steps back to back (counted as
 //! overruns), so no step of the model is ever skipped.
 //!
-//! Start-up: each node announces `Ready` in its status frame every 100 ms (simulated) until the
+//! In lockstep the plant has no timer: it waits for each command (at most two control periods),
+//! integrates one control period and answers at once.
+//!
+//! Start-up: each node announces `Ready` in its status frame every 100 ms of wall time, whatever
+//! the time scale, until the
 //! rig's `RigControl` frame says `Start` for its run id; `Stop` ends the loop at once. At the end a
 //! node prints one JSON line on stdout with its counters and wake-up latency percentiles.
 //!

@@ -37,7 +37,7 @@ pub struct RunOptions {
     pub lockstep: bool,
     /// Output folder.
     pub out: PathBuf,
-    /// The controller's CAN interface when the scenario's bus faults put `rig gateway` between
+    /// The controller's CAN interface when the scenario's bus faults or bitrate put `rig gateway` between
     /// the plant (on `bus`) and the controller (on this one).
     pub controller_bus: String,
 }
@@ -115,7 +115,7 @@ fn node_binary(name: &str) -> Result<PathBuf> {
 pub struct BusLog {
     /// Frames seen, by message.
     pub frames: std::collections::BTreeMap<String, u64>,
-    /// Last state each node reported.
+    /// Last state the plant reported.
     pub plant_state: Option<NodeState>,
     /// Last state the controller reported.
     pub controller_state: Option<NodeState>,
@@ -495,7 +495,7 @@ pub struct ProcessRun {
     pub interrupted: Option<&'static str>,
     /// Why the run did not complete, one line each: a node that died without a `kill_process`
     /// fault scheduling it, an interruption, the wall-time budget. Empty: the processes ran to
-    /// the end (the trace's coverage is checked on top, by `experiment::evaluate`).
+    /// the end (the trace's coverage is checked on top, by `experiment::checks::Evaluator`).
     pub incomplete: Vec<String>,
     /// When the scenario's `kill_process` fault killed the plant (simulated s), if it did.
     pub plant_killed_at: Option<f64>,
@@ -954,7 +954,7 @@ pub fn run_processes(
     })
 }
 
-/// The start of the line `experiment::evaluate` gives a trace that ends before the scenario.
+/// The start of the line `experiment::checks::Evaluator` gives a trace that ends before the scenario.
 const TRACE_ENDS_EARLY: &str = "the trace ends at t = ";
 
 /// Coverage when the scenario's `kill_process` fault killed the plant at `t_kill`: the motor

@@ -224,7 +224,7 @@ pub enum Backpressure {
 
 impl Default for Backpressure {
     /// `WaitUpTo(10 ms)`: lossless while the recorder, once its queue is full, polls at least
-    /// every 10 ms (it polls every 1 ms by default); a stall of at most 10 ms when it dies.
+    /// every 10 ms (it polls every 5 ms by default); a stall of at most 10 ms when it dies.
     fn default() -> Self {
         Backpressure::WaitUpTo(Duration::from_millis(10))
     }
@@ -386,7 +386,7 @@ pub enum PublishError {
 /// Publishes one stream of samples of a run (plant or controller).
 ///
 /// A publish copies the sample once, into shared memory, and allocates nothing on the heap
-/// (checked by `rig/tests/no_alloc.rs`). That is why the workspace pins iceoryx2 0.9.3: from
+/// (checked by `tests/no_alloc`). That is why the workspace pins iceoryx2 0.9.3: from
 /// 0.10.0 on, every loan allocates, and the send frees, a 48-byte reference-counted block
 /// (`ChunkMutSharedState`, built in `SampleMutUninit::new`), whichever loan or send method is
 /// used.
@@ -1084,7 +1084,7 @@ pub struct CleanupReport {
 /// (node and service management files) and the segments `/dev/shm/<prefix>*` (sample memory,
 /// connections, service state; see [`TelemetryConfig::prefix`]). A run whose ports and nodes
 /// were all dropped leaves the empty folders `services/` and `nodes/` and one 16-byte segment
-/// (`…_node.0_10_0.global_mgmt`); a killed process also leaves its node and service files and
+/// (`…_node.<iceoryx2 version>.global_mgmt`, `0_9_3` as pinned); a killed process also leaves its node and service files and
 /// the segments of its ports.
 /// Call it once no publisher or recorder of the run is open. A missing `run_dir` is nothing to do.
 pub fn cleanup(run_dir: &StdPath) -> io::Result<CleanupReport> {

@@ -728,7 +728,7 @@ pub fn run(
 }
 
 /// Runs the cases over SocketCAN, one after another, each on fresh node processes (and a
-/// gateway where the case has bus faults) on a bus checked idle, each case's folder the full
+/// gateway where the case has bus faults or a bitrate) on a bus checked idle, each case's folder the full
 /// run folder of `rig run`. The results are written as [`run`] writes them.
 pub fn run_on_bus(
     c: &Campaign,
