@@ -437,7 +437,7 @@ fn check_reaction(
             );
             let class = e
                 .class
-                .unwrap_or(crate::experiment::nodes::E2eClass::WrongCrc);
+                .unwrap_or(crate::experiment::scenario::E2eClass::WrongCrc);
             let period = 1.0 / s.rates.control_hz;
             let within = e.within_periods.unwrap_or(0.0);
             let want = NodeEvent::Detected(node, class);

@@ -31,8 +31,8 @@
 //! (`seed`, the fault's position, the frame's alive counter unwrapped over the run), so sim and
 //! the gateway lose and delay the same frames.
 
-use crate::experiment::scenario::{Fault, FaultKind};
-use ifoc_protocol::{Codec, Frame, MessageKind, SignalLayout};
+use crate::experiment::scenario::{parse_target, Fault, FaultKind, Target};
+use ifoc_protocol::{Codec, Frame};
 use serde::{Deserialize, Serialize};
 
 /// What the faults did to the traffic.
@@ -88,119 +88,6 @@ pub const ERROR_FRAME_CLASS: u32 = 0x0000_0008;
 /// Whether a scenario fault acts on the bus (everything but `kill_process`).
 pub fn is_bus_fault(f: &Fault) -> bool {
     f.kind != FaultKind::KillProcess
-}
-
-/// What a fault's `target` names.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub enum Target {
-    /// Whole frames of one or two messages.
-    Messages([Option<MessageKind>; 2]),
-    /// One signal of a message.
-    Signal(MessageKind, &'static SignalLayout),
-}
-
-impl Target {
-    /// Whether frames with `id` are targeted.
-    fn hits(&self, codec: &Codec, id: u32) -> bool {
-        match self {
-            Target::Messages(ks) => ks.iter().flatten().any(|&k| codec.id(k) == id),
-            Target::Signal(k, _) => codec.id(*k) == id,
-        }
-    }
-
-    /// The message of a one-message target.
-    pub fn message(&self) -> Option<MessageKind> {
-        match *self {
-            Target::Messages([Some(k), None]) => Some(k),
-            Target::Signal(k, _) => Some(k),
-            _ => None,
-        }
-    }
-}
-
-/// The messages a fault may target: every message of the DBC but the rig's `RigControl`.
-const TARGETS: [MessageKind; 4] = [
-    MessageKind::CurrentCommand,
-    MessageKind::SpeedFeedback,
-    MessageKind::ControllerStatus,
-    MessageKind::PlantStatus,
-];
-
-/// Resolves a fault's `target` by DBC message or signal name (see the module documentation).
-pub fn parse_target(name: &str) -> Result<Target, String> {
-    let codec = ifoc_protocol::bundled_codec();
-    let one = |k| Target::Messages([Some(k), None]);
-    match name {
-        "command" => return Ok(one(MessageKind::CurrentCommand)),
-        "feedback" => return Ok(one(MessageKind::SpeedFeedback)),
-        "status" => {
-            return Ok(Target::Messages([
-                Some(MessageKind::ControllerStatus),
-                Some(MessageKind::PlantStatus),
-            ]))
-        }
-        _ => {}
-    }
-    if name == MessageKind::RigControl.name() {
-        return Err(
-            "RigControl is the rig's own message (it starts and stops the run) and no fault target"
-                .into(),
-        );
-    }
-    if let Some(k) = TARGETS.iter().find(|k| k.name() == name) {
-        return Ok(one(*k));
-    }
-    let signal_of = |k: MessageKind, s: &str| -> Option<&'static SignalLayout> {
-        codec.layout(k).signals().iter().find(|g| g.name() == s)
-    };
-    if let Some((m, s)) = name.split_once('.') {
-        let Some(&k) = TARGETS.iter().find(|k| k.name() == m) else {
-            return Err(format!(
-                "unknown message {m:?} in target {name:?}; the messages are {}",
-                names()
-            ));
-        };
-        return signal_of(k, s)
-            .map(|g| Target::Signal(k, g))
-            .ok_or_else(|| {
-                format!(
-                    "message {m} has no signal {s:?}; its signals are {}",
-                    codec
-                        .layout(k)
-                        .signals()
-                        .iter()
-                        .map(|g| g.name())
-                        .collect::<Vec<_>>()
-                        .join(", ")
-                )
-            });
-    }
-    let found: Vec<(MessageKind, &'static SignalLayout)> = TARGETS
-        .iter()
-        .filter_map(|&k| signal_of(k, name).map(|g| (k, g)))
-        .collect();
-    match found.as_slice() {
-        [(k, g)] => Ok(Target::Signal(*k, g)),
-        [] => Err(format!(
-            "unknown target {name:?}: name a message ({}, or command, feedback, status) or a signal (Message.Signal, as in protocol/ifoc.dbc)",
-            names()
-        )),
-        many => Err(format!(
-            "signal {name:?} is in {}: say which, as Message.{name}",
-            many.iter()
-                .map(|(k, _)| k.name())
-                .collect::<Vec<_>>()
-                .join(" and ")
-        )),
-    }
-}
-
-fn names() -> String {
-    TARGETS
-        .iter()
-        .map(|k| k.name())
-        .collect::<Vec<_>>()
-        .join(", ")
 }
 
 /// A uniform number in `[0, 1)` for the `k`-th draw of fault `index` under `seed`
@@ -441,6 +328,7 @@ impl FaultModel {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use ifoc_protocol::MessageKind;
     use ifoc_protocol::{crc_matches, Message, SpeedFeedback};
 
     fn fault(kind: FaultKind, target: Option<&str>, at: f64, duration: f64) -> Fault {

@@ -18,7 +18,7 @@
 //! per run and hands it to both processes.
 
 use crate::experiment::bus::BusEvent;
-use crate::experiment::scenario::{Profile, ProfileCursor, Scenario};
+use crate::experiment::scenario::{E2eClass, Profile, ProfileCursor, Scenario};
 use ifoc_controller::{DriveSettings, Ifoc};
 use ifoc_plant::{Motor, MotorInputs, MotorParams, MotorState, Rk4Map};
 use ifoc_protocol::bundled_codec as codec;
@@ -334,51 +334,6 @@ const DETECTED: [[&str; 7]; 2] = [
         "controller: E2E detected error_frame",
     ],
 ];
-
-/// The classes a node's E2E receiver counts, as a `detected` expectation names them.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum E2eClass {
-    /// A frame whose CRC (over the run identity too) does not match.
-    WrongCrc,
-    /// A frame that repeats the previous alive counter.
-    RepeatedCounter,
-    /// An accepted frame after a gap in the alive counter.
-    LostFrames,
-    /// A frame of the wrong length.
-    WrongLength,
-    /// No valid frame within the receive timeout.
-    Timeout,
-    /// A frame of another run (its CRC matches another run identity's).
-    WrongRun,
-    /// An error frame on the bus (counted by every receiver that gets it).
-    ErrorFrame,
-}
-
-impl E2eClass {
-    /// All of them, in the order of [`DETECTED`].
-    pub const ALL: [E2eClass; 7] = [
-        E2eClass::WrongCrc,
-        E2eClass::RepeatedCounter,
-        E2eClass::LostFrames,
-        E2eClass::WrongLength,
-        E2eClass::Timeout,
-        E2eClass::WrongRun,
-        E2eClass::ErrorFrame,
-    ];
-
-    fn count(self, s: &RxStats) -> u64 {
-        match self {
-            E2eClass::WrongCrc => s.wrong_crc,
-            E2eClass::RepeatedCounter => s.repeated_counter,
-            E2eClass::LostFrames => s.lost,
-            E2eClass::WrongLength => s.wrong_length,
-            E2eClass::Timeout => s.timeouts,
-            E2eClass::WrongRun => s.wrong_run,
-            E2eClass::ErrorFrame => s.error_frames,
-        }
-    }
-}
 
 /// When a receiver first counted each E2E class in an episode: a class is reported at its
 /// first count after the start or after an accepted frame, so a fault that corrupts every

@@ -79,6 +79,7 @@
 
 use ifoc_controller::DriveSettings;
 use ifoc_plant::MotorParams;
+use ifoc_protocol::{Codec, MessageKind, RxStats, SignalLayout};
 use serde::de::{self, Deserializer, MapAccess, Visitor};
 use serde::{Deserialize, Serialize};
 use std::fmt;
@@ -844,7 +845,7 @@ pub struct Expect {
     pub node: Option<NodeName>,
     /// The E2E class that must be counted (`detected`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub class: Option<crate::experiment::nodes::E2eClass>,
+    pub class: Option<E2eClass>,
     /// Reaction time allowed (s): from the fault's start (`safe_state`) or end (`recovers`).
     #[serde(
         default,
@@ -973,8 +974,8 @@ fn check_fault(f: &Fault, duration: f64, bitrate: Option<u32>) -> Result<(), Str
                 return Err(format!("id {id:#x} is not an 11-bit identifier (0 to 0x7FF)"))
             }
             (None, Some(_)) => {}
-            (Some(t), None) => match crate::experiment::faults::parse_target(t)? {
-                crate::experiment::faults::Target::Messages([Some(_), None]) => {}
+            (Some(t), None) => match parse_target(t)? {
+                Target::Messages([Some(_), None]) => {}
                 _ => return Err(format!("babbling floods at one message's id; {t:?} is not one message")),
             },
         },
@@ -989,7 +990,7 @@ fn check_fault(f: &Fault, duration: f64, bitrate: Option<u32>) -> Result<(), Str
             ))
         }
         (TargetKind::Message, Some(t)) => {
-            if let crate::experiment::faults::Target::Signal(k, g) = crate::experiment::faults::parse_target(t)? {
+            if let Target::Signal(k, g) = parse_target(t)? {
                 return Err(format!(
                     "{kind} acts on whole frames: name the message ({}), not its signal {}",
                     k.name(),
@@ -997,15 +998,15 @@ fn check_fault(f: &Fault, duration: f64, bitrate: Option<u32>) -> Result<(), Str
                 ));
             }
         }
-        (TargetKind::Signal, Some(t)) => match crate::experiment::faults::parse_target(t)? {
-            crate::experiment::faults::Target::Signal(k, g) if g.is_e2e() => {
+        (TargetKind::Signal, Some(t)) => match parse_target(t)? {
+            Target::Signal(k, g) if g.is_e2e() => {
                 return Err(format!(
                     "{}.{} is the message's E2E protection, which {kind} re-encodes: use repeat_counter or corrupt_crc for it",
                     k.name(),
                     g.name()
                 ))
             }
-            crate::experiment::faults::Target::Signal(..) => {}
+            Target::Signal(..) => {}
             _ => {
                 return Err(format!(
                     "{kind} acts on one signal: name it as Message.Signal (e.g. SpeedFeedback.Speed), not a message"
@@ -1503,6 +1504,168 @@ impl Scenario {
             faults,
             expect,
         })
+    }
+}
+
+// Fault targets and E2E classes: the names a scenario uses for what a fault acts on and what
+// a `detected` expectation waits for, shared by the fault model and the nodes.
+
+/// What a fault's `target` names.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Target {
+    /// Whole frames of one or two messages.
+    Messages([Option<MessageKind>; 2]),
+    /// One signal of a message.
+    Signal(MessageKind, &'static SignalLayout),
+}
+
+impl Target {
+    /// Whether frames with `id` are targeted.
+    pub(crate) fn hits(&self, codec: &Codec, id: u32) -> bool {
+        match self {
+            Target::Messages(ks) => ks.iter().flatten().any(|&k| codec.id(k) == id),
+            Target::Signal(k, _) => codec.id(*k) == id,
+        }
+    }
+
+    /// The message of a one-message target.
+    pub fn message(&self) -> Option<MessageKind> {
+        match *self {
+            Target::Messages([Some(k), None]) => Some(k),
+            Target::Signal(k, _) => Some(k),
+            _ => None,
+        }
+    }
+}
+
+/// The messages a fault may target: every message of the DBC but the rig's `RigControl`.
+const TARGETS: [MessageKind; 4] = [
+    MessageKind::CurrentCommand,
+    MessageKind::SpeedFeedback,
+    MessageKind::ControllerStatus,
+    MessageKind::PlantStatus,
+];
+
+/// Resolves a fault's `target` by DBC message or signal name (see the module documentation).
+pub fn parse_target(name: &str) -> Result<Target, String> {
+    let codec = ifoc_protocol::bundled_codec();
+    let one = |k| Target::Messages([Some(k), None]);
+    match name {
+        "command" => return Ok(one(MessageKind::CurrentCommand)),
+        "feedback" => return Ok(one(MessageKind::SpeedFeedback)),
+        "status" => {
+            return Ok(Target::Messages([
+                Some(MessageKind::ControllerStatus),
+                Some(MessageKind::PlantStatus),
+            ]))
+        }
+        _ => {}
+    }
+    if name == MessageKind::RigControl.name() {
+        return Err(
+            "RigControl is the rig's own message (it starts and stops the run) and no fault target"
+                .into(),
+        );
+    }
+    if let Some(k) = TARGETS.iter().find(|k| k.name() == name) {
+        return Ok(one(*k));
+    }
+    let signal_of = |k: MessageKind, s: &str| -> Option<&'static SignalLayout> {
+        codec.layout(k).signals().iter().find(|g| g.name() == s)
+    };
+    if let Some((m, s)) = name.split_once('.') {
+        let Some(&k) = TARGETS.iter().find(|k| k.name() == m) else {
+            return Err(format!(
+                "unknown message {m:?} in target {name:?}; the messages are {}",
+                names()
+            ));
+        };
+        return signal_of(k, s)
+            .map(|g| Target::Signal(k, g))
+            .ok_or_else(|| {
+                format!(
+                    "message {m} has no signal {s:?}; its signals are {}",
+                    codec
+                        .layout(k)
+                        .signals()
+                        .iter()
+                        .map(|g| g.name())
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                )
+            });
+    }
+    let found: Vec<(MessageKind, &'static SignalLayout)> = TARGETS
+        .iter()
+        .filter_map(|&k| signal_of(k, name).map(|g| (k, g)))
+        .collect();
+    match found.as_slice() {
+        [(k, g)] => Ok(Target::Signal(*k, g)),
+        [] => Err(format!(
+            "unknown target {name:?}: name a message ({}, or command, feedback, status) or a signal (Message.Signal, as in protocol/ifoc.dbc)",
+            names()
+        )),
+        many => Err(format!(
+            "signal {name:?} is in {}: say which, as Message.{name}",
+            many.iter()
+                .map(|(k, _)| k.name())
+                .collect::<Vec<_>>()
+                .join(" and ")
+        )),
+    }
+}
+
+fn names() -> String {
+    TARGETS
+        .iter()
+        .map(|k| k.name())
+        .collect::<Vec<_>>()
+        .join(", ")
+}
+
+/// The classes a node's E2E receiver counts, as a `detected` expectation names them.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum E2eClass {
+    /// A frame whose CRC (over the run identity too) does not match.
+    WrongCrc,
+    /// A frame that repeats the previous alive counter.
+    RepeatedCounter,
+    /// An accepted frame after a gap in the alive counter.
+    LostFrames,
+    /// A frame of the wrong length.
+    WrongLength,
+    /// No valid frame within the receive timeout.
+    Timeout,
+    /// A frame of another run (its CRC matches another run identity's).
+    WrongRun,
+    /// An error frame on the bus (counted by every receiver that gets it).
+    ErrorFrame,
+}
+
+impl E2eClass {
+    /// All of them, in the order of the nodes' event names (`nodes::DETECTED`).
+    pub const ALL: [E2eClass; 7] = [
+        E2eClass::WrongCrc,
+        E2eClass::RepeatedCounter,
+        E2eClass::LostFrames,
+        E2eClass::WrongLength,
+        E2eClass::Timeout,
+        E2eClass::WrongRun,
+        E2eClass::ErrorFrame,
+    ];
+
+    /// How many of this class `s` counts.
+    pub fn count(self, s: &RxStats) -> u64 {
+        match self {
+            E2eClass::WrongCrc => s.wrong_crc,
+            E2eClass::RepeatedCounter => s.repeated_counter,
+            E2eClass::LostFrames => s.lost,
+            E2eClass::WrongLength => s.wrong_length,
+            E2eClass::Timeout => s.timeouts,
+            E2eClass::WrongRun => s.wrong_run,
+            E2eClass::ErrorFrame => s.error_frames,
+        }
     }
 }
 
