@@ -248,6 +248,24 @@ impl ValueTable for FaultCode {
     }
 }
 
+/// The inverse of `state as u8` (the form telemetry samples carry a state in).
+impl TryFrom<u8> for NodeState {
+    type Error = u8;
+
+    fn try_from(v: u8) -> Result<Self, u8> {
+        Self::VARIANTS.get(usize::from(v)).map(|&(s, _)| s).ok_or(v)
+    }
+}
+
+/// The inverse of `fault as u8` (the form telemetry samples carry a fault in).
+impl TryFrom<u8> for FaultCode {
+    type Error = u8;
+
+    fn try_from(v: u8) -> Result<Self, u8> {
+        Self::VARIANTS.get(usize::from(v)).map(|&(f, _)| f).ok_or(v)
+    }
+}
+
 impl ValueTable for RigCommand {
     const VARIANTS: &'static [(Self, &'static str)] = &[
         (RigCommand::None, "none"),

@@ -878,3 +878,16 @@ fn a_signal_reads_and_writes_by_name_as_the_codec_encodes_it() {
     assert_eq!(speed.read(&f), speed.max());
     assert!(layout.counter().is_e2e() && layout.crc().is_e2e() && !speed.is_e2e());
 }
+
+#[test]
+fn states_and_faults_read_back_from_their_u8() {
+    for (s, _) in <NodeState as crate::message::ValueTable>::VARIANTS {
+        assert_eq!(NodeState::try_from(*s as u8), Ok(*s));
+    }
+    for (f, _) in <FaultCode as crate::message::ValueTable>::VARIANTS {
+        assert_eq!(FaultCode::try_from(*f as u8), Ok(*f));
+    }
+    assert_eq!(NodeState::try_from(5), Err(5));
+    assert_eq!(FaultCode::try_from(6), Err(6));
+    assert_eq!(FaultCode::try_from(200), Err(200));
+}

@@ -33,7 +33,6 @@ use iceoryx2::port::{BackpressureAction, BackpressureInfo, LoanError, ReceiveErr
 use iceoryx2::prelude::*;
 use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenOrCreateError;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
-use ifoc_protocol::{FaultCode, NodeState};
 use serde::{Deserialize, Serialize};
 use std::collections::{BTreeMap, VecDeque};
 use std::fs::File;
@@ -70,9 +69,9 @@ pub struct PlantSample {
     pub u3: f64,
     /// Steps that missed their real-time deadline so far.
     pub overruns: u64,
-    /// [`NodeState`] as `u8` (see [`node_state_from_u8`]).
+    /// [`ifoc_protocol::NodeState`] as `u8` (`NodeState::try_from` reads it back).
     pub state: u8,
-    /// [`FaultCode`] as `u8` (see [`fault_code_from_u8`]).
+    /// [`ifoc_protocol::FaultCode`] as `u8` (`FaultCode::try_from` reads it back).
     pub fault: u8,
 }
 
@@ -102,37 +101,10 @@ pub struct ControllerSample {
     pub c1_hat: f64,
     /// Steps that missed their real-time deadline so far.
     pub overruns: u64,
-    /// [`NodeState`] as `u8` (see [`node_state_from_u8`]).
+    /// [`ifoc_protocol::NodeState`] as `u8` (`NodeState::try_from` reads it back).
     pub state: u8,
-    /// [`FaultCode`] as `u8` (see [`fault_code_from_u8`]).
+    /// [`ifoc_protocol::FaultCode`] as `u8` (`FaultCode::try_from` reads it back).
     pub fault: u8,
-}
-
-/// The inverse of `state as u8` for a [`NodeState`].
-pub fn node_state_from_u8(v: u8) -> Option<NodeState> {
-    [
-        NodeState::Init,
-        NodeState::Ready,
-        NodeState::Running,
-        NodeState::Fault,
-        NodeState::SafeStop,
-    ]
-    .into_iter()
-    .find(|s| *s as u8 == v)
-}
-
-/// The inverse of `fault as u8` for a [`FaultCode`].
-pub fn fault_code_from_u8(v: u8) -> Option<FaultCode> {
-    [
-        FaultCode::None,
-        FaultCode::CommandTimeout,
-        FaultCode::FeedbackTimeout,
-        FaultCode::E2eError,
-        FaultCode::DeadlineOverrun,
-        FaultCode::StoppedByRig,
-    ]
-    .into_iter()
-    .find(|f| *f as u8 == v)
 }
 
 /// A sample type that travels as telemetry: one stream per type.
@@ -1255,6 +1227,7 @@ fn count_files(dir: &StdPath) -> io::Result<usize> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use ifoc_protocol::{FaultCode, NodeState};
     use std::thread::{self, JoinHandle};
 
     /// The motor's c1 in these tests (1/s); the controller runs with κ = 2.
@@ -1691,25 +1664,6 @@ mod tests {
             assert_eq!(row.w, -row.t);
         }
         assert!(rows.iter().any(|r| r.kappa == 0.0) && rows.iter().any(|r| r.kappa == 2.0));
-    }
-
-    #[test]
-    fn telemetry_state_codes_round_trip() {
-        for s in [
-            NodeState::Init,
-            NodeState::Ready,
-            NodeState::Running,
-            NodeState::Fault,
-            NodeState::SafeStop,
-        ] {
-            assert_eq!(node_state_from_u8(s as u8), Some(s));
-        }
-        assert_eq!(node_state_from_u8(200), None);
-        assert_eq!(
-            fault_code_from_u8(FaultCode::StoppedByRig as u8),
-            Some(FaultCode::StoppedByRig)
-        );
-        assert_eq!(fault_code_from_u8(200), None);
     }
 
     fn tolerant_message_count(bytes: &[u8]) -> usize {
