@@ -1,4 +1,5 @@
-//! CRC-8 SAE J1850, the checksum of the end-to-end protection.
+//! CRC-8 SAE J1850, the checksum of the end-to-end protection, computed by the `crc` crate's
+//! [`::crc::CRC_8_SAE_J1850`] (table-driven, the table built at compile time; no allocation).
 //!
 //! The polynomial is x⁸ + x⁴ + x³ + x² + 1 (0x1D), the register starts at 0xFF and the result is
 //! inverted (XOR 0xFF); no bit reflection. This is the CRC of AUTOSAR's `Crc_CalculateCRC8`, whose
@@ -13,79 +14,73 @@
 //! the data id means a frame that arrives with the wrong identifier (or is decoded as the wrong
 //! message) fails its CRC even when the payload is intact.
 
+use ::crc::{Algorithm, Crc, CRC_8_SAE_J1850};
+
+/// The algorithm's parameters, as the `crc` crate catalogues them.
+const ALGORITHM: &Algorithm<u8> = &CRC_8_SAE_J1850;
+
 /// Generator polynomial of CRC-8 SAE J1850 (x⁸ + x⁴ + x³ + x² + 1, the x⁸ term implied).
-pub const POLY: u8 = 0x1D;
+pub const POLY: u8 = ALGORITHM.poly;
 /// Initial register value.
-pub const INIT: u8 = 0xFF;
+pub const INIT: u8 = ALGORITHM.init;
 /// Value XORed onto the register at the end.
-pub const XOR_OUT: u8 = 0xFF;
+pub const XOR_OUT: u8 = ALGORITHM.xorout;
 
-/// Byte-wise lookup table, built at compile time.
-const TABLE: [u8; 256] = build_table();
+// The catalogue entry is the CRC described above: checked at compile time.
+const _: () = assert!(
+    ALGORITHM.width == 8
+        && POLY == 0x1D
+        && INIT == 0xFF
+        && XOR_OUT == 0xFF
+        && !ALGORITHM.refin
+        && !ALGORITHM.refout
+        && ALGORITHM.check == 0x4B
+);
 
-const fn build_table() -> [u8; 256] {
-    let mut table = [0u8; 256];
-    let mut byte = 0;
-    while byte < 256 {
-        let mut crc = byte as u8;
-        let mut bit = 0;
-        while bit < 8 {
-            crc = if crc & 0x80 != 0 {
-                (crc << 1) ^ POLY
-            } else {
-                crc << 1
-            };
-            bit += 1;
-        }
-        table[byte] = crc;
-        byte += 1;
-    }
-    table
-}
-
-/// Feeds `bytes` into a running CRC register (no initial value, no final XOR applied here).
-fn update(mut crc: u8, bytes: &[u8]) -> u8 {
-    for &b in bytes {
-        crc = TABLE[usize::from(crc ^ b)];
-    }
-    crc
-}
+/// The CRC engine with its byte-wise lookup table, built at compile time.
+static CRC8: Crc<u8> = Crc::<u8>::new(ALGORITHM);
 
 /// CRC-8 SAE J1850 of `bytes` (init 0xFF, final XOR 0xFF).
 pub fn crc8_j1850(bytes: &[u8]) -> u8 {
-    update(INIT, bytes) ^ XOR_OUT
+    CRC8.checksum(bytes)
 }
 
 /// The end-to-end CRC of a frame: CRC-8 SAE J1850 over the data id `message_id` (low byte, then
 /// high byte) followed by `payload`, which is the frame's bytes 0..=6.
 pub fn e2e_crc(message_id: u16, payload: &[u8]) -> u8 {
-    let crc = update(INIT, &message_id.to_le_bytes());
-    update(crc, payload) ^ XOR_OUT
+    let mut digest = CRC8.digest();
+    digest.update(&message_id.to_le_bytes());
+    digest.update(payload);
+    digest.finalize()
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use proptest::prelude::*;
 
-    /// Bit-at-a-time reference, straight from the definition.
+    /// Bit-at-a-time reference, straight from the definition (its constants written out, not
+    /// taken from the crate).
     fn reference(bytes: &[u8]) -> u8 {
-        let mut crc = INIT;
+        let mut crc = 0xFFu8;
         for &b in bytes {
             crc ^= b;
             for _ in 0..8 {
                 crc = if crc & 0x80 != 0 {
-                    (crc << 1) ^ POLY
+                    (crc << 1) ^ 0x1D
                 } else {
                     crc << 1
                 };
             }
         }
-        crc ^ XOR_OUT
+        crc ^ 0xFF
     }
 
     #[test]
     fn check_value_of_123456789_is_0x4b() {
         assert_eq!(crc8_j1850(b"123456789"), 0x4B);
+        assert_eq!(reference(b"123456789"), 0x4B);
+        assert_eq!((POLY, INIT, XOR_OUT), (0x1D, 0xFF, 0xFF));
     }
 
     #[test]
@@ -95,6 +90,27 @@ mod tests {
             assert_eq!(crc8_j1850(&bytes), reference(&bytes), "len {len}");
         }
         assert_eq!(crc8_j1850(&[]), INIT ^ XOR_OUT);
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(2000))]
+
+        #[test]
+        fn equals_the_bitwise_reference_over_random_inputs(
+            bytes in proptest::collection::vec(any::<u8>(), 0..64),
+        ) {
+            prop_assert_eq!(crc8_j1850(&bytes), reference(&bytes));
+        }
+
+        #[test]
+        fn e2e_crc_equals_the_reference_over_id_then_payload(
+            id in any::<u16>(),
+            payload in proptest::array::uniform7(any::<u8>()),
+        ) {
+            let mut all = id.to_le_bytes().to_vec();
+            all.extend_from_slice(&payload);
+            prop_assert_eq!(e2e_crc(id, &payload), reference(&all));
+        }
     }
 
     #[test]
