@@ -1,7 +1,7 @@
 //! Nothing allocates on the heap in the nodes' loop bodies: the pure plant and controller nodes
 //! (receive, step, tick, encode, E2E), the node loops the processes run (generic over the
-//! transport, here on the in-process bus with its wire and fault models) and the telemetry
-//! publish. dhat's testing mode counts every
+//! transport, here on the in-process bus with its wire and fault models), the wake-up latency
+//! histogram and the telemetry publish. dhat's testing mode counts every
 //! heap block this process allocates; each check runs a warm-up first, then asserts that the
 //! steady state allocated no block at all.
 //!
@@ -118,6 +118,21 @@ fn the_loop_bodies_allocate_nothing() {
         plant.node.rx_stats().ok > 1000,
         "commands reached the plant"
     );
+
+    // The wake-up latency histogram the processes' loops record into every period (its bounds
+    // are allocated when it is made, never after), across its whole range and the overflow.
+    let mut hist = ifoc_rig::realtime::rt::LatencyHistogram::default();
+    let before = blocks();
+    for i in 0..50_000i64 {
+        hist.record((i * 7_919) % 30_000_000 - 1_000);
+        hist.record_many(i * 401, (i % 3) as u64);
+    }
+    assert_eq!(
+        blocks() - before,
+        0,
+        "100 000 latency histogram records allocated"
+    );
+    assert!(hist.count() > 50_000 && hist.quantile_us(0.99).is_some());
 
     // The telemetry publish. The recorder drains in its own thread, but only between the
     // counted windows, so what is counted is the publishing thread's alone. Each window stays

@@ -228,32 +228,41 @@ impl PeriodicTimer {
     }
 }
 
-/// Wake-up latency histogram: 1 µs buckets up to 20 ms, then one overflow bucket. Fixed size,
-/// no allocation after construction.
+/// The largest latency with a bucket of its own (µs); anything longer falls in the overflow bucket.
+const OVERFLOW_US: u64 = 20_000;
+
+/// Significant figures of the HDR histogram: with 4, every value below 2¹⁵ = 32 768 has a bucket
+/// of its own, so 1 µs units up to [`OVERFLOW_US`] are counted exactly, not approximately.
+const SIGNIFICANT_FIGURES: u8 = 4;
+
+/// Wake-up latency histogram: 1 µs buckets up to 20 ms, then one overflow bucket. The counts
+/// live in an [`hdrhistogram::Histogram`] of whole microseconds whose bounds (0–20 000 µs, exact
+/// at every value) are allocated at construction and never resized, so recording allocates
+/// nothing.
 #[derive(Debug, Clone)]
 pub struct LatencyHistogram {
-    buckets: Box<[u64; 20_001]>,
-    count: u64,
+    /// Counts by whole microsecond, the overflow bucket at [`OVERFLOW_US`].
+    hist: hdrhistogram::Histogram<u64>,
     max_ns: i64,
 }
 
 impl Default for LatencyHistogram {
     fn default() -> Self {
-        Self {
-            buckets: Box::new([0; 20_001]),
-            count: 0,
-            max_ns: 0,
-        }
+        let hist = hdrhistogram::Histogram::new_with_bounds(1, OVERFLOW_US, SIGNIFICANT_FIGURES)
+            .expect("valid histogram bounds");
+        Self { hist, max_ns: 0 }
     }
 }
 
 impl LatencyHistogram {
+    /// The bucket of a latency (ns): its whole microseconds, at most [`OVERFLOW_US`].
+    fn bucket(ns: i64) -> u64 {
+        (ns.max(0) as u64 / 1000).min(OVERFLOW_US)
+    }
+
     /// Records one latency (ns).
     pub fn record(&mut self, ns: i64) {
-        let us = (ns.max(0) / 1000) as usize;
-        self.buckets[us.min(20_000)] += 1;
-        self.count += 1;
-        self.max_ns = self.max_ns.max(ns);
+        self.record_many(ns, 1);
     }
 
     /// Records `n` latencies of `ns` each (nothing when `n` is 0).
@@ -261,18 +270,16 @@ impl LatencyHistogram {
         if n == 0 {
             return;
         }
-        let us = (ns.max(0) / 1000) as usize;
-        self.buckets[us.min(20_000)] += n;
-        self.count += n;
+        // The bucket is within the bounds, so this neither fails nor resizes.
+        self.hist.saturating_record_n(Self::bucket(ns), n);
         self.max_ns = self.max_ns.max(ns);
     }
 
     /// Adds every latency `other` recorded.
     pub fn merge(&mut self, other: &LatencyHistogram) {
-        for (a, b) in self.buckets.iter_mut().zip(other.buckets.iter()) {
-            *a += b;
-        }
-        self.count += other.count;
+        self.hist
+            .add(&other.hist)
+            .expect("histograms of the same bounds add");
         self.max_ns = self.max_ns.max(other.max_ns);
     }
 
@@ -283,7 +290,7 @@ impl LatencyHistogram {
 
     /// Samples recorded.
     pub fn count(&self) -> u64 {
-        self.count
+        self.hist.len()
     }
 
     /// Largest latency (ns).
@@ -301,24 +308,19 @@ impl LatencyHistogram {
         })
     }
 
-    /// The `q`-quantile (0–1) in µs, to the bucket's upper edge; `None` when empty.
+    /// The `q`-quantile (0–1) in µs, to the bucket's upper edge; `None` when empty. The overflow
+    /// bucket's upper edge is the maximum.
     pub fn quantile_us(&self, q: f64) -> Option<f64> {
-        if self.count == 0 {
+        if self.hist.is_empty() {
             return None;
         }
-        let target = ((q.clamp(0.0, 1.0) * self.count as f64).ceil() as u64).max(1);
-        let mut seen = 0;
-        for (i, n) in self.buckets.iter().enumerate() {
-            seen += n;
-            if seen >= target {
-                return Some(if i == 20_000 {
-                    self.max_ns as f64 / 1000.0
-                } else {
-                    (i + 1) as f64
-                });
-            }
-        }
-        Some(self.max_ns as f64 / 1000.0)
+        // The smallest bucket whose cumulative count reaches ⌈q·count⌉ (at least 1).
+        let us = self.hist.value_at_quantile(q.clamp(0.0, 1.0));
+        Some(if us >= OVERFLOW_US {
+            self.max_ns as f64 / 1000.0
+        } else {
+            (us + 1) as f64
+        })
     }
 }
 
@@ -366,6 +368,132 @@ mod tests {
         h.record(50_000_000);
         assert_eq!(h.max_ns(), 50_000_000);
         assert_eq!(h.quantile_us(1.0), Some(50_000.0));
+    }
+
+    /// The histogram as it was before it was kept in an HDR histogram: an array of 1 µs buckets
+    /// and an overflow bucket, walked to ⌈q·count⌉.
+    struct Buckets {
+        counts: Vec<u64>,
+        count: u64,
+        max_ns: i64,
+    }
+
+    impl Buckets {
+        fn new() -> Self {
+            Self {
+                counts: vec![0; 20_001],
+                count: 0,
+                max_ns: 0,
+            }
+        }
+
+        fn record_many(&mut self, ns: i64, n: u64) {
+            if n == 0 {
+                return;
+            }
+            let us = (ns.max(0) / 1000) as usize;
+            self.counts[us.min(20_000)] += n;
+            self.count += n;
+            self.max_ns = self.max_ns.max(ns);
+        }
+
+        fn quantile_us(&self, q: f64) -> Option<f64> {
+            if self.count == 0 {
+                return None;
+            }
+            let target = ((q.clamp(0.0, 1.0) * self.count as f64).ceil() as u64).max(1);
+            let mut seen = 0;
+            for (i, n) in self.counts.iter().enumerate() {
+                seen += n;
+                if seen >= target {
+                    return Some(if i == 20_000 {
+                        self.max_ns as f64 / 1000.0
+                    } else {
+                        (i + 1) as f64
+                    });
+                }
+            }
+            Some(self.max_ns as f64 / 1000.0)
+        }
+    }
+
+    /// Over random latencies across 0–25 ms (some in the overflow bucket, some negative), with
+    /// repeated records and a merge, every quantile equals the plain bucket array's.
+    #[test]
+    fn quantiles_equal_those_of_plain_1_us_buckets() {
+        let mut state = 0x9E37_79B9_7F4A_7C15u64;
+        let mut next = move || {
+            // xorshift64*
+            state ^= state >> 12;
+            state ^= state << 25;
+            state ^= state >> 27;
+            state.wrapping_mul(0x2545_F491_4F6C_DD1D)
+        };
+        for round in 0..20 {
+            let (mut a, mut b) = (LatencyHistogram::default(), LatencyHistogram::default());
+            let mut want = Buckets::new();
+            let samples = 1 + next() % 5_000;
+            for i in 0..samples {
+                // Mostly short, as wake-ups are, with a long tail.
+                let r = next();
+                let ns = match r % 10 {
+                    0 => (r >> 8) as i64 % 25_000_000,
+                    1 => -((r >> 8) as i64 % 2_000),
+                    _ => (r >> 8) as i64 % 200_000,
+                };
+                let n = if i % 7 == 0 { next() % 4 } else { 1 };
+                let h = if i % 2 == 0 { &mut a } else { &mut b };
+                if n == 1 {
+                    h.record(ns);
+                } else {
+                    h.record_many(ns, n);
+                }
+                want.record_many(ns, n);
+            }
+            a.merge(&b);
+            assert_eq!(a.count(), want.count, "round {round}");
+            assert_eq!(a.max_ns(), want.max_ns, "round {round}");
+            for k in 0..=1000 {
+                let q = k as f64 / 1000.0;
+                assert_eq!(
+                    a.quantile_us(q),
+                    want.quantile_us(q),
+                    "round {round}, q {q}"
+                );
+            }
+            for q in [0.5, 0.9, 0.99, 0.999, 0.9999, -1.0, 2.0] {
+                assert_eq!(
+                    a.quantile_us(q),
+                    want.quantile_us(q),
+                    "round {round}, q {q}"
+                );
+            }
+            assert_eq!(
+                a.to_json()["p99"],
+                serde_json::json!(want.quantile_us(0.99))
+            );
+        }
+        let empty = LatencyHistogram::default();
+        assert_eq!(empty.quantile_us(0.5), None);
+        assert_eq!(
+            empty.to_json(),
+            serde_json::json!({"count": 0, "p50": null, "p99": null, "max": 0.0})
+        );
+    }
+
+    /// The JSON keeps its shape: count, p50, p99 (bucket upper edges, µs) and max (µs).
+    #[test]
+    fn the_json_has_count_p50_p99_and_max() {
+        let mut h = LatencyHistogram::default();
+        h.record_many(12_345, 98);
+        h.record(30_000_000);
+        h.record(7_900);
+        assert_eq!(
+            h.to_json(),
+            serde_json::json!({"count": 100, "p50": 13.0, "p99": 13.0, "max": 30_000.0})
+        );
+        h.raise_max(31_000_000);
+        assert_eq!(h.quantile_us(1.0), Some(31_000.0));
     }
 
     /// Deadlines are absolute: the k-th wake-up never comes before t0 + k·period, and the run's
