@@ -7,6 +7,7 @@
 
 use crate::experiment::bus::{BusEvent, Transport, TransportError};
 use ifoc_protocol::Frame;
+use nix::errno::Errno;
 use socketcan::{
     CanAnyFrame, CanFdSocket, CanFilter, CanFrame, CanSocket, EmbeddedFrame, Id, Socket,
     SocketOptions, StandardId,
@@ -30,12 +31,9 @@ enum Sock {
     Fd(CanFdSocket),
 }
 
-fn is_errno(e: &std::io::Error, errno: i32) -> bool {
-    e.raw_os_error() == Some(errno)
+fn is_errno(e: &std::io::Error, errno: Errno) -> bool {
+    e.raw_os_error() == Some(errno as i32)
 }
-
-const EAFNOSUPPORT: i32 = 97;
-const ENODEV: i32 = 19;
 
 impl SocketCanBus {
     /// Sets the receive timeout a blocking [`Transport::recv`] of `timeout` uses, ahead of time:
@@ -72,7 +70,7 @@ impl SocketCanBus {
         ];
         let ts = nix::sys::time::TimeSpec::from_duration(timeout);
         match ppoll(&mut fds, Some(ts), None) {
-            Ok(0) | Err(nix::errno::Errno::EINTR) => Ok((false, false)),
+            Ok(0) | Err(Errno::EINTR) => Ok((false, false)),
             Ok(_) => {
                 let ready = |f: &PollFd| f.revents().is_some_and(|r| !r.is_empty());
                 Ok((ready(&fds[0]), ready(&fds[1])))
@@ -82,7 +80,7 @@ impl SocketCanBus {
     }
 
     /// Waits until a frame can be read, at most `timeout` (ns resolution); false on timeout.
-    fn wait_readable(&self, timeout: Duration) -> Result<bool, nix::errno::Errno> {
+    fn wait_readable(&self, timeout: Duration) -> Result<bool, Errno> {
         use nix::poll::{ppoll, PollFd, PollFlags};
         let mut fds = [PollFd::new(self.fd(), PollFlags::POLLIN)];
         let ts = nix::sys::time::TimeSpec::from_duration(timeout);
@@ -105,16 +103,16 @@ impl SocketCanBus {
         // Probe AF_CAN first: on a kernel without CAN the interface lookup would fail first and
         // hide the real cause.
         if let Err(e) = CanSocket::open_iface(0) {
-            if is_errno(&e, EAFNOSUPPORT) {
+            if is_errno(&e, Errno::EAFNOSUPPORT) {
                 return Err(TransportError::NoCanSupport(e));
             }
         }
         let map = |e: std::io::Error| {
-            if is_errno(&e, ENODEV) || e.kind() == std::io::ErrorKind::NotFound {
+            if is_errno(&e, Errno::ENODEV) || e.kind() == std::io::ErrorKind::NotFound {
                 TransportError::NoSuchInterface {
                     iface: iface.into(),
                 }
-            } else if is_errno(&e, EAFNOSUPPORT) {
+            } else if is_errno(&e, Errno::EAFNOSUPPORT) {
                 TransportError::NoCanSupport(e)
             } else {
                 TransportError::Io {
@@ -202,8 +200,8 @@ impl SocketCanBus {
                 let cmsg = (!self.cmsg.is_empty()).then_some(self.cmsg.as_mut_slice());
                 let msg = match recvmsg::<()>(fd, &mut iov, cmsg, MsgFlags::MSG_DONTWAIT) {
                     Ok(m) => m,
-                    Err(nix::errno::Errno::EAGAIN) => return Ok(None),
-                    Err(nix::errno::Errno::EINTR) => continue,
+                    Err(Errno::EAGAIN) => return Ok(None),
+                    Err(Errno::EINTR) => continue,
                     Err(e) => return Err(io_err(&self.iface)(e)),
                 };
                 let mut t_ns = None;
@@ -245,7 +243,7 @@ pub struct Stamped {
 }
 
 /// Maps a system call's error on `iface` to a [`TransportError`].
-fn io_err(iface: &str) -> impl Fn(nix::errno::Errno) -> TransportError + '_ {
+fn io_err(iface: &str) -> impl Fn(Errno) -> TransportError + '_ {
     move |e| TransportError::Io {
         iface: iface.to_string(),
         source: e.into(),
@@ -363,7 +361,7 @@ impl Transport for SocketCanBus {
                 match self.wait_readable(timeout) {
                     Ok(true) => {}
                     Ok(false) => return Ok(None),
-                    Err(nix::errno::Errno::EINTR) => continue,
+                    Err(Errno::EINTR) => continue,
                     Err(e) => {
                         return Err(TransportError::Io {
                             iface: self.iface.clone(),
