@@ -1,0 +1,121 @@
+//! What the plot tests share: temporary folders, reading an SVG back, its texts, the drives.
+
+use ifoc_controller::DriveSettings;
+use ifoc_plant::MotorParams;
+use ifoc_theory::closed_loop::ClosedLoop;
+use plotters::style::RGBColor;
+use std::path::{Path, PathBuf};
+
+/// A fresh directory under the system temp dir, unique to this test and process.
+pub(super) fn tmp_dir(name: &str) -> PathBuf {
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos());
+    let dir = std::env::temp_dir().join(format!(
+        "ifoc-rig-plot-{}-{name}-{nanos}",
+        std::process::id()
+    ));
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+/// Reads a written plot and checks that it looks like an SVG document.
+pub(super) fn read_svg(path: &Path) -> String {
+    assert!(path.is_file(), "{} was not written", path.display());
+    let s = std::fs::read_to_string(path).unwrap();
+    let head = s.trim_start();
+    assert!(
+        head.starts_with("<svg") || head.starts_with("<?xml"),
+        "not SVG: {}",
+        &s[..s.len().min(80)]
+    );
+    assert!(s.trim_end().ends_with("</svg>"), "truncated SVG");
+    s
+}
+
+/// The contents of the SVG's `<text>` elements, trimmed and unescaped.
+pub(super) fn texts(svg: &str) -> Vec<String> {
+    svg.split("<text")
+        .skip(1)
+        .filter_map(|t| {
+            let body = &t[t.find('>')? + 1..];
+            let end = body.find("</text>")?;
+            Some(
+                body[..end]
+                    .trim()
+                    .replace("&lt;", "<")
+                    .replace("&gt;", ">")
+                    .replace("&amp;", "&"),
+            )
+        })
+        .collect()
+}
+
+/// Asserts that each of `what` is the whole content of some `<text>` element.
+pub(super) fn assert_texts(svg: &str, what: &[&str]) {
+    let all = texts(svg);
+    for w in what {
+        assert!(
+            all.iter().any(|t| t == w),
+            "no text element {w:?} in {all:?}"
+        );
+    }
+}
+
+pub(super) fn assert_has(svg: &str, what: &[&str]) {
+    for w in what {
+        assert!(svg.contains(w), "missing {w:?}");
+    }
+}
+
+pub(super) fn paper(kappa: f64) -> ClosedLoop {
+    ClosedLoop {
+        motor: MotorParams::PAPER_1CV,
+        drive: DriveSettings::DEFAULT,
+        w_ref: 100.0,
+        kappa,
+    }
+}
+
+/// A drive whose branch has Hopf points for κ around 6–10 (see `ifoc_theory::hopf` tests).
+pub(super) fn hopf_drive(kappa: f64) -> ClosedLoop {
+    ClosedLoop {
+        drive: DriveSettings {
+            u2_0: 2.5,
+            kp: 0.4,
+            ki: 9.0,
+            iq_limit: None,
+        },
+        ..paper(kappa)
+    }
+}
+
+/// How many `<polyline>`/`<line>` elements are stroked in `colour`.
+pub(super) fn stroked(svg: &str, colour: RGBColor) -> usize {
+    stroked_elements(svg, colour).count()
+}
+
+/// The `<polyline>`/`<line>` elements stroked in `colour`.
+pub(super) fn stroked_elements(svg: &str, colour: RGBColor) -> impl Iterator<Item = &str> {
+    let hex = format!(
+        "stroke=\"#{:02X}{:02X}{:02X}\"",
+        colour.0, colour.1, colour.2
+    );
+    svg.split('<')
+        .filter(move |e| (e.starts_with("polyline") || e.starts_with("line")) && e.contains(&hex))
+}
+
+/// The number of points of a `<polyline>` element.
+pub(super) fn polyline_points(element: &str) -> usize {
+    element.split("points=\"").nth(1).map_or(0, |p| {
+        p[..p.find('"').unwrap_or(0)].split_whitespace().count()
+    })
+}
+
+/// How many elements `<tag …>` are filled in `colour`.
+pub(super) fn filled(svg: &str, tag: &str, colour: RGBColor) -> usize {
+    let hex = format!("fill=\"#{:02X}{:02X}{:02X}\"", colour.0, colour.1, colour.2);
+    svg.split('<')
+        .filter(|e| e.starts_with(tag) && e.contains(&hex))
+        .count()
+}
