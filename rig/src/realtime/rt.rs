@@ -1,12 +1,14 @@
-//! Real-time plumbing for the node processes: a periodic timer on absolute CLOCK_MONOTONIC
+//! Real-time plumbing for the node processes, the gateway and the benchmarks (the supervisor
+//! uses it to leave a real-time policy and to read the clock): a periodic timer on absolute CLOCK_MONOTONIC
 //! deadlines, the optional real-time settings (SCHED_FIFO priority, locked memory, CPU
 //! affinity) each reported when the system refuses it, and an allocation-free histogram of
 //! wake-up latencies.
 //!
 //! Deadlines are absolute (`clock_nanosleep(TIMER_ABSTIME)`): the k-th wake-up is due at
 //! `t0 + k·period` whatever happened before, so lateness never accumulates. A wake-up later than
-//! one whole period is an overrun; the timer then skips the missed deadlines (counting them) so
-//! the loop does not run a burst of late steps.
+//! one whole period is an overrun; the timer then moves past the missed deadlines and reports
+//! them in `Wakeup::missed`, and the caller runs their steps back to back
+//! (`node_process::periodic`), so simulated time never skips.
 
 use nix::sys::time::TimeSpec;
 use nix::time::{clock_gettime, clock_nanosleep, ClockId, ClockNanosleepFlags};
@@ -171,7 +173,8 @@ pub struct Wakeup {
     pub tick: u64,
     /// How late the wake-up was after its deadline (ns, ≥ 0).
     pub latency_ns: i64,
-    /// Deadlines skipped because the previous step overran them.
+    /// Deadlines already past at this wake-up (the previous step overran, or the wake-up came
+    /// late).
     pub missed: u64,
 }
 

@@ -1,9 +1,10 @@
 //! Linux SocketCAN: a raw CAN socket on a vcan or real interface (`vcan0`, `can0`), through the
 //! `socketcan` crate. Classic frames only on the wire (the message set fits 8 bytes); error
 //! frames are enabled and reported as [`BusEvent::ErrorFrame`]. Blocking receive with a timeout
-//! suits a real-time thread: it sleeps in `ppoll(2)`, never spins, and its timeout has the
-//! kernel timer's resolution (`poll(2)`'s milliseconds would turn a wait for the rest of a
-//! 1 ms control period into no wait at all).
+//! suits a real-time thread: it never spins; a zero timeout polls (`ppoll(2)`), any other blocks
+//! in `read` under `SO_RCVTIMEO`, at microsecond resolution (`poll(2)`'s milliseconds would turn
+//! a wait for the rest of a 1 ms control period into no wait at all); `wait_either` sleeps in
+//! `ppoll` over two sockets.
 
 use crate::experiment::bus::{BusEvent, Transport, TransportError};
 use ifoc_protocol::Frame;
