@@ -2,10 +2,9 @@
 //! for every mode, so a campaign can aggregate folders from any of them.
 
 use crate::experiment::checks::RunReport;
-use crate::experiment::trace::TraceRow;
+use crate::experiment::trace::{TraceRow, TraceWriter};
 use anyhow::{Context, Result};
 use std::fmt::Write as _;
-use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 
 /// Files a folder may hold for the rig to replace it: what a run or a campaign writes. A folder
@@ -322,7 +321,7 @@ pub fn summary_markdown(r: &RunReport) -> String {
 #[derive(Debug)]
 pub struct TraceFile {
     path: PathBuf,
-    w: BufWriter<std::fs::File>,
+    w: TraceWriter<std::fs::File>,
     err: Option<std::io::Error>,
 }
 
@@ -331,19 +330,19 @@ impl TraceFile {
     pub fn create(path: &Path) -> Result<TraceFile> {
         let f = std::fs::File::create(path)
             .with_context(|| format!("cannot write {}", path.display()))?;
-        let mut w = BufWriter::with_capacity(1 << 16, f);
-        let err = writeln!(w, "{}", crate::experiment::trace::CSV_HEADER).err();
+        let w = TraceWriter::with_capacity(1 << 16, f)
+            .with_context(|| format!("cannot write {}", path.display()))?;
         Ok(TraceFile {
             path: path.to_path_buf(),
             w,
-            err,
+            err: None,
         })
     }
 
     /// Appends a row.
     pub fn push(&mut self, r: &TraceRow) {
         if self.err.is_none() {
-            self.err = r.write_csv(&mut self.w).err();
+            self.err = self.w.push(r).err();
         }
     }
 

@@ -1,11 +1,13 @@
 //! Traces: one fixed-size row per recorded instant, the same in every mode of the rig, and
-//! their CSV form.
+//! their CSV form (the `csv` crate; each value in the shortest form that reads back to the same
+//! `f64`, non-finite ones as `NaN`, `inf` and `-inf`).
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use std::io::{self, Write};
 
-/// One recorded instant of a run. SI units.
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
+/// One recorded instant of a run. SI units. The fields are in the order of the CSV columns
+/// ([`CSV_HEADER`]): the CSV is written and read by position.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 pub struct TraceRow {
     /// Simulated time (s).
     pub t: f64,
@@ -61,37 +63,71 @@ impl TraceRow {
             self.r,
         ]
     }
+}
 
-    /// Writes the row as one CSV line (shortest round-trip representation of each value).
-    pub fn write_csv(&self, w: &mut impl Write) -> io::Result<()> {
-        writeln!(
-            w,
-            "{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
-            self.t,
-            self.x1,
-            self.x2,
-            self.w,
-            self.w_ref,
-            self.speed_error,
-            self.integral,
-            self.u1,
-            self.u2,
-            self.u3,
-            self.t_m,
-            self.t_e,
-            self.kappa,
-            self.r
-        )
+/// The number of columns of a trace.
+const COLUMNS: usize = 14;
+
+/// A trace written as CSV row by row: the header when created, then one line per
+/// [`TraceWriter::push`], through a buffer of its own (nothing else is held).
+#[derive(Debug)]
+pub struct TraceWriter<W: Write> {
+    csv: csv::Writer<W>,
+}
+
+impl<W: Write> TraceWriter<W> {
+    /// Writes the header into a buffer of `capacity` bytes in front of `w`.
+    pub fn with_capacity(capacity: usize, w: W) -> io::Result<Self> {
+        let mut csv = csv::WriterBuilder::new()
+            // The header's names are the columns', not the fields'.
+            .has_headers(false)
+            .buffer_capacity(capacity)
+            .from_writer(w);
+        csv.write_record(CSV_HEADER.split(',')).map_err(into_io)?;
+        Ok(TraceWriter { csv })
+    }
+
+    /// Writes the header (the default buffer in front of `w`).
+    pub fn new(w: W) -> io::Result<Self> {
+        Self::with_capacity(8 << 10, w)
+    }
+
+    /// Appends a row.
+    pub fn push(&mut self, r: &TraceRow) -> io::Result<()> {
+        self.csv.serialize(r).map_err(into_io)
+    }
+
+    /// The writer underneath (what it has been handed so far, short of the buffer).
+    pub fn get_ref(&self) -> &W {
+        self.csv.get_ref()
+    }
+
+    /// Hands the buffer to the writer underneath and flushes it.
+    pub fn flush(&mut self) -> io::Result<()> {
+        self.csv.flush()
+    }
+
+    /// Flushes and returns the writer underneath.
+    pub fn finish(self) -> io::Result<W> {
+        self.csv.into_inner().map_err(|e| e.into_error())
     }
 }
 
-/// Writes a whole trace as CSV with a header line.
-pub fn write_csv(rows: &[TraceRow], w: &mut impl Write) -> io::Result<()> {
-    writeln!(w, "{CSV_HEADER}")?;
-    for r in rows {
-        r.write_csv(w)?;
+/// The I/O error inside a CSV error (the only kind writing numbers can meet).
+fn into_io(e: csv::Error) -> io::Error {
+    match e.into_kind() {
+        csv::ErrorKind::Io(e) => e,
+        other => io::Error::other(format!("{other:?}")),
     }
-    Ok(())
+}
+
+/// Writes a whole trace as CSV with a header line, and flushes `w`.
+pub fn write_csv(rows: &[TraceRow], w: &mut impl Write) -> io::Result<()> {
+    let mut t = TraceWriter::new(w)?;
+    for r in rows {
+        t.push(r)?;
+    }
+    t.finish()?.flush()
 }
 
 /// Why a trace CSV could not be read.
@@ -113,54 +149,62 @@ pub enum ReadCsvError {
     },
 }
 
-/// Reads a trace written by [`write_csv`] (or by any tool writing the same columns).
+/// Reads a trace written by [`write_csv`] (or by any tool writing the same columns). Fields
+/// are trimmed; blank lines are skipped.
 pub fn read_csv(text: &str) -> Result<Vec<TraceRow>, ReadCsvError> {
-    let mut lines = text.lines();
-    if lines.next().map(str::trim) != Some(CSV_HEADER) {
+    let mut rdr = csv::ReaderBuilder::new()
+        .has_headers(true)
+        .flexible(true)
+        .trim(csv::Trim::All)
+        .from_reader(text.as_bytes());
+    let header_ok = rdr
+        .headers()
+        .is_ok_and(|h| h.iter().eq(CSV_HEADER.split(',')));
+    if !header_ok {
         return Err(ReadCsvError::Header);
     }
     let mut rows = Vec::new();
-    for (i, line) in lines.enumerate() {
-        if line.trim().is_empty() {
+    let mut record = csv::StringRecord::new();
+    loop {
+        let more = rdr.read_record(&mut record).map_err(|e| {
+            let line = e.position().map_or(0, |p| p.line() as usize);
+            match e.into_kind() {
+                csv::ErrorKind::Io(e) => ReadCsvError::Io(e),
+                kind => ReadCsvError::Row {
+                    line,
+                    reason: format!("{kind:?}"),
+                },
+            }
+        })?;
+        if !more {
+            break;
+        }
+        // A line of blanks: one empty field once trimmed.
+        if record.len() == 1 && record[0].is_empty() {
             continue;
         }
-        let mut v = [0.0; 14];
-        let mut n = 0;
-        for (k, field) in line.split(',').enumerate() {
-            if k >= 14 {
-                return Err(ReadCsvError::Row {
-                    line: i + 2,
-                    reason: "more than 14 columns".into(),
-                });
+        let line = record.position().map_or(0, |p| p.line() as usize);
+        let row = |reason: String| ReadCsvError::Row { line, reason };
+        match record.len() {
+            COLUMNS => {}
+            n if n > COLUMNS => return Err(row(format!("more than {COLUMNS} columns"))),
+            n => return Err(row(format!("{n} columns, expected {COLUMNS}"))),
+        }
+        let r: TraceRow = record.deserialize(None).map_err(|e| {
+            let k = match e.kind() {
+                csv::ErrorKind::Deserialize { err, .. } => err.field().map(|f| f as usize),
+                _ => None,
+            };
+            match k {
+                Some(k) => row(format!(
+                    "column {} is not a number: {:?}",
+                    k + 1,
+                    record.get(k).unwrap_or_default()
+                )),
+                None => row(e.to_string()),
             }
-            v[k] = field.trim().parse().map_err(|_| ReadCsvError::Row {
-                line: i + 2,
-                reason: format!("column {} is not a number: {field:?}", k + 1),
-            })?;
-            n = k + 1;
-        }
-        if n != 14 {
-            return Err(ReadCsvError::Row {
-                line: i + 2,
-                reason: format!("{n} columns, expected 14"),
-            });
-        }
-        rows.push(TraceRow {
-            t: v[0],
-            x1: v[1],
-            x2: v[2],
-            w: v[3],
-            w_ref: v[4],
-            speed_error: v[5],
-            integral: v[6],
-            u1: v[7],
-            u2: v[8],
-            u3: v[9],
-            t_m: v[10],
-            t_e: v[11],
-            kappa: v[12],
-            r: v[13],
-        });
+        })?;
+        rows.push(r);
     }
     Ok(rows)
 }
@@ -205,5 +249,41 @@ mod tests {
         let e = read_csv(&format!("{CSV_HEADER}\n1,2,3,4,5,6,7,8,9,10,11,12,13,x\n")).unwrap_err();
         assert!(e.to_string().contains("column 14"), "{e}");
         assert!(matches!(read_csv("t,x\n"), Err(ReadCsvError::Header)));
+    }
+
+    #[test]
+    fn the_header_and_non_finite_values_read_back() {
+        let row = TraceRow {
+            t: 0.5,
+            w: f64::NAN,
+            t_e: f64::INFINITY,
+            t_m: f64::NEG_INFINITY,
+            kappa: 4.0,
+            speed_error: 5e-324,
+            integral: 1e300,
+            ..TraceRow::default()
+        };
+        let mut buf = Vec::new();
+        write_csv(&[row], &mut buf).unwrap();
+        let text = String::from_utf8(buf).unwrap();
+        let mut lines = text.lines();
+        assert_eq!(lines.next(), Some(CSV_HEADER));
+        let fields: Vec<&str> = lines.next().unwrap().split(',').collect();
+        assert_eq!((fields[3], fields[10], fields[11]), ("NaN", "-inf", "inf"));
+        let back = read_csv(&text).unwrap();
+        assert!(back[0].w.is_nan());
+        let (mut a, mut b) = (row, back[0]);
+        (a.w, b.w) = (0.0, 0.0);
+        assert_eq!(a, b);
+    }
+
+    #[test]
+    fn blank_lines_and_spaces_are_skipped_and_lines_counted() {
+        let line = "1, 2,3,4,5,6,7,8,9,10,11,12,13,14 ";
+        let rows = read_csv(&format!("{CSV_HEADER}\n\n{line}\n   \n{line}\n")).unwrap();
+        assert_eq!(rows.len(), 2);
+        assert_eq!((rows[1].x1, rows[1].r), (2.0, 14.0));
+        let e = read_csv(&format!("{CSV_HEADER}\n\n{line}\n{line},15\n")).unwrap_err();
+        assert_eq!(e.to_string(), "line 4: more than 14 columns");
     }
 }
