@@ -1,11 +1,19 @@
-//! A small work-sharing map over scoped threads, in input order.
+//! Work sharing over a local rayon thread pool, results in input order.
 
+use rayon::prelude::*;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
-use std::sync::Mutex;
 
 /// The number of threads to use by default: the machine's available parallelism.
 pub fn default_threads() -> usize {
     std::thread::available_parallelism().map_or(1, |n| n.get())
+}
+
+/// A pool of `threads` threads, at most one per item and at least one.
+fn pool(threads: usize, items: usize) -> rayon::ThreadPool {
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(threads.clamp(1, items.max(1)))
+        .build()
+        .expect("cannot start the worker threads")
 }
 
 /// Applies `f` to every item on up to `threads` threads; results come back in input order.
@@ -20,36 +28,25 @@ pub fn map_with_progress<T: Sync, R: Send>(
     f: impl Fn(&T) -> R + Sync,
     tick: impl Fn() + Sync,
 ) -> Vec<R> {
-    let next = AtomicUsize::new(0);
-    let results: Mutex<Vec<Option<R>>> = Mutex::new((0..items.len()).map(|_| None).collect());
-    std::thread::scope(|scope| {
-        for _ in 0..threads.clamp(1, items.len().max(1)) {
-            scope.spawn(|| loop {
-                let i = next.fetch_add(1, Ordering::Relaxed);
-                if i >= items.len() {
-                    break;
-                }
-                let r = f(&items[i]);
-                results.lock().expect("results lock")[i] = Some(r);
+    pool(threads, items.len()).install(|| {
+        items
+            .par_iter()
+            .map(|x| {
+                let r = f(x);
                 tick();
-            });
-        }
-    });
-    results
-        .into_inner()
-        .expect("results lock")
-        .into_iter()
-        .map(|r| r.expect("every item was processed"))
-        .collect()
+                r
+            })
+            .collect()
+    })
 }
 
 /// Applies `f` to the indices `0..n` on up to `threads` threads and hands each result to
-/// `sink` in index order, as soon as it and every earlier one are done, calling `tick` after
-/// each. At most `window` results wait for an earlier one (a thread does not start an index
-/// `window` or more past the last one handed on), so memory is bounded whatever `n` is. Once
-/// `stop` is set or `sink` fails, no new index starts; those running finish (after a failure
-/// their results are dropped). Returns how many indices started — always `0..k`, each of
-/// which finished — and the sink's first error.
+/// `sink` in index order, calling `tick` after each index completes. The indices go in
+/// chunks of `window`: a chunk runs in parallel, then its results are handed on in order
+/// before the next starts, so at most `window` results wait and memory is bounded whatever `n`
+/// is. Once `stop` is set or `sink` fails, no new index starts; those running finish (after a
+/// failure their results are dropped). Returns how many indices started — always `0..k`, each
+/// of which finished — and the sink's first error.
 pub fn for_each_ordered_until<R: Send, E: Send>(
     n: usize,
     threads: usize,
@@ -57,64 +54,45 @@ pub fn for_each_ordered_until<R: Send, E: Send>(
     stop: &AtomicBool,
     tick: impl Fn() + Sync,
     f: impl Fn(usize) -> R + Sync,
-    sink: impl FnMut(usize, R) -> Result<(), E> + Send,
+    mut sink: impl FnMut(usize, R) -> Result<(), E> + Send,
 ) -> (usize, Option<E>) {
-    struct State<R, E, S> {
-        next: usize,
-        handed: usize,
-        waiting: std::collections::BTreeMap<usize, R>,
-        sink: S,
-        error: Option<E>,
-    }
     let window = window.max(1);
-    let state = Mutex::new(State {
-        next: 0,
-        handed: 0,
-        waiting: std::collections::BTreeMap::new(),
-        sink,
-        error: None,
-    });
-    let done = std::sync::Condvar::new();
-    std::thread::scope(|scope| {
-        for _ in 0..threads.clamp(1, n.max(1)) {
-            scope.spawn(|| loop {
-                let i = {
-                    let mut s = state.lock().expect("campaign state lock");
-                    loop {
-                        if stop.load(Ordering::SeqCst) || s.error.is_some() || s.next >= n {
-                            return;
-                        }
-                        if s.next < s.handed + window {
-                            s.next += 1;
-                            break s.next - 1;
-                        }
-                        // Woken by every result handed on; one is running, so one will come.
-                        s = done.wait(s).expect("campaign state lock");
+    let pool = pool(threads, n);
+    let mut started = 0;
+    let mut error = None;
+    while started < n && error.is_none() && !stop.load(Ordering::SeqCst) {
+        let end = (started + window).min(n);
+        // Each task of the chunk takes the next index, so the indices started are always a
+        // prefix, whichever tasks the stop flag turns away.
+        let next = AtomicUsize::new(started);
+        let mut done: Vec<(usize, R)> = pool.install(|| {
+            (started..end)
+                .into_par_iter()
+                .filter_map(|_| {
+                    if stop.load(Ordering::SeqCst) {
+                        return None;
                     }
-                };
-                let r = f(i);
-                {
-                    let mut s = state.lock().expect("campaign state lock");
-                    s.waiting.insert(i, r);
-                    loop {
-                        let k = s.handed;
-                        let Some(r) = s.waiting.remove(&k) else { break };
-                        if s.error.is_none() {
-                            if let Err(e) = (s.sink)(k, r) {
-                                s.error = Some(e);
-                            }
-                        }
-                        s.handed += 1;
-                    }
-                }
-                done.notify_all();
-                tick();
-            });
+                    let i = next.fetch_add(1, Ordering::SeqCst);
+                    let r = f(i);
+                    tick();
+                    Some((i, r))
+                })
+                .collect()
+        });
+        done.sort_unstable_by_key(|(i, _)| *i);
+        started = next.into_inner();
+        debug_assert!(done
+            .iter()
+            .map(|(i, _)| *i)
+            .eq(started - done.len()..started));
+        for (i, r) in done {
+            if let Err(e) = sink(i, r) {
+                error = Some(e);
+                break;
+            }
         }
-    });
-    let s = state.into_inner().expect("campaign state lock");
-    debug_assert!(s.waiting.is_empty() && s.handed == s.next);
-    (s.next, s.error)
+    }
+    (started, error)
 }
 
 #[cfg(test)]
