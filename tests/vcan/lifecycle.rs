@@ -199,6 +199,41 @@ fn a_plant_killed_from_outside_fails_the_run_as_incomplete() {
     no_node_process_left();
 }
 
+/// The controller held by the host (SIGSTOP) for 300 ms of wall time, 30 ms of simulated time
+/// at this time scale, then let go: on the bus no command came for longer than the plant's
+/// 20 ms command timeout, so the plant enters its safe state; the feedback, though, never
+/// stopped, and the steps the controller makes up each read what had arrived by their own
+/// deadline, so the controller sees no feedback timeout (had the first made-up step taken all
+/// the queued frames, the others would have seen none and 20 of them a timeout).
+#[test]
+fn a_controller_held_by_the_host_makes_up_its_steps_on_the_feedback_that_arrived_meanwhile() {
+    let dir = temp_dir("vcan-life-stall");
+    let out = dir.join("out");
+    let rig = spawn_rig(&scenario(&dir, 2.0), &out, "0.1");
+    let (_, controller) = wait_running(&out, rig.id());
+    signal(controller, "STOP");
+    std::thread::sleep(Duration::from_millis(300));
+    signal(controller, "CONT");
+    let o = rig.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    let r = report(&out);
+    assert_eq!(r["validity"]["complete"], true, "{err}");
+    let events = |node: &str| r["extra"][node]["events"].to_string();
+    assert!(
+        events("plant").contains("command timeout, safe state"),
+        "plant: {}",
+        events("plant")
+    );
+    assert!(
+        !events("controller").contains("feedback timeout"),
+        "controller: {}",
+        events("controller")
+    );
+    let overruns = r["extra"]["controller"]["overruns"].as_u64().unwrap();
+    assert!(overruns >= 25, "the controller made up {overruns} steps");
+    no_node_process_left();
+}
+
 /// SIGINT and SIGTERM of `rig run`: stopped in order, exit 4, the report says by what; both
 /// nodes gone, no shared memory of the run left, every bus-log line decodes, and the recording
 /// is whole (the witness reads it with its footer and checks it against the trace).

@@ -217,6 +217,64 @@ fn receive_timeout_is_detected_once() {
     assert_eq!(receiver.stats().timeouts, 1);
 }
 
+/// A node's socket under arrival pacing delivers only what the kernel had received by the
+/// cut-off, in order, holding back the rest without losing it; without a cut-off it delivers
+/// everything again. (The steps a late node loop makes up each read what had arrived by their
+/// own deadline.)
+#[test]
+fn a_paced_socket_delivers_only_what_arrived_by_the_cutoff() {
+    use ifoc_rig::realtime::rt::now_ns;
+    let (mut tx, mut rx) = (open(), open());
+    rx.enable_arrival_times().unwrap();
+    let frame = |n: u8| {
+        let mut f = codec()
+            .encode(&Message::SpeedFeedback(SpeedFeedback {
+                speed: f64::from(n),
+                plant_time: 0.0,
+                cmd_echo: n,
+            }))
+            .frame;
+        codec()
+            .sender(MessageKind::SpeedFeedback)
+            .stamp(&mut f)
+            .unwrap();
+        f
+    };
+    let speed = |ev: Option<BusEvent>| match ev {
+        Some(BusEvent::Frame(f)) => match codec().decode(&f) {
+            Ok(Message::SpeedFeedback(m)) => m.cmd_echo,
+            other => panic!("expected speed feedback, got {other:?}"),
+        },
+        other => panic!("expected a frame, got {other:?}"),
+    };
+    for n in 0..3 {
+        tx.send(&frame(n)).unwrap();
+    }
+    std::thread::sleep(Duration::from_millis(20));
+    let cutoff = now_ns();
+    std::thread::sleep(Duration::from_millis(20));
+    for n in 3..6 {
+        tx.send(&frame(n)).unwrap();
+    }
+    std::thread::sleep(Duration::from_millis(20));
+    rx.deliver_arrived_by(Some(cutoff));
+    let early: Vec<u8> = (0..3)
+        .map(|_| speed(rx.recv(Duration::ZERO).unwrap()))
+        .collect();
+    assert_eq!(early, [0, 1, 2]);
+    // What came after the cut-off stays queued, also when asked again or asked to wait.
+    assert!(rx.recv(Duration::ZERO).unwrap().is_none());
+    assert!(rx.recv(Duration::from_millis(50)).unwrap().is_none());
+    rx.deliver_arrived_by(Some(now_ns()));
+    assert_eq!(speed(rx.recv(Duration::ZERO).unwrap()), 3);
+    rx.deliver_arrived_by(None);
+    let late: Vec<u8> = (0..2)
+        .map(|_| speed(rx.recv(Duration::ZERO).unwrap()))
+        .collect();
+    assert_eq!(late, [4, 5]);
+    assert!(rx.recv(Duration::from_millis(20)).unwrap().is_none());
+}
+
 /// Runs `cmd` in the background and keeps sending `frame` every 20 ms until it exits (so no
 /// sleep has to guess when a listener is ready); returns its output.
 fn send_until_exit(mut child: std::process::Child, frames: &[Frame]) -> std::process::Output {

@@ -157,7 +157,9 @@ impl LoopOutcome {
 /// Opens the bus for a node that receives `receives` (and the rig's control frames) and applies
 /// the real-time settings (reporting each on stderr).
 fn open(args: &NodeArgs, name: &str, receives: MessageKind) -> Result<SocketCanBus> {
-    let bus = SocketCanBus::open(&args.bus)?;
+    let mut bus = SocketCanBus::open(&args.bus)?;
+    // The steps a late wake-up makes up read what had arrived by their own deadlines.
+    bus.enable_arrival_times()?;
     bus.set_filters(&[codec().id(receives), codec().id(MessageKind::RigControl)])?;
     for line in apply(&args.rt) {
         eprintln!("{name}: {line}");
@@ -417,15 +419,26 @@ fn plant_sample(
     s
 }
 
-/// Runs `body(k, next_deadline_ns, out)` for steps k = 0..=n_steps on `timer`: one wake-up per
-/// step, and after a late wake-up the missed steps back to back (counted as overruns), so
-/// simulated time never skips. `body` returns false to stop (the rig's `Stop`), which marks the
-/// outcome stopped. Returns the number of steps run.
+/// One step of [`periodic`], as its body sees it.
+#[derive(Debug, Clone, Copy)]
+struct Tick {
+    /// The deadline after this wake-up's steps (monotonic ns).
+    next_due_ns: i64,
+    /// For a step run late, after the deadline of the step after it had passed (one of those a
+    /// late wake-up makes up): its own deadline, by which the frames it reads must have
+    /// arrived (see [`SocketCanBus::deliver_arrived_by`]); `None` for a step on time.
+    arrived_by_ns: Option<i64>,
+}
+
+/// Runs `body(tick, out)` for steps k = 0..=n_steps on `timer`: one wake-up per step, and after
+/// a late wake-up the missed steps back to back (counted as overruns), so simulated time never
+/// skips; each of those is told its own deadline ([`Tick::arrived_by_ns`]). `body` returns false
+/// to stop (the rig's `Stop`), which marks the outcome stopped. Returns the number of steps run.
 fn periodic(
     timer: &mut PeriodicTimer,
     out: &mut LoopOutcome,
     n_steps: u64,
-    mut body: impl FnMut(u64, i64, &mut LoopOutcome) -> Result<bool>,
+    mut body: impl FnMut(Tick, &mut LoopOutcome) -> Result<bool>,
 ) -> Result<u64> {
     let mut k = 0u64;
     while k <= n_steps {
@@ -436,7 +449,12 @@ fn periodic(
             if k > n_steps {
                 break;
             }
-            if !body(k, timer.next_due_ns(), out)? {
+            let late = now_ns() > timer.due_ns(k + 1);
+            let tick = Tick {
+                next_due_ns: timer.next_due_ns(),
+                arrived_by_ns: late.then(|| timer.due_ns(k)),
+            };
+            if !body(tick, out)? {
                 out.stopped = true;
                 return Ok(k);
             }
@@ -557,13 +575,15 @@ pub fn run_plant(
         out.steps = lp.k();
     } else {
         let mut timer = PeriodicTimer::new(period, now_ns());
-        out.steps = periodic(&mut timer, &mut out, n_steps, |_, _, out| {
+        out.steps = periodic(&mut timer, &mut out, n_steps, |tick, out| {
+            lp.bus.deliver_arrived_by(tick.arrived_by_ns);
             let overruns = out.overruns;
             let flow = lp.step(overruns, out, |node, t| {
                 publish(&mut plant_sample(node, t, overruns, &mut cursor));
             })?;
             Ok(flow == Flow::Go)
         })?;
+        lp.bus.deliver_arrived_by(None);
     }
     out.t_end = lp.node.motor().time;
     let st = lp.node.status();
@@ -596,12 +616,16 @@ pub fn run_controller(
     });
     let feedback_id = codec().id(MessageKind::SpeedFeedback);
     let period_ns = timer.period_ns();
-    let k = periodic(&mut timer, &mut out, n_steps, |_, next_due_ns, out| {
+    let k = periodic(&mut timer, &mut out, n_steps, |tick, out| {
+        let next_due_ns = tick.next_due_ns;
+        lp.bus.deliver_arrived_by(tick.arrived_by_ns);
         let t = lp.t();
-        // A tick that runs well behind its deadline (the steps a late wake-up makes up) stamps
-        // what it reads with a time older than the frames': no clock offset from those.
-        lp.node
-            .trust_clock(now_ns() <= next_due_ns - period_ns + period_ns / 4);
+        // A tick that runs behind its deadline stamps what it reads with a time older than the
+        // frames that arrived since: no clock offset from those. A step a late wake-up makes up
+        // reads only what had arrived by its own deadline, so its times are as good as on time.
+        lp.node.trust_clock(
+            tick.arrived_by_ns.is_some() || now_ns() <= next_due_ns - period_ns + period_ns / 4,
+        );
         if lp.receive()? == Flow::Stop {
             return Ok(false);
         }
@@ -642,6 +666,7 @@ pub fn run_controller(
         publish(&lp.node, t, out.overruns);
         Ok(true)
     })?;
+    lp.bus.deliver_arrived_by(None);
     out.steps = k;
     out.t_end = k as f64 * period_sim;
     let st = lp.node.status();
@@ -786,6 +811,37 @@ pub fn controller_publisher(args: &NodeArgs) -> Result<impl FnMut(&ControllerNod
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_steps_a_late_wake_up_makes_up_are_told_their_own_deadlines() {
+        // Tick 0 was due 5.5 periods ago: the first wake-up is late, steps 0–4 are made up
+        // (their successors' deadlines have passed), step 5 is on time within its period (it
+        // has half a period, 0.5 s, to start). Nothing sleeps: the test stops at step 5.
+        let period = Duration::from_secs(1);
+        let start = now_ns() - 5_500_000_000;
+        let mut timer = PeriodicTimer::new(period, start);
+        let mut out = LoopOutcome::new(timer.period_ns());
+        let mut seen = Vec::new();
+        let k = periodic(&mut timer, &mut out, 7, |tick, _| {
+            seen.push(tick);
+            Ok(seen.len() < 6)
+        })
+        .unwrap();
+        assert_eq!(k, 5, "stopped at the sixth step");
+        assert_eq!(out.overruns, 5);
+        for (i, t) in seen.iter().take(5).enumerate() {
+            assert_eq!(
+                t.arrived_by_ns,
+                Some(start + i as i64 * 1_000_000_000),
+                "step {i}"
+            );
+            assert_eq!(t.next_due_ns, start + 6_000_000_000);
+        }
+        assert_eq!(
+            seen[5].arrived_by_ns, None,
+            "the step of the wake-up itself"
+        );
+    }
 
     #[test]
     fn a_node_whose_rig_is_gone_sees_it_at_start_up() {

@@ -201,9 +201,14 @@ impl PeriodicTimer {
         self.period_ns
     }
 
+    /// The deadline of tick `k` (monotonic ns).
+    pub fn due_ns(&self, k: u64) -> i64 {
+        self.start_ns + k as i64 * self.period_ns
+    }
+
     /// The next deadline [`Self::wait`] will sleep to (monotonic ns).
     pub fn next_due_ns(&self) -> i64 {
-        self.start_ns + self.tick as i64 * self.period_ns
+        self.due_ns(self.tick)
     }
 
     /// Sleeps until the next deadline and reports how late the wake-up was.

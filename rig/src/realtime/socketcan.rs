@@ -23,8 +23,21 @@ pub struct SocketCanBus {
     /// The socket's receive timeout (`SO_RCVTIMEO`) as last set.
     rcv_timeout: Option<Duration>,
     /// Room for a received frame's control messages (receive time, drop count), made by
-    /// [`SocketCanBus::enable_logging`].
+    /// [`SocketCanBus::enable_logging`] and [`SocketCanBus::enable_arrival_times`].
     cmsg: Vec<u8>,
+    /// Arrival pacing, once [`SocketCanBus::enable_arrival_times`] has turned it on.
+    arrivals: Option<Arrivals>,
+}
+
+/// What [`SocketCanBus::deliver_arrived_by`] needs: the cut-off and the one frame read ahead of
+/// it.
+#[derive(Debug, Default)]
+struct Arrivals {
+    /// Only frames the kernel received by this time are delivered (CLOCK_REALTIME ns, the
+    /// kernel's receive stamps); `None`: everything queued.
+    cutoff_ns: Option<i64>,
+    /// A frame read past the cut-off, with its receive time: the next one delivered.
+    held: Option<(BusEvent, i64)>,
 }
 
 enum Sock {
@@ -140,6 +153,7 @@ impl SocketCanBus {
             socket,
             rcv_timeout: None,
             cmsg: Vec::new(),
+            arrivals: None,
         })
     }
 
@@ -184,6 +198,65 @@ impl SocketCanBus {
         setsockopt(&fd, sockopt::RxqOvfl, &1).map_err(io_err(&self.iface))?;
         self.cmsg = nix::cmsg_space!(nix::sys::time::TimeSpec, u32);
         Ok(())
+    }
+
+    /// Has the kernel stamp every frame as it arrives (`SO_TIMESTAMPNS`), so that
+    /// [`SocketCanBus::deliver_arrived_by`] can hold back what arrived after a moment.
+    pub fn enable_arrival_times(&mut self) -> Result<(), TransportError> {
+        use nix::sys::socket::{setsockopt, sockopt};
+        setsockopt(&self.fd(), sockopt::ReceiveTimestampns, &true).map_err(io_err(&self.iface))?;
+        if self.cmsg.is_empty() {
+            self.cmsg = nix::cmsg_space!(nix::sys::time::TimeSpec, u32);
+        }
+        self.arrivals.get_or_insert_with(Arrivals::default);
+        Ok(())
+    }
+
+    /// From now on, [`Transport::recv`] delivers only frames the kernel had received by
+    /// `monotonic_ns` (CLOCK_MONOTONIC, the clock of the real-time loops), without waiting, and
+    /// keeps the rest queued, in order; `None` delivers everything again (and waits as asked).
+    ///
+    /// A node loop that wakes up late runs the steps it missed back to back; with this, each of
+    /// them sees the frames that had arrived by its own deadline, as it would have on time,
+    /// instead of the first taking everything that queued up meanwhile and the others nothing
+    /// (which would look like a receive timeout that never happened on the bus). Needs
+    /// [`SocketCanBus::enable_arrival_times`]; a no-op without it.
+    pub fn deliver_arrived_by(&mut self, monotonic_ns: Option<i64>) {
+        let Some(a) = self.arrivals.as_mut() else {
+            return;
+        };
+        // The kernel stamps with CLOCK_REALTIME: the cut-off is moved onto it, the two clocks'
+        // difference read now (so a step of the wall clock meanwhile does no harm).
+        a.cutoff_ns = monotonic_ns
+            .map(|t| t + (crate::realtime::rt::realtime_ns() - crate::realtime::rt::now_ns()));
+    }
+
+    /// [`Transport::recv`] under arrival pacing: `None` to go on as usual.
+    fn recv_paced(&mut self) -> Result<Option<Option<BusEvent>>, TransportError> {
+        let Some(a) = self.arrivals.as_mut() else {
+            return Ok(None);
+        };
+        let cutoff = a.cutoff_ns;
+        if let Some((ev, t)) = a.held {
+            if cutoff.is_none_or(|c| t <= c) {
+                a.held = None;
+                return Ok(Some(Some(ev)));
+            }
+            return Ok(Some(None));
+        }
+        let Some(c) = cutoff else {
+            return Ok(None);
+        };
+        match self.try_recv_stamped()? {
+            Some(s) if s.t_ns <= c => Ok(Some(Some(s.event))),
+            Some(s) => {
+                if let Some(a) = self.arrivals.as_mut() {
+                    a.held = Some((s.event, s.t_ns));
+                }
+                Ok(Some(None))
+            }
+            None => Ok(Some(None)),
+        }
     }
 
     /// The next frame already queued, with the time the kernel received it, without waiting
@@ -350,6 +423,9 @@ impl Transport for SocketCanBus {
     }
 
     fn recv(&mut self, timeout: Duration) -> Result<Option<BusEvent>, TransportError> {
+        if let Some(paced) = self.recv_paced()? {
+            return Ok(paced);
+        }
         // A zero timeout polls; any other blocks in `read` under SO_RCVTIMEO (µs resolution),
         // one system call per frame, as a plain blocking socket would.
         // Below 1 µs SO_RCVTIMEO would round to 0, which means no timeout at all: poll instead.
