@@ -621,32 +621,21 @@ pub fn run_processes(
         ..Default::default()
     };
     let rec_stop = Arc::new(AtomicBool::new(false));
-    let (ready_tx, ready_rx) = std::sync::mpsc::channel::<Result<(), String>>();
     // iceoryx2 ports live on the thread that made them: the recorder is opened in its thread,
-    // which says when its subscribers exist.
+    // and this returns once its subscribers exist.
     let rec_thread = {
         let stop = Arc::clone(&rec_stop);
         let quiet = Arc::clone(&quiet);
-        std::thread::spawn(move || -> Result<crate::realtime::telemetry::Recording> {
-            let mut recorder = match crate::realtime::telemetry::Recorder::open(&tcfg, &ropts) {
-                Ok(r) => {
-                    let _ = ready_tx.send(Ok(()));
-                    r
-                }
-                Err(e) => {
-                    let _ = ready_tx.send(Err(e.to_string()));
-                    return Err(e.into());
-                }
-            };
-            recorder.run_until_with(&stop, |d| quiet.sleep(d))?;
-            Ok(recorder.finish()?)
-        })
+        crate::realtime::telemetry::Recorder::spawn(
+            std::thread::Builder::new(),
+            tcfg,
+            ropts,
+            move |mut recorder| -> Result<crate::realtime::telemetry::Recording> {
+                recorder.run_until_with(&stop, |d| quiet.sleep(d))?;
+                Ok(recorder.finish()?)
+            },
+        )?
     };
-    match ready_rx.recv() {
-        Ok(Ok(())) => {}
-        Ok(Err(e)) => bail!("cannot open the telemetry recorder: {e}"),
-        Err(_) => bail!("the telemetry recorder thread died"),
-    }
     // Started from this thread, which waits for them: a node's parent-death signal comes when
     // the thread that started it ends.
     let mut children = Children(Vec::new());

@@ -510,24 +510,15 @@ pub fn run_recorder(
         ..Default::default()
     };
     let stop = Arc::new(AtomicBool::new(false));
-    let (ready_tx, ready_rx) = mpsc::channel::<Result<(), String>>();
     let (expect_tx, expect_rx) = mpsc::channel::<(u64, u64)>();
+    let poll_interval = ropts.poll_interval;
     let recorder = {
         let stop = Arc::clone(&stop);
-        std::thread::Builder::new()
-            .name("bench-recorder".into())
-            .spawn(move || -> Result<RecorderRun> {
-                let mut rec = match Recorder::open(&cfg, &ropts) {
-                    Ok(r) => {
-                        let _ = ready_tx.send(Ok(()));
-                        r
-                    }
-                    Err(e) => {
-                        let _ = ready_tx.send(Err(e.to_string()));
-                        return Err(e.into());
-                    }
-                };
-                let poll_interval = ropts.poll_interval;
+        Recorder::spawn(
+            std::thread::Builder::new().name("bench-recorder".into()),
+            cfg,
+            ropts,
+            move |mut rec| -> Result<RecorderRun> {
                 let mut first = None;
                 // The loop of `Recorder::run_until`, marking the first sample received.
                 loop {
@@ -555,19 +546,9 @@ pub fn run_recorder(
                     end,
                     finish_s: t.elapsed().as_secs_f64(),
                 })
-            })?
+            },
+        )?
     };
-    match ready_rx.recv() {
-        Ok(Ok(())) => {}
-        Ok(Err(e)) => {
-            let _ = recorder.join();
-            bail!("cannot open the telemetry recorder: {e}");
-        }
-        Err(_) => {
-            let _ = recorder.join();
-            bail!("the telemetry recorder thread died");
-        }
-    }
     let published = publish();
     if let Ok(p) = &published {
         let _ = expect_tx.send((p.plant.published, p.controller.published));

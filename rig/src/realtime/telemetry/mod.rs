@@ -64,6 +64,8 @@ pub use self::pairing::{to_trace_rows, TraceOptions};
 pub use self::publisher::{
     Backpressure, ControllerPublisher, PlantPublisher, PublishError, TelemetryPublisher,
 };
-pub use self::recorder::{RecordCounts, RecordError, Recorder, RecorderOptions, Recording};
+pub use self::recorder::{
+    RecordCounts, RecordError, Recorder, RecorderOptions, RecorderThread, Recording, StartError,
+};
 pub use self::sample::{ControllerSample, PlantSample, TelemetrySample};
 pub use self::service::{OpenError, TelemetryConfig, DEFAULT_BUFFER_SIZE};

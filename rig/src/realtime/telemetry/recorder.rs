@@ -10,8 +10,11 @@ use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::port::ReceiveError;
 use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
+use std::io;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc;
+use std::thread::JoinHandle;
 use std::time::Duration;
 
 /// What the recorder writes besides counting.
@@ -317,6 +320,78 @@ impl Recorder {
     }
 }
 
+/// Why [`Recorder::spawn`] could not start a recorder.
+#[derive(Debug, thiserror::Error)]
+pub enum StartError {
+    /// The thread could not be started.
+    #[error(transparent)]
+    Thread(io::Error),
+    /// The recorder could not be opened (in its thread, which has ended).
+    #[error("cannot open the telemetry recorder: {0}")]
+    Open(OpenError),
+    /// The thread ended before it said whether the recorder opened.
+    #[error("the telemetry recorder thread died")]
+    Died,
+}
+
+/// A recorder running in a thread of its own, started by [`Recorder::spawn`].
+#[derive(Debug)]
+pub struct RecorderThread<R> {
+    // `None` only when the recorder did not open, and then no `RecorderThread` is handed out.
+    handle: JoinHandle<Option<R>>,
+}
+
+impl<R> RecorderThread<R> {
+    /// Waits for the thread to end and returns what its body returned; `Err` with the panic's
+    /// payload if it panicked.
+    pub fn join(self) -> std::thread::Result<R> {
+        self.handle
+            .join()
+            .map(|r| r.expect("a recorder thread is handed out only once its recorder opened"))
+    }
+}
+
+impl Recorder {
+    /// Opens a recorder for `cfg` and `opts` in a new thread made by `thread`, and runs `body`
+    /// with it there; returns once the recorder is open (its subscribers exist) or could not be.
+    /// [`RecorderThread::join`] gives what `body` returned: typically it polls until told to stop
+    /// ([`Recorder::run_until`] or a loop of its own) and returns [`Recorder::finish`]'s result.
+    ///
+    /// The recorder is opened in its thread, which then owns its iceoryx2 ports, so the thread
+    /// of the caller takes no part in recording.
+    pub fn spawn<R: Send + 'static>(
+        thread: std::thread::Builder,
+        cfg: TelemetryConfig,
+        opts: RecorderOptions,
+        body: impl FnOnce(Recorder) -> R + Send + 'static,
+    ) -> Result<RecorderThread<R>, StartError> {
+        let (ready_tx, ready_rx) = mpsc::channel::<Result<(), OpenError>>();
+        let handle = thread
+            .spawn(move || match Recorder::open(&cfg, &opts) {
+                Ok(rec) => {
+                    let _ = ready_tx.send(Ok(()));
+                    Some(body(rec))
+                }
+                Err(e) => {
+                    let _ = ready_tx.send(Err(e));
+                    None
+                }
+            })
+            .map_err(StartError::Thread)?;
+        match ready_rx.recv() {
+            Ok(Ok(())) => Ok(RecorderThread { handle }),
+            Ok(Err(e)) => {
+                let _ = handle.join();
+                Err(StartError::Open(e))
+            }
+            Err(_) => {
+                let _ = handle.join();
+                Err(StartError::Died)
+            }
+        }
+    }
+}
+
 /// The recorder's iceoryx2 service variant: `ipc` with thread-safe ports, so a [`Recorder`] is
 /// `Send`.
 type Rs = ipc_threadsafe::Service;
@@ -325,6 +400,7 @@ mod tests {
     use super::*;
     use crate::realtime::telemetry::test_support::*;
     use crate::realtime::telemetry::{cleanup, ControllerPublisher, PlantPublisher};
+    use std::sync::Arc;
     use std::thread;
     use std::time::Instant;
 
@@ -420,6 +496,56 @@ mod tests {
         assert_eq!(done.counts.controller_lost, 1);
         assert!(!done.counts.is_complete());
         drop((p, c));
+        cleanup(&dir).unwrap();
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn a_spawned_recorder_is_subscribed_when_spawn_returns_and_join_gives_its_body() {
+        let dir = run_dir("spawn");
+        let _dir_left = Leftovers(dir.clone());
+        let cfg = TelemetryConfig::new(&dir, "spawn");
+        let stop = Arc::new(AtomicBool::new(false));
+        let flag = Arc::clone(&stop);
+        let rec = Recorder::spawn(
+            thread::Builder::new().name("test-recorder".into()),
+            cfg.clone(),
+            RecorderOptions::default(),
+            move |mut r| {
+                r.run_until(&flag).unwrap();
+                (
+                    thread::current().name().map(String::from),
+                    r.finish().unwrap(),
+                )
+            },
+        )
+        .unwrap();
+        let mut p = PlantPublisher::open(&cfg).unwrap();
+        assert_eq!(p.subscribers(), 1, "subscribed before spawn returned");
+        for seq in 0..10 {
+            p.publish(&plant(seq, 1e-4)).unwrap();
+        }
+        stop.store(true, Ordering::Release);
+        let (name, done) = rec.join().unwrap();
+        assert_eq!(name.as_deref(), Some("test-recorder"));
+        assert_eq!(done.counts.plant_received, 10);
+        assert!(done.counts.is_complete(), "{:?}", done.counts);
+        drop(p);
+        // A recorder that cannot open is reported, with the reason, and its thread has ended.
+        let bad = TelemetryConfig::new("/dev/null/not-a-folder", "spawn");
+        let e = Recorder::spawn(
+            thread::Builder::new(),
+            bad,
+            RecorderOptions::default(),
+            |_| (),
+        )
+        .unwrap_err();
+        assert!(matches!(e, StartError::Open(OpenError::RunDir(_))), "{e:?}");
+        assert!(
+            e.to_string()
+                .starts_with("cannot open the telemetry recorder: "),
+            "{e}"
+        );
         cleanup(&dir).unwrap();
         std::fs::remove_dir_all(&dir).unwrap();
     }
