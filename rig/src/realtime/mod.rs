@@ -3,8 +3,8 @@
 //! It owns the node processes ([`node_process`]: the `plant` and `controller` binaries, each a
 //! periodic loop on absolute deadlines), the gateway between two interfaces that applies the
 //! faults on the bus ([`gateway`]), the supervisor of a bus run ([`supervise`]: starts and stops
-//! the processes, monitors the bus, records), SocketCAN and the candump log format
-//! ([`socketcan`], [`candump`]), the process's real-time settings ([`rt`]), telemetry over
+//! the processes, records) with its bus monitor ([`bus_monitor`]), SocketCAN and the candump
+//! log format ([`socketcan`], [`candump`]), the process's real-time settings ([`rt`]), telemetry over
 //! iceoryx2 and its MCAP recording ([`telemetry`]) and the benchmarks of this path ([`bench`]).
 //!
 //! It builds on the experiment core ([`crate::experiment`]) for everything a run means — the
@@ -12,6 +12,7 @@
 //! command line ([`crate::cli`]): reports, plots and the run folder are written above it.
 
 pub mod bench;
+pub mod bus_monitor;
 pub mod candump;
 pub mod gateway;
 pub mod node_process;
