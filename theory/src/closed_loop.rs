@@ -243,12 +243,7 @@ pub(crate) mod tests {
         ];
         let drives = [
             DriveSettings::DEFAULT,
-            DriveSettings {
-                u2_0: 2.5,
-                kp: 0.4,
-                ki: 9.0,
-                iq_limit: None,
-            },
+            crate::examples::hopf_drive(1.0).drive,
         ];
         let mut out = Vec::new();
         for motor in motors {

@@ -11,6 +11,7 @@
 pub mod branch;
 pub mod closed_loop;
 pub mod error;
+pub mod examples;
 pub mod figures;
 pub mod hopf;
 pub mod lyapunov;

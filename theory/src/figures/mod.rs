@@ -68,32 +68,8 @@ fn check_kappa_range((k0, k1): (f64, f64), n: usize) -> Result<(), TheoryError> 
 #[cfg(test)]
 pub(crate) mod tests {
     use super::*;
-    use crate::ClosedLoop;
-    use ifoc_controller::DriveSettings;
-    use ifoc_plant::MotorParams;
 
-    /// The paper's motor and default drive at `w_ref = 100` rad/s.
-    pub(crate) fn paper(kappa: f64) -> ClosedLoop {
-        ClosedLoop {
-            motor: MotorParams::PAPER_1CV,
-            drive: DriveSettings::DEFAULT,
-            w_ref: 100.0,
-            kappa,
-        }
-    }
-
-    /// A drive whose branch has Hopf points for κ around 6–10 (see the `hopf` tests).
-    pub(crate) fn hopf_drive(kappa: f64) -> ClosedLoop {
-        ClosedLoop {
-            drive: DriveSettings {
-                u2_0: 2.5,
-                kp: 0.4,
-                ki: 9.0,
-                iq_limit: None,
-            },
-            ..paper(kappa)
-        }
-    }
+    pub(crate) use crate::examples::{hopf_drive, paper};
 
     #[test]
     fn geomspace_spans_the_range_at_a_constant_ratio() {

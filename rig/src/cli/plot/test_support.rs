@@ -1,8 +1,5 @@
 //! What the plot tests share: temporary folders, reading an SVG back, its texts, the drives.
 
-use ifoc_controller::DriveSettings;
-use ifoc_plant::MotorParams;
-use ifoc_theory::closed_loop::ClosedLoop;
 use plotters::style::RGBColor;
 use std::path::{Path, PathBuf};
 
@@ -68,27 +65,7 @@ pub(super) fn assert_has(svg: &str, what: &[&str]) {
     }
 }
 
-pub(super) fn paper(kappa: f64) -> ClosedLoop {
-    ClosedLoop {
-        motor: MotorParams::PAPER_1CV,
-        drive: DriveSettings::DEFAULT,
-        w_ref: 100.0,
-        kappa,
-    }
-}
-
-/// A drive whose branch has Hopf points for κ around 6–10 (see `ifoc_theory::hopf` tests).
-pub(super) fn hopf_drive(kappa: f64) -> ClosedLoop {
-    ClosedLoop {
-        drive: DriveSettings {
-            u2_0: 2.5,
-            kp: 0.4,
-            ki: 9.0,
-            iq_limit: None,
-        },
-        ..paper(kappa)
-    }
-}
+pub(super) use ifoc_theory::examples::{hopf_drive, paper};
 
 /// How many `<polyline>`/`<line>` elements are stroked in `colour`.
 pub(super) fn stroked(svg: &str, colour: RGBColor) -> usize {
