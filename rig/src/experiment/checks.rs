@@ -546,14 +546,11 @@ impl<'a> Evaluator<'a> {
         self.events.push((t, ev));
     }
 
-    /// Takes the events of a run's report: `{t, what}` objects as the simulation and the node
-    /// processes write them (texts that name no event are skipped).
-    pub fn events_from_json(&mut self, events: &serde_json::Value) {
-        for e in events.as_array().into_iter().flatten() {
-            if let (Some(t), Some(ev)) = (
-                e["t"].as_f64(),
-                e["what"].as_str().and_then(NodeEvent::from_what),
-            ) {
+    /// Takes a run's events as the node processes report them, `(t, what)` with `what` as
+    /// [`NodeEvent::what`] writes it (texts that name no event are skipped).
+    pub fn events_named<'w>(&mut self, events: impl IntoIterator<Item = (f64, &'w str)>) {
+        for (t, what) in events {
+            if let Some(ev) = NodeEvent::from_what(what) {
                 self.event(t, ev);
             }
         }
@@ -740,23 +737,20 @@ pub fn evaluate(
     e.finish(mode, extra)
 }
 
-/// As [`evaluate`], with the nodes' events of the run for the fault reactions: each of
-/// `event_lists` a JSON array of `{t, what}` (the node processes' summaries, the simulation's
-/// outcome).
-pub fn evaluate_with_events(
+/// As [`evaluate`], with the nodes' events of the run for the fault reactions: `(t, what)` as
+/// the node processes' summaries list them.
+pub fn evaluate_with_events<'w>(
     s: &Scenario,
     mode: RunMode,
     rows: &[TraceRow],
-    event_lists: &[&serde_json::Value],
+    events: impl IntoIterator<Item = (f64, &'w str)>,
     extra: serde_json::Value,
 ) -> RunReport {
     let mut e = Evaluator::new(s);
     for r in rows {
         e.push(r);
     }
-    for list in event_lists {
-        e.events_from_json(list);
-    }
+    e.events_named(events);
     e.finish(mode, extra)
 }
 

@@ -10,7 +10,8 @@ use crate::realtime::socketcan::SocketCanBus;
 use anyhow::{Context, Result};
 use ifoc_protocol::bundled_codec as codec;
 use ifoc_protocol::{Message, MessageKind, NodeState};
-use serde_json::{json, Value};
+use serde::Serialize;
+
 use std::io::Write;
 use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -228,20 +229,39 @@ pub fn monitor(
 
 /// Bus load figures of a run: frames per simulated second and the share of a 500 kbit/s and a
 /// 1 Mbit/s bus at full rate (time scale 1), without and with worst-case bit stuffing.
-pub fn bus_load(log: &BusLog, sim_s: f64) -> Value {
+#[derive(Debug, Clone, Serialize)]
+pub struct BusLoad {
+    /// Data frames the monitor saw.
+    pub frames: u64,
+    /// Per simulated second.
+    pub frames_per_sim_s: f64,
+    /// By message.
+    pub by_message: std::collections::BTreeMap<String, u64>,
+    /// Of a 500 kbit/s bus, frames without stuffing.
+    pub load_500k_typical: f64,
+    /// Of a 500 kbit/s bus, every frame at its worst-case stuffed length (135 bits).
+    pub load_500k_worst: f64,
+    /// Of a 1 Mbit/s bus, without stuffing.
+    pub load_1m_typical: f64,
+    /// Of a 1 Mbit/s bus, worst case.
+    pub load_1m_worst: f64,
+}
+
+/// The [`BusLoad`] of what the monitor saw over `sim_s` simulated seconds.
+pub fn bus_load(log: &BusLog, sim_s: f64) -> BusLoad {
     let frames: u64 = log.frames.values().sum();
     let per_s = frames as f64 / sim_s.max(1e-9);
     let typical_bits = log.bits as f64 / sim_s.max(1e-9);
     let worst_bits = per_s * 135.0;
-    json!({
-        "frames": frames,
-        "frames_per_sim_s": per_s,
-        "by_message": log.frames,
-        "load_500k_typical": typical_bits / 500e3,
-        "load_500k_worst": worst_bits / 500e3,
-        "load_1m_typical": typical_bits / 1e6,
-        "load_1m_worst": worst_bits / 1e6,
-    })
+    BusLoad {
+        frames,
+        frames_per_sim_s: per_s,
+        by_message: log.frames.clone(),
+        load_500k_typical: typical_bits / 500e3,
+        load_500k_worst: worst_bits / 500e3,
+        load_1m_typical: typical_bits / 1e6,
+        load_1m_worst: worst_bits / 1e6,
+    }
 }
 
 #[cfg(test)]

@@ -10,11 +10,14 @@
 
 use crate::experiment::bus::{BusBusy, BusEvent, Transport};
 use crate::experiment::scenario::Scenario;
-use crate::realtime::bus_monitor::{bus_load, monitor, BusLog, QuietPhase, RoundTripMonitor};
+use crate::realtime::bus_monitor::{
+    bus_load, monitor, BusLoad, BusLog, QuietPhase, RoundTripMonitor,
+};
 use crate::realtime::socketcan::SocketCanBus;
 use anyhow::{bail, Context, Result};
 use ifoc_protocol::bundled_codec as codec;
 use ifoc_protocol::{Message, MessageKind, NodeState, RigCommand, RigControl};
+use serde::Serialize;
 use serde_json::{json, Value};
 use std::io::BufRead;
 use std::path::{Path, PathBuf};
@@ -781,6 +784,111 @@ fn judge_plant_kill(
     report.passed = report.validity.ok() && report.expectations.iter().all(|e| e.pass);
 }
 
+/// What only a bus run has, beside the checks every run gets: the report's `extra`.
+#[derive(Debug, Clone, Serialize)]
+pub struct BusRunFigures {
+    /// The telemetry recorded and the clean-up of its shared memory.
+    pub telemetry: TelemetryFigures,
+    /// The jumps of this run against those of the same scenario in-process.
+    pub hil_vs_sim: HilVsSim,
+    /// The plant's summary (none if it printed none that reads).
+    pub plant: Option<crate::realtime::node_process::NodeSummary>,
+    /// The controller's.
+    pub controller: Option<crate::realtime::node_process::NodeSummary>,
+    /// Bus faults are applied by `rig gateway` between the plant's and the controller's
+    /// interfaces: its interfaces, what the controller-side monitor saw and its summary; none
+    /// when the nodes shared one interface and no fault was on the bus.
+    pub gateway: Option<Value>,
+    /// Exit statuses, as text.
+    pub exits: Vec<String>,
+    /// Frames and the load they put on a bus.
+    pub bus: BusLoad,
+    /// Frames the bus monitor's queue dropped (missing from the candump log and the counts).
+    pub bus_log_dropped: u64,
+    /// Wall time from a command on the bus to the first feedback that echoes it, on the
+    /// kernel's receive times of the two frames. A free-running plant takes a command at its
+    /// next step and reports at its next feedback instant, so this includes up to one plant
+    /// period plus one feedback period (wall); in lockstep the plant answers at once, and the
+    /// controller's own figure (`controller.round_trip_us`) adds its send and receive.
+    pub can_round_trip_us: crate::realtime::node_process::Latency,
+    /// Whether the nodes ran in lockstep.
+    pub lockstep: bool,
+    /// The run identity every frame of the run is protected under (for `rig can … --run-id`).
+    pub run_id: u32,
+    /// The scheduling policy of the rig's own threads.
+    pub rig_policy: String,
+    /// The real-time policy the rig was started with and left, if any.
+    pub rig_started_under: Option<String>,
+    /// Wall time of the run (s).
+    pub wall_s: f64,
+    /// Simulated seconds per wall second.
+    pub time_scale: f64,
+    /// Whether a signal interrupted the run.
+    pub interrupted: bool,
+    /// The signal that did.
+    pub interrupted_by: Option<&'static str>,
+}
+
+/// The telemetry of a bus run.
+#[derive(Debug, Clone, Serialize)]
+pub struct TelemetryFigures {
+    /// Plant samples recorded.
+    pub plant_received: u64,
+    /// Plant samples lost (gaps in their sequence numbers).
+    pub plant_lost: u64,
+    /// Controller samples recorded.
+    pub controller_received: u64,
+    /// Controller samples lost.
+    pub controller_lost: u64,
+    /// Samples of either stream that came out of order.
+    pub out_of_order: u64,
+    /// What removing the run's iceoryx2 files did.
+    pub cleanup: String,
+    /// The run's iceoryx2 state folder (gone after the run).
+    pub state_dir: PathBuf,
+    /// The prefix of the run's segments in `/dev/shm`.
+    pub shm_prefix: String,
+    /// The state of dead runs found at the start and removed.
+    pub stale_runs_removed: Vec<StaleRunRemoved>,
+}
+
+/// A dead run's state removed at the start.
+#[derive(Debug, Clone, Serialize)]
+pub struct StaleRunRemoved {
+    /// The rig process that owned it.
+    pub rig_pid: u32,
+    /// Its folder.
+    pub dir: PathBuf,
+    /// Shared-memory segments removed.
+    pub shm_segments: usize,
+    /// Files removed.
+    pub files: usize,
+}
+
+/// The jumps of a bus run against the in-process engine's on the same scenario.
+#[derive(Debug, Clone, Serialize)]
+pub struct HilVsSim {
+    /// Jumps in the bus run's trace.
+    pub hil_jumps: usize,
+    /// Jumps in simulation.
+    pub sim_jumps: usize,
+    /// The jumps pairwise, in order.
+    pub jumps: Vec<JumpComparison>,
+}
+
+/// One jump over the bus and in simulation.
+#[derive(Debug, Clone, Serialize)]
+pub struct JumpComparison {
+    /// Up or down (the bus run's).
+    pub direction: crate::experiment::analysis::Direction,
+    /// The load at the jump over the bus (N·m).
+    pub hil_load_nm: f64,
+    /// In simulation (N·m).
+    pub sim_load_nm: f64,
+    /// |hil − sim| / |sim|.
+    pub relative_difference: f64,
+}
+
 /// Runs the processes with their logs in `dir` and evaluates the recorded trace like `rig sim`:
 /// the report and the trace, for the command line to write into the run folder
 /// ([`crate::cli::run_folder::run_bus`]). A run that did not complete (see
@@ -817,58 +925,69 @@ pub fn run_and_evaluate(
     );
     let hil_jumps = crate::experiment::analysis::detect_jumps(&rows, scale, &cfg);
     let sim_jumps = sim_detector.finish();
-    let jump_compare: Vec<Value> = hil_jumps
+    let jumps = hil_jumps
         .iter()
         .zip(&sim_jumps)
-        .map(|(h, m)| json!({"direction": h.direction, "hil_load_nm": h.load_nm, "sim_load_nm": m.load_nm, "relative_difference": (h.load_nm - m.load_nm).abs() / m.load_nm.abs()}))
+        .map(|(h, m)| JumpComparison {
+            direction: h.direction,
+            hil_load_nm: h.load_nm,
+            sim_load_nm: m.load_nm,
+            relative_difference: (h.load_nm - m.load_nm).abs() / m.load_nm.abs(),
+        })
         .collect();
-    let stale: Vec<Value> = pr
+    let stale_runs_removed = pr
         .stale_runs
         .iter()
-        .map(|r| json!({"rig_pid": r.owner.pid, "dir": r.dir, "shm_segments": r.removed.shm_segments, "files": r.removed.files}))
+        .map(|r| StaleRunRemoved {
+            rig_pid: r.owner.pid,
+            dir: r.dir.clone(),
+            shm_segments: r.removed.shm_segments,
+            files: r.removed.files,
+        })
         .collect();
-    let extra = json!({
-        "telemetry": {
-            "plant_received": counts.plant_received, "plant_lost": counts.plant_lost,
-            "controller_received": counts.controller_received, "controller_lost": counts.controller_lost,
-            "out_of_order": counts.plant_out_of_order + counts.controller_out_of_order,
-            "cleanup": pr.cleanup,
-            "state_dir": pr.state.0,
-            "shm_prefix": pr.state.1,
-            "stale_runs_removed": stale,
+    let figures = BusRunFigures {
+        telemetry: TelemetryFigures {
+            plant_received: counts.plant_received,
+            plant_lost: counts.plant_lost,
+            controller_received: counts.controller_received,
+            controller_lost: counts.controller_lost,
+            out_of_order: counts.plant_out_of_order + counts.controller_out_of_order,
+            cleanup: pr.cleanup.clone(),
+            state_dir: pr.state.0.clone(),
+            shm_prefix: pr.state.1.clone(),
+            stale_runs_removed,
         },
-        "hil_vs_sim": {"hil_jumps": hil_jumps.len(), "sim_jumps": sim_jumps.len(), "jumps": jump_compare},
-        "plant": pr.plant,
-        "controller": pr.controller,
-        // Bus faults are applied by `rig gateway` between the plant's and the controller's
-        // interfaces; null: the nodes shared one interface and no fault was on the bus.
-        "gateway": pr.gateway,
-        "exits": pr.exits,
-        "bus": bus_load(&pr.bus, s.duration),
-        "bus_log_dropped": pr.bus.dropped,
-        // Wall time from a command on the bus to the first feedback that echoes it, on the kernel's
-        // receive times of the two frames. A free-running
-        // plant takes a command at its next step and reports at its next feedback instant, so
-        // this includes up to one plant period plus one feedback period (wall); in lockstep the
-        // plant answers at once, and the controller's own figure (`controller.round_trip_us`)
-        // adds its send and receive.
-        "can_round_trip_us": pr.round_trip.hist.to_json(),
-        "lockstep": opts.lockstep,
-        // The run identity every frame of the run is protected under (for `rig can … --run-id`).
-        "run_id": pr.run_id,
-        "rig_policy": pr.rig_policy.0,
-        "rig_started_under": pr.rig_policy.1,
-        "wall_s": pr.wall_s,
-        "time_scale": opts.time_scale,
-        "interrupted": pr.interrupted.is_some(),
-        "interrupted_by": pr.interrupted,
-    });
+        hil_vs_sim: HilVsSim {
+            hil_jumps: hil_jumps.len(),
+            sim_jumps: sim_jumps.len(),
+            jumps,
+        },
+        plant: pr.plant.clone(),
+        controller: pr.controller.clone(),
+        gateway: pr.gateway.clone(),
+        exits: pr.exits.clone(),
+        bus: bus_load(&pr.bus, s.duration),
+        bus_log_dropped: pr.bus.dropped,
+        can_round_trip_us: crate::realtime::node_process::Latency::of(&pr.round_trip.hist),
+        lockstep: opts.lockstep,
+        run_id: pr.run_id,
+        rig_policy: pr.rig_policy.0.clone(),
+        rig_started_under: pr.rig_policy.1.clone(),
+        wall_s: pr.wall_s,
+        time_scale: opts.time_scale,
+        interrupted: pr.interrupted.is_some(),
+        interrupted_by: pr.interrupted,
+    };
+    let events = [&figures.plant, &figures.controller]
+        .into_iter()
+        .flatten()
+        .flat_map(|n| n.events.iter().map(|e| (e.t, e.what.as_str())));
     let mut report = crate::experiment::checks::evaluate_with_events(
         s,
         crate::experiment::checks::RunMode::Bus,
         &rows,
-        &[&extra["plant"]["events"], &extra["controller"]["events"]],
-        extra.clone(),
+        events,
+        serde_json::to_value(&figures).context("cannot write the run's figures")?,
     );
     if let Some(t_kill) = pr.plant_killed_at {
         let controller_t_end = pr.controller.as_ref().map(|c| c.t_end);
@@ -895,8 +1014,11 @@ pub fn run_and_evaluate(
             .filter(|f| crate::experiment::faults::is_bus_fault(f))
             .any(|f| t >= f.at && t <= f.at + f.duration.unwrap_or(0.0) + slack)
     };
-    if let Some(t) = report.extra["plant"]["command_guard"]["babbling_at"]
-        .as_f64()
+    if let Some(t) = figures
+        .plant
+        .as_ref()
+        .and_then(|p| p.command_guard)
+        .and_then(|g| g.babbling_at)
         .filter(|&t| !explained(t))
     {
         report.mark_incomplete(format!(
