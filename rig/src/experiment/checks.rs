@@ -6,7 +6,7 @@
 
 use crate::experiment::analysis::{hysteresis_width, Direction, Jump, JumpConfig, StreamingJumps};
 use crate::experiment::nodes::NodeEvent;
-use crate::experiment::scenario::{ExpectKind, FaultKind, Scenario};
+use crate::experiment::scenario::{ExpectKind, FaultKind, FaultTarget, NodeName, Scenario};
 use crate::experiment::trace::TraceRow;
 use ifoc_theory::{fold_loads, ClosedLoop};
 use serde::{Deserialize, Serialize};
@@ -325,7 +325,10 @@ fn slack_of(s: &Scenario, interval: f64) -> f64 {
 pub fn expected_end(s: &Scenario) -> f64 {
     s.faults
         .iter()
-        .filter(|f| f.kind == FaultKind::KillProcess && f.target.as_deref() == Some("plant"))
+        .filter(|f| {
+            f.kind == FaultKind::KillProcess
+                && f.target.as_ref().and_then(FaultTarget::process) == Some(NodeName::Plant)
+        })
         .map(|f| f.at)
         .fold(s.duration, f64::min)
 }

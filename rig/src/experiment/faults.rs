@@ -31,7 +31,7 @@
 //! (`seed`, the fault's position, the frame's alive counter unwrapped over the run), so sim and
 //! the gateway lose and delay the same frames.
 
-use crate::experiment::scenario::{parse_target, Fault, FaultKind, Target};
+use crate::experiment::scenario::{Fault, FaultKind, FaultTarget, Target};
 use ifoc_protocol::{Codec, Frame};
 use serde::{Deserialize, Serialize};
 
@@ -140,14 +140,14 @@ pub struct FaultModel {
 
 impl FaultModel {
     /// The model of `faults` (their bus kinds; a `kill_process` is ignored here) for the run
-    /// identity `run` (under which altered frames get a valid CRC). A target that does not
-    /// resolve is left out; the scenario's checks refuse it before a model is built.
+    /// identity `run` (under which altered frames get a valid CRC). A bus fault's target is a
+    /// message or signal (the scenario's checks refuse a process before a model is built).
     pub fn new(faults: &[Fault], run: u32) -> Self {
         let active = faults
             .iter()
             .filter(|f| is_bus_fault(f))
             .map(|f| Active {
-                target: f.target.as_deref().and_then(|t| parse_target(t).ok()),
+                target: f.target.as_ref().and_then(FaultTarget::bus),
                 seq: 0,
                 last_counter: None,
                 held: None,
@@ -328,6 +328,7 @@ impl FaultModel {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::experiment::scenario::parse_target;
     use ifoc_protocol::MessageKind;
     use ifoc_protocol::{crc_matches, Message, SpeedFeedback};
 

@@ -638,31 +638,25 @@ enum TargetKind {
 }
 
 /// One `[[fault]]` entry.
+///
+/// Read through [`RawFault`]: its `target` is resolved then, against its kind, so that a
+/// name that means nothing is refused where the file is read (at the entry).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(try_from = "RawFault")]
 pub struct Fault {
     /// What happens.
     pub kind: FaultKind,
     /// A message or signal by DBC name (see [`crate::experiment::faults`]), or a process ("plant",
     /// "controller").
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub target: Option<String>,
+    pub target: Option<FaultTarget>,
     /// When it starts (s).
-    #[serde(deserialize_with = "r_at")]
     pub at: f64,
     /// How long it lasts (s).
-    #[serde(
-        default,
-        deserialize_with = "r_fault_duration_opt",
-        skip_serializing_if = "Option::is_none"
-    )]
+    #[serde(default, skip_serializing_if = "Option::is_none")]
     pub duration: Option<f64>,
     /// Extra latency for `delay_frames` (s).
-    #[serde(
-        default,
-        deserialize_with = "r_delay_opt",
-        skip_serializing_if = "Option::is_none"
-    )]
+    #[serde(default, skip_serializing_if = "Option::is_none")]
     pub delay: Option<f64>,
     /// The identifier a `babbling` node floods at (11-bit).
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -693,12 +687,101 @@ pub struct Fault {
     pub len: Option<u8>,
 }
 
+/// A `[[fault]]` entry as written, its `target` still a name: what [`Fault`] is read from.
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawFault {
+    kind: FaultKind,
+    #[serde(default)]
+    target: Option<String>,
+    #[serde(deserialize_with = "r_at")]
+    at: f64,
+    #[serde(default, deserialize_with = "r_fault_duration_opt")]
+    duration: Option<f64>,
+    #[serde(default, deserialize_with = "r_delay_opt")]
+    delay: Option<f64>,
+    #[serde(default)]
+    id: Option<u32>,
+    #[serde(default)]
+    rate: Option<f64>,
+    #[serde(default)]
+    offset: Option<f64>,
+    #[serde(default)]
+    gain: Option<f64>,
+    #[serde(default)]
+    value: Option<f64>,
+    #[serde(default)]
+    probability: Option<f64>,
+    #[serde(default)]
+    jitter: Option<f64>,
+    #[serde(default)]
+    seed: Option<u64>,
+    #[serde(default)]
+    len: Option<u8>,
+}
+
+impl TryFrom<RawFault> for Fault {
+    type Error = String;
+
+    fn try_from(r: RawFault) -> Result<Fault, String> {
+        let target = r
+            .target
+            .map(|t| read_target(r.kind, r.id, &t))
+            .transpose()?;
+        Ok(Fault {
+            kind: r.kind,
+            target,
+            at: r.at,
+            duration: r.duration,
+            delay: r.delay,
+            id: r.id,
+            rate: r.rate,
+            offset: r.offset,
+            gain: r.gain,
+            value: r.value,
+            probability: r.probability,
+            jitter: r.jitter,
+            seed: r.seed,
+            len: r.len,
+        })
+    }
+}
+
+/// The processes `kill_process` may target.
+const PROCESSES: [&str; 2] = ["plant", "controller"];
+
+fn unknown_process(name: &str) -> String {
+    format!("unknown process {name:?}; kill_process targets one of {PROCESSES:?}")
+}
+
+/// Resolves the `target` named `name` of a fault of `kind` (with `id`, for babbling) read from
+/// a file. A name that resolves to nothing is refused with what [`check_fault`] says of the
+/// kind's target where that does not depend on the name (a kind with no target, a process, a
+/// babbling node given an id too), and with [`parse_target`]'s reason otherwise; a bus
+/// fault's target is a message or signal, never a process name.
+fn read_target(kind: FaultKind, id: Option<u32>, name: &str) -> Result<FaultTarget, String> {
+    match kind.target_kind() {
+        TargetKind::None => FaultTarget::parse(name)
+            .map_err(|_| format!("{} takes no `target`, got {name:?}", kind.name())),
+        TargetKind::Process => FaultTarget::parse(name).map_err(|_| unknown_process(name)),
+        TargetKind::MessageOrId if id.is_some() => FaultTarget::parse(name).map_err(|_| {
+            "babbling takes `id` or `target` (a message, whose id it floods at), not both".into()
+        }),
+        _ => parse_target(name).map(|t| FaultTarget::Bus(t, name.to_string())),
+    }
+}
+
 impl Fault {
     /// A fault of `kind` on `target` from `at` for `duration`, with no other field.
-    pub fn new(kind: FaultKind, target: Option<&str>, at: f64, duration: Option<f64>) -> Self {
+    pub fn of(
+        kind: FaultKind,
+        target: Option<FaultTarget>,
+        at: f64,
+        duration: Option<f64>,
+    ) -> Self {
         Fault {
             kind,
-            target: target.map(String::from),
+            target,
             at,
             duration,
             delay: None,
@@ -712,6 +795,20 @@ impl Fault {
             seed: None,
             len: None,
         }
+    }
+
+    /// A fault of `kind` on the target named `target` from `at` for `duration`, with no other
+    /// field: for tests and names known to resolve ([`FaultTarget::parse`]).
+    ///
+    /// # Panics
+    ///
+    /// If `target` names no process, message or signal.
+    pub fn new(kind: FaultKind, target: Option<&str>, at: f64, duration: Option<f64>) -> Self {
+        let target = target.map(|t| {
+            FaultTarget::parse(t)
+                .unwrap_or_else(|e| panic!("Fault::new: {t:?} is no fault target: {e}"))
+        });
+        Fault::of(kind, target, at, duration)
     }
 
     /// The fields it has beyond kind, target, at and duration, by name.
@@ -797,6 +894,16 @@ pub enum NodeName {
     Plant,
     /// The controller.
     Controller,
+}
+
+impl NodeName {
+    /// The name in scenario files.
+    pub fn name(self) -> &'static str {
+        match self {
+            NodeName::Plant => "plant",
+            NodeName::Controller => "controller",
+        }
+    }
 }
 
 /// One `[[expect]]` entry.
@@ -947,21 +1054,17 @@ fn check_fault(f: &Fault, duration: f64, bitrate: Option<u32>) -> Result<(), Str
         }
         _ => {}
     }
-    // The target.
-    match (f.kind.target_kind(), f.target.as_deref()) {
-        (TargetKind::None, Some(t)) => return Err(format!("{kind} takes no `target`, got {t:?}")),
+    // The target: resolved when read, here checked against what the kind acts on.
+    let target_kind = f.kind.target_kind();
+    match (target_kind, &f.target) {
+        (TargetKind::None, Some(t)) => {
+            return Err(format!("{kind} takes no `target`, got {:?}", t.name()))
+        }
         (TargetKind::None, None) => {}
-        (TargetKind::Process, t) => {
-            let targets = ["plant", "controller"];
-            match t {
-                Some(t) if targets.contains(&t) => {}
-                Some(t) => {
-                    return Err(format!(
-                        "unknown process {t:?}; kill_process targets one of {targets:?}"
-                    ))
-                }
-                None => return Err(format!("kill_process needs `target`, one of {targets:?}")),
-            }
+        (TargetKind::Process, Some(FaultTarget::Process(_))) => {}
+        (TargetKind::Process, Some(t)) => return Err(unknown_process(t.name())),
+        (TargetKind::Process, None) => {
+            return Err(format!("kill_process needs `target`, one of {PROCESSES:?}"))
         }
         (TargetKind::MessageOrId, t) => match (t, f.id) {
             (Some(_), Some(_)) => {
@@ -974,23 +1077,29 @@ fn check_fault(f: &Fault, duration: f64, bitrate: Option<u32>) -> Result<(), Str
                 return Err(format!("id {id:#x} is not an 11-bit identifier (0 to 0x7FF)"))
             }
             (None, Some(_)) => {}
-            (Some(t), None) => match parse_target(t)? {
-                Target::Messages([Some(_), None]) => {}
-                _ => return Err(format!("babbling floods at one message's id; {t:?} is not one message")),
+            (Some(t), None) => match t.bus() {
+                Some(Target::Messages([Some(_), None])) => {}
+                _ => return Err(format!("babbling floods at one message's id; {:?} is not one message", t.name())),
             },
         },
         (TargetKind::Message, None) | (TargetKind::Signal, None) => {
             return Err(format!(
                 "{kind} needs `target`: {}",
-                if f.kind.target_kind() == TargetKind::Signal {
+                if target_kind == TargetKind::Signal {
                     "a signal, as Message.Signal (e.g. SpeedFeedback.Speed)"
                 } else {
                     "a message (CurrentCommand, SpeedFeedback, ControllerStatus, PlantStatus; or command, feedback, status)"
                 }
             ))
         }
-        (TargetKind::Message, Some(t)) => {
-            if let Target::Signal(k, g) = parse_target(t)? {
+        (TargetKind::Message | TargetKind::Signal, Some(FaultTarget::Process(n))) => {
+            return Err(format!(
+                "{kind} acts on the bus: name a message or signal, not the process {:?}",
+                n.name()
+            ))
+        }
+        (TargetKind::Message, Some(FaultTarget::Bus(t, _))) => {
+            if let Target::Signal(k, g) = t {
                 return Err(format!(
                     "{kind} acts on whole frames: name the message ({}), not its signal {}",
                     k.name(),
@@ -998,7 +1107,7 @@ fn check_fault(f: &Fault, duration: f64, bitrate: Option<u32>) -> Result<(), Str
                 ));
             }
         }
-        (TargetKind::Signal, Some(t)) => match parse_target(t)? {
+        (TargetKind::Signal, Some(FaultTarget::Bus(t, _))) => match t {
             Target::Signal(k, g) if g.is_e2e() => {
                 return Err(format!(
                     "{}.{} is the message's E2E protection, which {kind} re-encodes: use repeat_counter or corrupt_crc for it",
@@ -1538,6 +1647,72 @@ impl Target {
     }
 }
 
+/// A fault's `target`, resolved: a process (`kill_process`) or a message or signal on the bus.
+/// It is written back as the name it was read from.
+#[derive(Debug, Clone, PartialEq)]
+pub enum FaultTarget {
+    /// A node's process ("plant" or "controller").
+    Process(NodeName),
+    /// A message or signal, with the name that gave it (a message has several: `command` and
+    /// `CurrentCommand`; a signal too: `Speed` and `SpeedFeedback.Speed`).
+    Bus(Target, String),
+}
+
+impl FaultTarget {
+    /// Resolves `name`: "plant" and "controller" are processes, anything else goes through
+    /// [`parse_target`] (and its error says what is wrong).
+    pub fn parse(name: &str) -> Result<Self, String> {
+        match name {
+            "plant" => Ok(FaultTarget::Process(NodeName::Plant)),
+            "controller" => Ok(FaultTarget::Process(NodeName::Controller)),
+            _ => parse_target(name).map(|t| FaultTarget::Bus(t, name.to_string())),
+        }
+    }
+
+    /// The name it was given.
+    pub fn name(&self) -> &str {
+        match self {
+            FaultTarget::Process(n) => n.name(),
+            FaultTarget::Bus(_, name) => name,
+        }
+    }
+
+    /// The process it names, if it names one.
+    pub fn process(&self) -> Option<NodeName> {
+        match *self {
+            FaultTarget::Process(n) => Some(n),
+            FaultTarget::Bus(..) => None,
+        }
+    }
+
+    /// The message or signal it names, if it names one.
+    pub fn bus(&self) -> Option<Target> {
+        match *self {
+            FaultTarget::Process(_) => None,
+            FaultTarget::Bus(t, _) => Some(t),
+        }
+    }
+}
+
+impl fmt::Display for FaultTarget {
+    fn fmt(&self, f: &mut fmt::Formatter) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl Serialize for FaultTarget {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_str(self.name())
+    }
+}
+
+impl<'de> Deserialize<'de> for FaultTarget {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        let name = String::deserialize(d)?;
+        FaultTarget::parse(&name).map_err(de::Error::custom)
+    }
+}
+
 /// The messages a fault may target: every message of the DBC but the rig's `RigControl`.
 const TARGETS: [MessageKind; 4] = [
     MessageKind::CurrentCommand,
@@ -1871,6 +2046,73 @@ tolerance = 0.01
         );
         let e = err_of(&format!("{GOOD}\n[bus]\nbitrate = 2000000\n"));
         assert!(e.message.contains("bus.bitrate = 2000000"), "{e}");
+    }
+
+    #[test]
+    fn fault_targets_are_resolved_when_read_and_written_back_as_named() {
+        // A name that resolves to nothing is refused by the parse, at the fault's line.
+        let e = err_of(&GOOD.replace("target = \"command\"", "target = \"SpeedFeedback.Sped\""));
+        assert!(e.message.contains("has no signal \"Sped\""), "{e}");
+        assert_eq!(e.line, 17, "{e}");
+        let e = toml::from_str::<Fault>(
+            "kind = \"drop_frames\"\ntarget = \"engine\"\nat = 1\nduration = 1",
+        )
+        .unwrap_err();
+        assert!(e.to_string().contains("unknown target \"engine\""), "{e}");
+        let e = toml::from_str::<FaultTarget>("\"Feedback\"");
+        assert!(e.is_err());
+        // Targets by every kind of name: resolved, and written back as the file gave them.
+        let src = GOOD.replace(
+            "kind = \"drop_frames\"\ntarget = \"command\"\nat = 5.0\nduration = 0.1",
+            "kind = \"drop_frames\"\ntarget = \"command\"\nat = 5.0\nduration = 0.1\n\n\
+             [[fault]]\nkind = \"signal_gain\"\ntarget = \"Speed\"\nat = 6\nduration = 1\ngain = 0.9\n\n\
+             [[fault]]\nkind = \"frozen\"\ntarget = \"SpeedFeedback\"\nat = 7\nduration = 1\n\n\
+             [[fault]]\nkind = \"kill_process\"\ntarget = \"controller\"\nat = 9",
+        );
+        let s = parse(&src).unwrap();
+        let targets: Vec<Option<FaultTarget>> = s.faults.iter().map(|f| f.target.clone()).collect();
+        assert_eq!(
+            targets,
+            [
+                Some(FaultTarget::Bus(
+                    parse_target("command").unwrap(),
+                    "command".into()
+                )),
+                Some(FaultTarget::Bus(
+                    parse_target("SpeedFeedback.Speed").unwrap(),
+                    "Speed".into()
+                )),
+                Some(FaultTarget::Bus(
+                    parse_target("SpeedFeedback").unwrap(),
+                    "SpeedFeedback".into()
+                )),
+                Some(FaultTarget::Process(NodeName::Controller)),
+            ]
+        );
+        let names: Vec<&str> = s
+            .faults
+            .iter()
+            .filter_map(|f| f.target.as_ref())
+            .map(|t| t.name())
+            .collect();
+        assert_eq!(names, ["command", "Speed", "SpeedFeedback", "controller"]);
+        for f in &s.faults {
+            let toml = toml::to_string(f).unwrap();
+            assert_eq!(&toml::from_str::<Fault>(&toml).unwrap(), f, "{toml}");
+            let json = serde_json::to_string(f).unwrap();
+            assert_eq!(&serde_json::from_str::<Fault>(&json).unwrap(), f, "{json}");
+        }
+        // The scenario with its faults written back as TOML, read again.
+        let head = &src[..src.find("[[fault]]").unwrap()];
+        let tail = &src[src.find("[[expect]]").unwrap()..];
+        let written: String = s
+            .faults
+            .iter()
+            .map(|f| format!("[[fault]]\n{}\n", toml::to_string(f).unwrap()))
+            .collect();
+        let again =
+            parse(&format!("{head}{written}{tail}")).unwrap_or_else(|e| panic!("{e}\n{written}"));
+        assert_eq!(again.faults, s.faults);
     }
 
     #[test]

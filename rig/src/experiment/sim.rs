@@ -11,7 +11,7 @@
 
 use crate::experiment::bus::inproc::{BusCounters, InProcessBus};
 use crate::experiment::node_loop::{ControllerLoop, Every, PlantLoop};
-use crate::experiment::scenario::{FaultKind, Scenario};
+use crate::experiment::scenario::{FaultKind, FaultTarget, NodeName, Scenario};
 use crate::experiment::trace::TraceRow;
 use ifoc_plant::electrical_torque;
 use serde::Serialize;
@@ -90,14 +90,17 @@ pub fn simulate(s: &Scenario, opts: &SimOptions, mut sink: impl FnMut(&TraceRow)
     let n_steps = resolved.plant.schedule.steps;
     let u2_0 = s.drive.u2_0;
     let c1 = s.motor.c1;
-    let kill = |who: &str| {
+    let kill = |who: NodeName| {
         s.faults
             .iter()
-            .filter(|f| f.kind == FaultKind::KillProcess && f.target.as_deref() == Some(who))
+            .filter(|f| {
+                f.kind == FaultKind::KillProcess
+                    && f.target.as_ref().and_then(FaultTarget::process) == Some(who)
+            })
             .map(|f| f.at)
             .fold(f64::INFINITY, f64::min)
     };
-    let (kill_plant, kill_controller) = (kill("plant"), kill("controller"));
+    let (kill_plant, kill_controller) = (kill(NodeName::Plant), kill(NodeName::Controller));
 
     let bus = InProcessBus::new(&s.faults, run, s.bus.bitrate);
     let mut plant = PlantLoop::new(&resolved.plant, bus.endpoint());

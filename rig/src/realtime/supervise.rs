@@ -555,7 +555,12 @@ pub fn run_processes(
         .faults
         .iter()
         .filter(|f| f.kind == crate::experiment::scenario::FaultKind::KillProcess)
-        .filter_map(|f| f.target.clone().map(|t| (t, f.at / opts.time_scale)))
+        .filter_map(|f| {
+            f.target
+                .as_ref()
+                .and_then(crate::experiment::scenario::FaultTarget::process)
+                .map(|n| (n.name().to_string(), f.at / opts.time_scale))
+        })
         .collect();
     let mut exits = Vec::new();
     // Nodes the scenario's faults killed (expected), and nodes that died otherwise (reported).
