@@ -92,8 +92,9 @@ const FROM_PLANT: usize = 0;
 const FROM_CONTROLLER: usize = 1;
 const FROM_FAULT: usize = 2;
 
-/// What the gateway did, printed as JSON at its end.
-#[derive(Debug, Clone, Serialize)]
+/// What the gateway did, printed as JSON at its end: the same type on both sides of the pipe.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct GatewaySummary {
     /// Whether the rig's `Start` was seen.
     pub started: bool,
@@ -456,6 +457,42 @@ pub fn stop_on_stdin_eof() -> Arc<AtomicBool> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_summary_the_gateway_prints_reads_back_as_the_rig_reads_it() {
+        let mut sum = GatewaySummary {
+            started: true,
+            t_end: 2.0,
+            to_controller: 2026,
+            to_plant: 1994,
+            faults: BusCounters::default(),
+            before_start: 2,
+            error_frames: 0,
+            send_errors: 0,
+            max_held: 3,
+            forward_us: serde_json::Value::Null,
+            wire: Some(crate::experiment::wire::WireSummary {
+                frames: 4018,
+                dropped: 0,
+                error_frames: 0,
+                load: 0.48,
+                span_s: 2.0,
+                p50_us: Some(242.0),
+                p99_us: None,
+                mean_us: Some(255.1),
+                max_us: Some(5750.0),
+            }),
+            wire_late_us: LatencyHistogram::default().to_json(),
+            wire_early_us: LatencyHistogram::default().to_json(),
+            wire_lead_us: 276.8,
+        };
+        sum.faults.corrupted = 100;
+        let line = serde_json::to_string(&sum).unwrap();
+        let back: GatewaySummary = serde_json::from_str(&line).unwrap();
+        assert_eq!(serde_json::to_string(&back).unwrap(), line);
+        // Not a summary: refused, not taken for one.
+        assert!(serde_json::from_str::<GatewaySummary>(r#"{"started": true}"#).is_err());
+    }
 
     #[test]
     fn the_plant_clock_unwraps_its_wire_value() {

@@ -13,12 +13,13 @@ use crate::experiment::scenario::Scenario;
 use crate::realtime::bus_monitor::{
     bus_load, monitor, BusLoad, BusLog, QuietPhase, RoundTripMonitor,
 };
+use crate::realtime::gateway::GatewaySummary;
 use crate::realtime::socketcan::SocketCanBus;
 use anyhow::{bail, Context, Result};
 use ifoc_protocol::bundled_codec as codec;
 use ifoc_protocol::{Message, MessageKind, NodeState, RigCommand, RigControl};
 use serde::Serialize;
-use serde_json::{json, Value};
+use serde_json::json;
 use std::io::BufRead;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -277,9 +278,9 @@ pub struct ProcessRun {
     pub plant: Option<crate::realtime::node_process::NodeSummary>,
     /// The controller's.
     pub controller: Option<crate::realtime::node_process::NodeSummary>,
-    /// With bus faults: the gateway's interfaces, what the controller-side monitor saw and
-    /// the gateway's summary.
-    pub gateway: Option<Value>,
+    /// With bus faults or a bitrate: the gateway's interfaces, what the controller-side
+    /// monitor saw and the gateway's summary.
+    pub gateway: Option<GatewayFigures>,
     /// Exit statuses, as text.
     pub exits: Vec<String>,
     /// What the bus monitor saw.
@@ -667,7 +668,7 @@ pub fn run_processes(
         }
     }
     // The gateway ends when its standard input closes, and prints its summary.
-    let mut gateway_summary = Value::Null;
+    let mut gateway_summary: Option<GatewaySummary> = None;
     for (_, c) in &mut gw.0 {
         drop(c.stdin.take());
         let deadline = Instant::now() + STOP_GRACE;
@@ -681,9 +682,14 @@ pub fn run_processes(
         let status = c.wait()?;
         exits.push(format!("gateway: {status}"));
         if let Some(out) = c.stdout.take() {
+            // Its summary is its last line; one that looks like one but does not read is noted.
             for line in std::io::BufReader::new(out).lines().map_while(|l| l.ok()) {
-                if let Ok(v) = serde_json::from_str::<Value>(&line) {
-                    gateway_summary = v;
+                if !line.trim_start().starts_with('{') {
+                    continue;
+                }
+                match serde_json::from_str::<GatewaySummary>(&line) {
+                    Ok(v) => gateway_summary = Some(v),
+                    Err(e) => exits.push(format!("gateway: its summary does not read: {e}")),
                 }
             }
         }
@@ -710,22 +716,20 @@ pub fn run_processes(
     incomplete.extend(stopped);
     let controller_side = gateway.then(|| {
         let b = seen_controller_side.lock().expect("bus log").clone();
-        json!({
-            "interface": controller_bus,
-            "by_message": b.frames,
-            "bus_log_dropped": b.dropped,
-        })
+        ControllerSide {
+            interface: controller_bus.to_string(),
+            by_message: b.frames,
+            bus_log_dropped: b.dropped,
+        }
     });
     Ok(ProcessRun {
         run_id,
         plant,
         controller,
-        gateway: gateway.then(|| {
-            json!({
-                "plant_side": opts.bus,
-                "controller_side": controller_side,
-                "summary": gateway_summary,
-            })
+        gateway: gateway.then(|| GatewayFigures {
+            plant_side: opts.bus.clone(),
+            controller_side,
+            summary: gateway_summary,
         }),
         exits,
         bus,
@@ -803,7 +807,7 @@ pub struct BusRunFigures {
     /// Bus faults are applied by `rig gateway` between the plant's and the controller's
     /// interfaces: its interfaces, what the controller-side monitor saw and its summary; none
     /// when the nodes shared one interface and no fault was on the bus.
-    pub gateway: Option<Value>,
+    pub gateway: Option<GatewayFigures>,
     /// Exit statuses, as text.
     pub exits: Vec<String>,
     /// Frames and the load they put on a bus.
@@ -832,6 +836,28 @@ pub struct BusRunFigures {
     pub interrupted: bool,
     /// The signal that did.
     pub interrupted_by: Option<&'static str>,
+}
+
+/// The gateway of a bus run.
+#[derive(Debug, Clone, Serialize)]
+pub struct GatewayFigures {
+    /// The plant's interface.
+    pub plant_side: String,
+    /// What the monitor on the controller's interface saw.
+    pub controller_side: Option<ControllerSide>,
+    /// The gateway's own summary (none if it printed none that reads).
+    pub summary: Option<GatewaySummary>,
+}
+
+/// What the bus monitor on the controller's interface saw.
+#[derive(Debug, Clone, Serialize)]
+pub struct ControllerSide {
+    /// The interface.
+    pub interface: String,
+    /// Frames by message.
+    pub by_message: std::collections::BTreeMap<String, u64>,
+    /// Frames its queue dropped.
+    pub bus_log_dropped: u64,
 }
 
 /// The telemetry of a bus run.
