@@ -479,8 +479,11 @@ fn fault_campaign_cases_over_vcan_agree_with_the_simulation() {
             "--quiet".into(),
             "--mode".into(),
             mode.into(),
+            // Half the speed of the other bus tests: fifteen fresh starts of three processes
+            // each, and a start-up on the emulated machine can hold a process for 350 ms of
+            // wall time, which at 0.1 is more than a 20 ms receive timeout of simulated time.
             "--time-scale".into(),
-            "0.1".into(),
+            "0.05".into(),
         ];
         for c in picked {
             args.extend(["--case".into(), c.into()]);
