@@ -30,6 +30,9 @@ cargo fmt --all -- --check
 step "cargo clippy (warnings denied)"
 cargo clippy --workspace --all-targets --all-features --release -- -D warnings
 
+step "cargo doc (broken intra-doc links and warnings denied)"
+RUSTDOCFLAGS="-D warnings" cargo doc --workspace --no-deps --release
+
 step "cargo test"
 cargo test --workspace --release
 

@@ -11,12 +11,11 @@
 //! frame carries zeros there until an [`E2eSender`] stamps it, and decoding does not check them;
 //! run a received frame through an [`E2eReceiver`] first.
 
-use std::ops::{BitOr, BitOrAssign};
-
 use can_dbc::Dbc;
 
 use crate::e2e::{E2eReceiver, E2eSender};
 use crate::frame::Frame;
+pub use crate::layout::Saturated;
 use crate::layout::{self, field, FromDbcError, MessageLayout, Role, SignalLayout};
 use crate::message::{
     CurrentCommand, Message, MessageKind, Node, NodeStatus, RigControl, SpeedFeedback, ValueTable,
@@ -24,52 +23,6 @@ use crate::message::{
 
 /// The DBC file the crate ships, the single description of the message set.
 pub const BUNDLED_DBC: &str = include_str!("../ifoc.dbc");
-
-/// Which scaled quantities of an encoded message were clamped to their signal's range (or were
-/// NaN). A set of flags; [`Saturated::NONE`] when every value fitted.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
-pub struct Saturated(u8);
-
-impl Saturated {
-    /// Nothing saturated.
-    pub const NONE: Saturated = Saturated(0);
-    /// `CurrentCommand.slip`.
-    pub const SLIP: Saturated = Saturated(1 << 0);
-    /// `CurrentCommand.id`.
-    pub const ID: Saturated = Saturated(1 << 1);
-    /// `CurrentCommand.iq`.
-    pub const IQ: Saturated = Saturated(1 << 2);
-    /// `SpeedFeedback.speed`.
-    pub const SPEED: Saturated = Saturated(1 << 3);
-    /// `SpeedFeedback.plant_time` (negative, infinite or NaN; it otherwise wraps by design).
-    pub const PLANT_TIME: Saturated = Saturated(1 << 4);
-    /// `RigControl.time_scale`.
-    pub const TIME_SCALE: Saturated = Saturated(1 << 5);
-
-    /// Whether any quantity saturated.
-    pub const fn any(self) -> bool {
-        self.0 != 0
-    }
-
-    /// Whether every flag of `other` is set here.
-    pub const fn contains(self, other: Saturated) -> bool {
-        self.0 & other.0 == other.0
-    }
-}
-
-impl BitOr for Saturated {
-    type Output = Saturated;
-
-    fn bitor(self, rhs: Saturated) -> Saturated {
-        Saturated(self.0 | rhs.0)
-    }
-}
-
-impl BitOrAssign for Saturated {
-    fn bitor_assign(&mut self, rhs: Saturated) {
-        self.0 |= rhs.0;
-    }
-}
 
 /// An encoded message: the frame (alive counter and CRC still zero) and what saturated.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

@@ -3,16 +3,15 @@
 //!
 //! The polynomial is x⁸ + x⁴ + x³ + x² + 1 (0x1D), the register starts at 0xFF and the result is
 //! inverted (XOR 0xFF); no bit reflection. This is the CRC of AUTOSAR's `Crc_CalculateCRC8`, whose
-//! check value over the ASCII string `"123456789"` is 0x4B. Over a frame's 9 protected bytes plus
-//! the CRC byte (80 bits) its Hamming distance is 3: every 1- and 2-bit error is detected, some
-//! 3-bit errors are not (362 of the 82 160 patterns), and a random corruption slips through with
-//! probability 1/256. The alive counter and the receive timeout catch what the CRC cannot: lost,
-//! repeated and stale frames.
+//! check value over the ASCII string `"123456789"` is 0x4B.
 //!
-//! The protected bytes of a frame are the data id, the two bytes of the message identifier
-//! (little-endian), followed by payload bytes 0..=6; the CRC itself sits in byte 7. Including
-//! the data id means a frame that arrives with the wrong identifier (or is decoded as the wrong
-//! message) fails its CRC even when the payload is intact.
+//! The end-to-end CRC of a frame ([`crate::e2e::frame_crc`]) runs over a 6-byte data id that is
+//! never sent (the message identifier and the run identity) followed by payload bytes 0..=6,
+//! and sits in byte 7. An error on the wire can only hit the 64 bits sent (bytes 0..=7): over
+//! those the Hamming distance is 3. Every 1- and 2-bit error is detected, 198 of the 41 664
+//! 3-bit patterns are not, and a random corruption slips through with probability 1/256
+//! (the 1-, 2- and 3-bit figures are counted by a test below). The alive counter and the receive timeout catch what the CRC
+//! cannot: lost, repeated and stale frames.
 
 use ::crc::{Algorithm, Crc, CRC_8_SAE_J1850};
 
@@ -45,13 +44,9 @@ pub fn crc8_j1850(bytes: &[u8]) -> u8 {
     CRC8.checksum(bytes)
 }
 
-/// The end-to-end CRC of a frame: CRC-8 SAE J1850 over the data id `message_id` (low byte, then
-/// high byte) followed by `payload`, which is the frame's bytes 0..=6.
-pub fn e2e_crc(message_id: u16, payload: &[u8]) -> u8 {
-    let mut digest = CRC8.digest();
-    digest.update(&message_id.to_le_bytes());
-    digest.update(payload);
-    digest.finalize()
+/// A running CRC-8 SAE J1850 over bytes fed in pieces.
+pub fn crc8_digest() -> ::crc::Digest<'static, u8> {
+    CRC8.digest()
 }
 
 #[cfg(test)]
@@ -101,41 +96,65 @@ mod tests {
         ) {
             prop_assert_eq!(crc8_j1850(&bytes), reference(&bytes));
         }
-
-        #[test]
-        fn e2e_crc_equals_the_reference_over_id_then_payload(
-            id in any::<u16>(),
-            payload in proptest::array::uniform7(any::<u8>()),
-        ) {
-            let mut all = id.to_le_bytes().to_vec();
-            all.extend_from_slice(&payload);
-            prop_assert_eq!(e2e_crc(id, &payload), reference(&all));
-        }
     }
 
-    #[test]
-    fn e2e_crc_covers_data_id_then_payload() {
-        let payload = [1, 2, 3, 4, 5, 6, 7];
-        let mut all = vec![0x01, 0x01];
-        all.extend_from_slice(&payload);
-        assert_eq!(e2e_crc(0x0101, &payload), crc8_j1850(&all));
-        // The data id matters: same payload, another message.
-        assert_ne!(e2e_crc(0x0100, &payload), e2e_crc(0x0101, &payload));
+    /// The frame's CRC as the E2E layer computes it (message 0x100, run identity 42), checked
+    /// against this module's CRC over the data id and payload written out.
+    fn frame_crc(payload: &[u8; 7]) -> u8 {
+        let mut data = [0u8; 8];
+        data[..7].copy_from_slice(payload);
+        let crc = crate::e2e::frame_crc(0x100, 42, &crate::Frame::new(0x100, data));
+        let mut all = vec![0x00, 0x01, 42, 0, 0, 0];
+        all.extend_from_slice(payload);
+        assert_eq!(crc, crc8_j1850(&all));
+        crc
     }
 
-    #[test]
-    fn every_single_and_double_bit_flip_is_detected() {
+    /// Every pattern of `weight` flipped bits among the 64 a frame sends (payload bytes 0..=6
+    /// and the CRC byte), and how many of them the CRC misses.
+    fn undetected(weight: usize) -> (usize, usize) {
         let payload = [0x7B, 0x00, 0xA0, 0x0F, 0x3C, 0xF6, 0x03];
-        let good = e2e_crc(0x100, &payload);
-        for i in 0..56 {
-            for j in i..56 {
-                let mut bad = payload;
-                bad[i / 8] ^= 1 << (i % 8);
-                if j != i {
-                    bad[j / 8] ^= 1 << (j % 8);
+        let mut sent = [0u8; 8];
+        sent[..7].copy_from_slice(&payload);
+        sent[7] = frame_crc(&payload);
+        let (mut total, mut missed) = (0, 0);
+        let mut bits = vec![0usize; weight];
+        fn next(bits: &mut [usize], n: usize) -> bool {
+            // The next combination in lexicographic order.
+            let k = bits.len();
+            for i in (0..k).rev() {
+                if bits[i] < n - k + i {
+                    bits[i] += 1;
+                    for j in i + 1..k {
+                        bits[j] = bits[j - 1] + 1;
+                    }
+                    return true;
                 }
-                assert_ne!(e2e_crc(0x100, &bad), good, "bits {i} and {j}");
+            }
+            false
+        }
+        for (i, b) in bits.iter_mut().enumerate() {
+            *b = i;
+        }
+        loop {
+            let mut bad = sent;
+            for &b in &bits {
+                bad[b / 8] ^= 1 << (b % 8);
+            }
+            let p: [u8; 7] = bad[..7].try_into().unwrap();
+            total += 1;
+            missed += usize::from(frame_crc(&p) == bad[7]);
+            if !next(&mut bits, 64) {
+                return (total, missed);
             }
         }
+    }
+
+    /// The figures of the module's documentation: Hamming distance 3 over the 64 bits sent.
+    #[test]
+    fn every_single_and_double_bit_flip_is_detected_and_198_triple_flips_are_not() {
+        assert_eq!(undetected(1), (64, 0));
+        assert_eq!(undetected(2), (2016, 0));
+        assert_eq!(undetected(3), (41_664, 198));
     }
 }

@@ -17,8 +17,54 @@ use can_dbc::{
     AttributeValue, ByteOrder, Dbc, MessageId, MultiplexIndicator, NumericValue, Signal, ValueType,
 };
 
-use crate::codec::Saturated;
 use crate::message::{FaultCode, MessageKind, NodeState, RigCommand, ValueTable};
+use std::ops::{BitOr, BitOrAssign};
+
+/// Which scaled quantities of an encoded message were clamped to their signal's range (or were
+/// NaN). A set of flags; [`Saturated::NONE`] when every value fitted.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
+pub struct Saturated(u8);
+
+impl Saturated {
+    /// Nothing saturated.
+    pub const NONE: Saturated = Saturated(0);
+    /// `CurrentCommand.slip`.
+    pub const SLIP: Saturated = Saturated(1 << 0);
+    /// `CurrentCommand.id`.
+    pub const ID: Saturated = Saturated(1 << 1);
+    /// `CurrentCommand.iq`.
+    pub const IQ: Saturated = Saturated(1 << 2);
+    /// `SpeedFeedback.speed`.
+    pub const SPEED: Saturated = Saturated(1 << 3);
+    /// `SpeedFeedback.plant_time` (negative, infinite or NaN; it otherwise wraps by design).
+    pub const PLANT_TIME: Saturated = Saturated(1 << 4);
+    /// `RigControl.time_scale`.
+    pub const TIME_SCALE: Saturated = Saturated(1 << 5);
+
+    /// Whether any quantity saturated.
+    pub const fn any(self) -> bool {
+        self.0 != 0
+    }
+
+    /// Whether every flag of `other` is set here.
+    pub const fn contains(self, other: Saturated) -> bool {
+        self.0 & other.0 == other.0
+    }
+}
+
+impl BitOr for Saturated {
+    type Output = Saturated;
+
+    fn bitor(self, rhs: Saturated) -> Saturated {
+        Saturated(self.0 | rhs.0)
+    }
+}
+
+impl BitOrAssign for Saturated {
+    fn bitor_assign(&mut self, rhs: Saturated) {
+        self.0 |= rhs.0;
+    }
+}
 
 /// Most signals in one message (the status messages have eight).
 pub(crate) const MAX_SIGNALS: usize = 8;

@@ -1,7 +1,8 @@
 //! Invariants of the layout that a test can check by reading the source: the rig's layers
 //! depend one way, down (`cli` → `realtime` → `experiment`), and frame bytes are the protocol
 //! crate's business. Everything else reads and writes signals, counters and CRCs
-//! through `ifoc_protocol` (layouts, `restamp_crc`, `corrupt_crc`, `Frame::truncate`), so a
+//! through `ifoc_protocol` (layouts, `restamp_crc`, `corrupt_crc`, `Frame::truncate`; a device's
+//! frames, signals and checksums through `ifoc_protocol::dbc`), so a
 //! change of the DBC's layout cannot leave a hard-coded byte position behind.
 
 use ifoc_tests::repo_root;

@@ -95,7 +95,7 @@ pub const TABLE: &[Range] = &[
     r("start_timeout", "s", 0.1, false, 3.6e3, "how long the `plant` and `controller` processes wait for the rig's Start"),
     r("floor", "–", 1.0, false, 1e3, "largest accepted p99 ratio of `rig bench rt`"),
     r("sample_hz", "Hz", 1.0, false, 1e6, "publishing rates of `rig bench telemetry`"),
-    r("seconds", "s", 1e-2, false, 1e5, "publishing time of `rig bench telemetry`"),
+    r("seconds", "s", 1e-2, false, 1e5, "publishing time of `rig bench telemetry`, listening time of `rig bench check`"),
     r("period", "s", 1e-6, false, 3.6e3, "time between frames of `rig can send`"),
     r("listen_timeout", "s", 1e-3, false, 8.64e4, "`rig can listen --timeout` (up to a day)"),
 ];

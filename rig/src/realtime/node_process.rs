@@ -287,7 +287,7 @@ pub struct NodeSummary {
     pub overruns: u64,
     /// Receive counters.
     pub rx: RxCounts,
-    /// Safe states and E2E detections, at most [`MAX_EVENTS`].
+    /// Safe states and E2E detections, at most `MAX_EVENTS`.
     pub events: Vec<NodeEventEntry>,
     /// Events beyond those listed.
     pub events_dropped: u64,
@@ -310,18 +310,23 @@ pub struct NodeSummary {
 }
 
 /// A node process's end: its summary as its last line of standard output (exit 0), or its
-/// error (exit 2).
+/// error, with the exit code [`crate::experiment::exit::of_error`] gives it (3 when the
+/// environment lacks the bus, 2 otherwise).
 pub fn finish_process(node: &str, run: Result<NodeSummary>) -> std::process::ExitCode {
+    crate::experiment::exit::code(finish_code(node, run))
+}
+
+fn finish_code(node: &str, run: Result<NodeSummary>) -> u8 {
     let line =
         run.and_then(|summary| serde_json::to_string(&summary).context("cannot write the summary"));
     match line {
         Ok(line) => {
             println!("{line}");
-            std::process::ExitCode::SUCCESS
+            crate::experiment::exit::PASSED
         }
         Err(e) => {
             eprintln!("{node}: error: {e:#}");
-            crate::experiment::exit::code(crate::experiment::exit::BAD_INPUT)
+            crate::experiment::exit::of_error(&e)
         }
     }
 }
@@ -811,6 +816,23 @@ pub fn controller_publisher(args: &NodeArgs) -> Result<impl FnMut(&ControllerNod
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_node_that_finds_no_bus_exits_as_the_environments_lack_not_as_bad_input() {
+        use crate::experiment::bus::TransportError;
+        use crate::experiment::exit::{BAD_INPUT, ENVIRONMENT};
+        let missing = anyhow::Error::new(TransportError::NoSuchInterface {
+            iface: "can7".into(),
+        })
+        .context("cannot open can7");
+        assert_eq!(finish_code("plant", Err(missing)), ENVIRONMENT);
+        let no_can = anyhow::Error::new(TransportError::NoCanSupport(
+            std::io::Error::from_raw_os_error(nix::errno::Errno::EAFNOSUPPORT as i32),
+        ));
+        assert_eq!(finish_code("controller", Err(no_can)), ENVIRONMENT);
+        let bad = anyhow::anyhow!("cannot read the setup file");
+        assert_eq!(finish_code("plant", Err(bad)), BAD_INPUT);
+    }
 
     #[test]
     fn the_steps_a_late_wake_up_makes_up_are_told_their_own_deadlines() {

@@ -482,56 +482,6 @@ impl Transport for SocketCanBus {
     }
 }
 
-/// Creates (`up`) or deletes (`down`) a vcan interface with `ip link`, explaining failures.
-pub fn vcan(iface: &str, up: bool) -> anyhow::Result<String> {
-    use anyhow::bail;
-    let run = |args: &[&str]| std::process::Command::new("ip").args(args).output();
-    if up {
-        let exists = run(&["link", "show", "dev", iface])
-            .map(|o| o.status.success())
-            .unwrap_or(false);
-        if !exists {
-            let out = run(&["link", "add", "dev", iface, "type", "vcan"])
-                .map_err(|e| anyhow::anyhow!("cannot run `ip` (package iproute2): {e}"))?;
-            if !out.status.success() {
-                let err = String::from_utf8_lossy(&out.stderr).trim().to_string();
-                if err.contains("Unknown device type") || err.contains("not supported") {
-                    bail!("cannot create {iface}: the kernel has no vcan support ({err}). Load it with `modprobe vcan` (package linux-modules of your kernel); on a kernel built without CONFIG_CAN, run the SocketCAN tests through scripts/vm/run.sh");
-                }
-                if err.contains("Operation not permitted") {
-                    bail!("cannot create {iface}: permission denied ({err}). Creating a network interface needs root or CAP_NET_ADMIN: run `sudo rig vcan up {iface}`");
-                }
-                bail!("cannot create {iface}: ip link add failed: {err}");
-            }
-        }
-        let out = run(&["link", "set", "up", "dev", iface])?;
-        if !out.status.success() {
-            bail!(
-                "cannot bring {iface} up: {}",
-                String::from_utf8_lossy(&out.stderr).trim()
-            );
-        }
-        Ok(format!(
-            "{iface} is up{}",
-            if exists { " (it existed)" } else { "" }
-        ))
-    } else {
-        let out = run(&["link", "delete", "dev", iface, "type", "vcan"])
-            .map_err(|e| anyhow::anyhow!("cannot run `ip` (package iproute2): {e}"))?;
-        if !out.status.success() {
-            let err = String::from_utf8_lossy(&out.stderr).trim().to_string();
-            if err.contains("Cannot find device") {
-                bail!("there is no interface {iface} to delete");
-            }
-            if err.contains("Operation not permitted") {
-                bail!("cannot delete {iface}: permission denied; run `sudo rig vcan down {iface}`");
-            }
-            bail!("cannot delete {iface}: {err}");
-        }
-        Ok(format!("{iface} deleted"))
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;

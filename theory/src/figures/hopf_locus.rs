@@ -25,7 +25,7 @@ pub struct HopfLocus {
 
 /// The upper end of the r scan for `cl` so that the branch's load reaches `r_star_max`: the
 /// largest root of (38) at that load, and at least 1.5 × the lower-fold current r2 (as in
-/// [`crate::predict`]).
+/// [`crate::predict()`]).
 pub fn hopf_scan_r_max(cl: &ClosedLoop, r_star_max: f64) -> f64 {
     equilibrium_currents(cl.kappa, r_star_max)
         .as_slice()

@@ -2,12 +2,12 @@
 //! from the closed forms of this crate and tested here against them, so that drawing does no
 //! theory and a figure's content is checked as numbers, not read back out of an SVG.
 //!
-//! - [`fold_locus`]: the fold curves r*_up(κ), r*_down(κ) of the paper's Fig. 1, with the cusp
+//! - [`fold_locus()`]: the fold curves r*_up(κ), r*_down(κ) of the paper's Fig. 1, with the cusp
 //!   and the large-κ asymptotes.
-//! - [`branch_diagram`]: the equilibrium branch r ↦ r* = f(κ, r) of Fig. 2 in runs of equal local
+//! - [`branch_diagram()`]: the equilibrium branch r ↦ r* = f(κ, r) of Fig. 2 in runs of equal local
 //!   stability, its folds, its Hopf points and any stability change at neither.
-//! - [`certified_region`]: the (κ, T_m) grid of cells where Theorem 1 certifies global stability.
-//! - [`hopf_locus`]: the Hopf points of the branch over a range of κ, in the (κ, T_m) plane.
+//! - [`certified_region()`]: the (κ, T_m) grid of cells where Theorem 1 certifies global stability.
+//! - [`hopf_locus()`]: the Hopf points of the branch over a range of κ, in the (κ, T_m) plane.
 //!
 //! Sampling densities are arguments: they are choices of the figure, not of the theory.
 
@@ -23,7 +23,7 @@ pub use hopf_locus::{hopf_locus, hopf_scan_r_max, HopfLocus};
 
 use super::error::TheoryError;
 
-/// Scan intervals of each Hopf search along a branch (as in [`crate::predict`]).
+/// Scan intervals of each Hopf search along a branch (as in [`crate::predict()`]).
 pub const HOPF_SCAN_INTERVALS: usize = 4000;
 
 /// `n` points from `a` to `b` inclusive, geometrically spaced (`a`, `b` > 0); `[a]` for n ≤ 1.

@@ -27,7 +27,7 @@
 //! folder name of at most 96 characters, otherwise the name made safe, shortened, and followed
 //! by `-g` and its index for a grid point or the CRC-32 of the full name for an explicit case,
 //! so two names never share a folder (an explicit case's collision is refused).
-//! Results stream to disk in campaign order as the cases finish ([`results`]): nothing per case
+//! Results stream to disk in campaign order as the cases finish (`results.rs`): nothing per case
 //! stays in memory, so a campaign's memory is flat with its case count. A stop request (Ctrl-C,
 //! SIGTERM) lets the running cases finish, starts no new one, and `campaign.json`,
 //! `summary.md` and `junit.xml` list the cases that did not run.

@@ -1,5 +1,5 @@
 //! The paper's Fig. 2: the equilibrium branch in the (r*, r) plane with its stability, folds and
-//! Hopf points. The branch comes from [`ifoc_theory::figures::branch_diagram`]; this file frames
+//! Hopf points. The branch comes from [`ifoc_theory::figures::branch_diagram()`]; this file frames
 //! it (widening the r* range so the annotations fit), draws the runs and writes the annotations.
 
 use super::kit::*;
@@ -19,7 +19,7 @@ const R_DESC: &str = "r = u3/u2⁰";
 /// points (4000 scan intervals) marked and annotated if there are any. A change of stability at
 /// neither a fold nor a located Hopf point (a crossing the Hopf scan missed) is marked with a
 /// cross. The top axis gives the load as T_m (N·m); the title gives κ and the drive. The data is
-/// [`ifoc_theory::figures::branch_diagram`] with 2000 samples.
+/// [`ifoc_theory::figures::branch_diagram()`] with 2000 samples.
 ///
 /// `r_max` must be finite and > 0.
 pub fn branch_diagram(path: &Path, cl: &ClosedLoop, r_max: f64) -> Result<(), PlotError> {

@@ -1,5 +1,5 @@
 //! Where Theorem 1 certifies global stability in the (κ, T_m) plane. The grid of certified cells
-//! comes from [`ifoc_theory::figures::certified_region`] and the fold curves from
+//! comes from [`ifoc_theory::figures::certified_region()`] and the fold curves from
 //! [`ifoc_theory::figures::fold_locus`]; this file fills the cells and draws the curves over them.
 
 use super::kit::*;
@@ -15,7 +15,7 @@ const CERTIFIED_ALPHA: f64 = 0.55;
 /// The Theorem-1 certified region in the (κ, T_m) plane: an `n × n` grid, κ log-spaced over
 /// `kappa_range` and T_m linear over `load_range_nm`, each cell filled where the certificate holds
 /// at the cell's centre (a unique equilibrium at which Q(m) ≻ 0 for some m > 0), as computed by
-/// [`ifoc_theory::figures::certified_region`]. The fold curves (κ > 3) are
+/// [`ifoc_theory::figures::certified_region()`]. The fold curves (κ > 3) are
 /// drawn over it in N·m, and κ = 1 (exact tuning) is marked. `cl.kappa` is not used.
 ///
 /// Needs `0 < kappa_range.0 < kappa_range.1`, `load_range_nm.0 < load_range_nm.1` and `n ≥ 1`.

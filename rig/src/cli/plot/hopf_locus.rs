@@ -1,5 +1,5 @@
 //! The Hopf points of the branch in the (κ, T_m) plane. The points come from
-//! [`ifoc_theory::figures::hopf_locus`] and the fold curves from
+//! [`ifoc_theory::figures::hopf_locus()`] and the fold curves from
 //! [`ifoc_theory::figures::fold_locus`]; this file colours the points by kind and draws them.
 
 use super::kit::*;
@@ -18,7 +18,7 @@ pub(super) const HOPF_SADDLE: RGBColor = RGBColor(140, 86, 75);
 type HopfGroup = (RGBColor, &'static str, Vec<(f64, f64)>);
 
 /// The Hopf points of the branch for `n` log-spaced κ in `kappa_range`, in the (κ, T_m) plane
-/// ([`ifoc_theory::figures::hopf_locus`]): for each κ the branch is scanned by
+/// ([`ifoc_theory::figures::hopf_locus()`]): for each κ the branch is scanned by
 /// [`ifoc_theory::hopf::hopf_points`] (4000 intervals) for r up to where its
 /// load reaches `load_max_nm`, and the points with `T_m ≤ load_max_nm` are drawn, coloured by
 /// whether stability is lost or regained as r rises. The fold curves are drawn for reference,

@@ -1,5 +1,5 @@
 //! The kit every plot is drawn with: the file and its errors, the palette, fonts and layout, the
-//! legend strip under a chart, the chart frame (caption, axes, ticks and labels: [`Frame`]), tick
+//! legend strip under a chart, the chart frame (caption, axes, ticks and labels: `Frame`), tick
 //! positions, number labels, clipping, the fold curves drawn over a (κ, T_m) chart, and the
 //! checks of the inputs every plot shares. Drawing is done by `plotters` into an in-memory SVG,
 //! written to disk in one go.

@@ -12,7 +12,7 @@
 //! plot sits in a strip under its chart, so it never hides data.
 //!
 //! - [`kit`]: what every plot shares — errors, palette, fonts, layout, the legend strip, the chart
-//!   frame ([`kit::Frame`]: caption, axes, ticks, labels), tick positions and clipping.
+//!   frame (`kit::Frame`: caption, axes, ticks, labels), tick positions and clipping.
 //! - [`fold_locus`](fn@fold_locus): the paper's Fig. 1, the fold curves in the (κ, r*) plane
 //!   (and, for a given drive, in the (κ, T_m) plane).
 //! - [`branch_diagram`](fn@branch_diagram): the paper's Fig. 2, the equilibrium branch

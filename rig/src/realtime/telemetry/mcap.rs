@@ -2,13 +2,23 @@
 //! flushed at least every [`RecorderOptions::mcap_flush`](super::RecorderOptions::mcap_flush)),
 //! and a reader that tolerates a recording cut short.
 
-use super::recorder::RecordError;
 use super::sample::{ControllerSample, PlantSample, TelemetrySample};
 use std::collections::BTreeMap;
 use std::fs::File;
 use std::io::BufWriter;
 use std::path::Path as StdPath;
 use std::time::{Duration, Instant};
+
+/// Why a sample could not be written to the MCAP file.
+#[derive(Debug, thiserror::Error)]
+pub enum McapWriteError {
+    /// A sample could not be encoded as CDR.
+    #[error("cannot encode a telemetry sample: {0}")]
+    Encode(#[source] cdr::Error),
+    /// The MCAP file could not be written.
+    #[error("cannot write the MCAP file: {0}")]
+    Mcap(#[source] mcap::McapError),
+}
 
 pub(super) struct McapSink {
     pub(super) writer: mcap::Writer<BufWriter<File>>,
@@ -57,9 +67,9 @@ impl McapSink {
 
     /// Closes the open chunk and flushes the file once [`Self::flush_every`] has passed since
     /// the last time.
-    pub(super) fn flush_if_due(&mut self) -> Result<(), RecordError> {
+    pub(super) fn flush_if_due(&mut self) -> Result<(), McapWriteError> {
         if self.last_flush.elapsed() >= self.flush_every {
-            self.writer.flush().map_err(RecordError::Mcap)?;
+            self.writer.flush().map_err(McapWriteError::Mcap)?;
             self.last_flush = Instant::now();
         }
         Ok(())
@@ -69,10 +79,10 @@ impl McapSink {
         &mut self,
         channel_id: u16,
         s: &T,
-    ) -> Result<(), RecordError> {
+    ) -> Result<(), McapWriteError> {
         self.buf.clear();
         cdr::serialize_into::<_, _, _, cdr::CdrLe>(&mut self.buf, s, cdr::Infinite)
-            .map_err(RecordError::Encode)?;
+            .map_err(McapWriteError::Encode)?;
         let log_time = sim_time_ns(s.t());
         let header = mcap::records::MessageHeader {
             channel_id,
@@ -83,7 +93,7 @@ impl McapSink {
         };
         self.writer
             .write_to_known_channel(&header, &self.buf)
-            .map_err(RecordError::Mcap)
+            .map_err(McapWriteError::Mcap)
     }
 }
 

@@ -59,13 +59,11 @@ pub use self::cleanup::{
     cleanup, cleanup_stale_runs, parse_proc_stat, proc_stat, runs_root, CleanupReport, ProcStat,
     RunOwner, StaleRun,
 };
-pub use self::mcap::{read_mcap_tolerant, McapContents};
+pub use self::mcap::{read_mcap_tolerant, McapContents, McapWriteError};
 pub use self::pairing::{to_trace_rows, TraceOptions};
-pub use self::publisher::{
-    Backpressure, ControllerPublisher, PlantPublisher, PublishError, TelemetryPublisher,
-};
+pub use self::publisher::{ControllerPublisher, PlantPublisher, PublishError, TelemetryPublisher};
 pub use self::recorder::{
     RecordCounts, RecordError, Recorder, RecorderOptions, RecorderThread, Recording, StartError,
 };
 pub use self::sample::{ControllerSample, PlantSample, TelemetrySample};
-pub use self::service::{OpenError, TelemetryConfig, DEFAULT_BUFFER_SIZE};
+pub use self::service::{Backpressure, OpenError, TelemetryConfig, DEFAULT_BUFFER_SIZE};

@@ -2,7 +2,7 @@
 //! allocates nothing and waits only as [`Backpressure`] allows.
 
 use super::sample::{ControllerSample, PlantSample, TelemetrySample};
-use super::service::{OpenError, TelemetryConfig};
+use super::service::{Backpressure, OpenError, TelemetryConfig};
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::{BackpressureAction, BackpressureInfo, LoanError, SendError};
 use iceoryx2::prelude::*;
@@ -10,33 +10,6 @@ use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFac
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
-
-/// What a publisher does when the recorder's queue is full.
-///
-/// The service never overwrites (safe overflow is off), so a full queue means the recorder has
-/// fallen a whole queue ([`TelemetryConfig::buffer_size`] samples, 0.4 s at 10 kHz by default)
-/// behind. Then a sample is either waited for or dropped; a drop is always counted
-/// ([`TelemetryPublisher::discarded`]) and shows as a `seq` gap at the recorder.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Backpressure {
-    /// Never wait: a sample that finds the queue full is dropped. For real-time loops that must
-    /// keep their period whatever the recorder does.
-    Drop,
-    /// Wait for room up to this long, then drop the sample. After a drop the publisher counts the
-    /// recorder as stuck and drops at once, without waiting, until a sample finds room again: a
-    /// recorder that dies or hangs costs one wait, not one per step. A live recorder that drains
-    /// slower than the publisher fills makes the publisher wait for it instead (lossless), each
-    /// wait lasting until its next poll. For runs not tied to wall time, a long bound (seconds).
-    WaitUpTo(Duration),
-}
-
-impl Default for Backpressure {
-    /// `WaitUpTo(10 ms)`: lossless while the recorder, once its queue is full, polls at least
-    /// every 10 ms (it polls every 5 ms by default); a stall of at most 10 ms when it dies.
-    fn default() -> Self {
-        Backpressure::WaitUpTo(Duration::from_millis(10))
-    }
-}
 
 /// Why a sample could not be published.
 #[derive(Debug, thiserror::Error)]

@@ -1,7 +1,7 @@
 //! The recording side: subscribes to both streams of a run, checks `seq`, counts what was
 //! lost, and hands the samples to the MCAP file and the trace pairing.
 
-use super::mcap::McapSink;
+use super::mcap::{McapSink, McapWriteError};
 use super::pairing::{TraceOptions, TracePairer};
 use super::sample::{ControllerSample, PlantSample};
 use super::service::{OpenError, TelemetryConfig};
@@ -94,12 +94,9 @@ pub enum RecordError {
     /// A sample could not be received.
     #[error("cannot receive telemetry: {0:?}")]
     Receive(ReceiveError),
-    /// A sample could not be encoded as CDR.
-    #[error("cannot encode a telemetry sample: {0}")]
-    Encode(#[source] cdr::Error),
     /// The MCAP file could not be written.
-    #[error("cannot write the MCAP file: {0}")]
-    Mcap(#[source] mcap::McapError),
+    #[error(transparent)]
+    Write(#[from] McapWriteError),
 }
 
 /// `seq` continuity of one stream.
@@ -308,7 +305,9 @@ impl Recorder {
             pr.drain(&mut self.rows, true);
         }
         if let Some(m) = &mut self.mcap {
-            m.writer.finish().map_err(RecordError::Mcap)?;
+            m.writer
+                .finish()
+                .map_err(|e| RecordError::Write(McapWriteError::Mcap(e)))?;
         }
         let mut counts = self.counts();
         counts.plant_lost += self.plant.tail_lost(self.expected.0);
