@@ -103,13 +103,14 @@
 
 pub mod codec;
 pub mod crc;
+pub mod dbc;
 pub mod e2e;
 pub mod frame;
 pub mod layout;
 pub mod message;
 
 pub use codec::{bundled_codec, Codec, DecodeError, Encoded, Saturated, BUNDLED_DBC};
-pub use crc::{crc8_j1850, e2e_crc};
+pub use crc::crc8_j1850;
 pub use e2e::{
     corrupt_crc, crc_matches, frame_crc, restamp_crc, run_fingerprint, E2eReceiver, E2eSender,
     E2eStatus, RxStats, StampError,

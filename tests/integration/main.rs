@@ -2,6 +2,7 @@
 
 mod auto07p;
 mod crosscheck;
+mod dbc_witness;
 mod domains;
 mod faults;
 mod fuzz_corpus;
