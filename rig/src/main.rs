@@ -89,7 +89,7 @@ struct RunArgs {
     /// Simulated seconds per wall second (slow down on a slow or emulated machine), in [1e-3, 1e3].
     #[arg(long, default_value_t = 1.0, value_parser = domain::parser("time_scale"))]
     time_scale: f64,
-    /// Folder for the run's files [default: out/<scenario name>-run].
+    /// Folder for the run's files (default: `out/<scenario name>-run`).
     #[arg(long)]
     out: Option<PathBuf>,
     /// SCHED_FIFO priority for both node loops (refusals are reported).
@@ -149,6 +149,53 @@ enum BenchAction {
         /// Output folder (telemetry.mcap, trace.csv, report.json).
         #[arg(long, default_value = "out/bench-telemetry")]
         out: PathBuf,
+    },
+    /// Checks a device profile against the device's live traffic, without transmitting: each
+    /// message present at its period, its length, alive counter and checksum valid, its values
+    /// within the DBC's ranges and the profile's limits; and nobody else sending what the rig
+    /// would send. Exit 0 when every check passes, 1 when one fails.
+    Check {
+        /// The device profile (TOML, beside its DBC; see profiles/).
+        profile: PathBuf,
+        /// CAN interface the device is on.
+        #[arg(long, default_value = "can0")]
+        bus: String,
+        /// Seconds to listen.
+        #[arg(long, default_value_t = 2.0, value_parser = domain::parser("seconds"))]
+        duration: f64,
+        /// Print the report as JSON instead of a table.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Holds a constant current command on a device that plays the plant, through its profile:
+    /// the enable sequence, the command at the profile's period for SECONDS, then the
+    /// zero-current command and the disable (also on Ctrl-C, a feedback timeout, a limit or the
+    /// device tripping). Listen-only unless --arm: every frame is built and shown, none sent.
+    /// Exit 0 when it held its time, 1 on a trip, 4 when interrupted.
+    Hold {
+        /// The device profile.
+        profile: PathBuf,
+        /// CAN interface the device is on.
+        #[arg(long, default_value = "can0")]
+        bus: String,
+        /// Slip frequency (rad/s).
+        #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
+        slip: f64,
+        /// Flux current (A).
+        #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
+        i_d: f64,
+        /// Torque current (A).
+        #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
+        i_q: f64,
+        /// Seconds to hold the command.
+        #[arg(long, default_value_t = 1.0, value_parser = domain::parser("seconds"))]
+        seconds: f64,
+        /// Transmit. Without it nothing is sent.
+        #[arg(long)]
+        arm: bool,
+        /// Print the report as JSON.
+        #[arg(long)]
+        json: bool,
     },
     /// The telemetry benchmark's publishing side (started by `rig bench telemetry`).
     #[command(hide = true)]
@@ -252,7 +299,7 @@ enum CanAction {
 struct CampaignArgs {
     /// Campaign file (TOML).
     campaign: PathBuf,
-    /// Output folder [default: out/campaign/<name>].
+    /// Output folder (default: `out/campaign/<name>`).
     #[arg(long)]
     out: Option<PathBuf>,
     /// Worker threads [default: all cores].
@@ -324,7 +371,7 @@ enum JumpDirection {
 struct SimArgs {
     /// Scenario file (TOML).
     scenario: PathBuf,
-    /// Folder for the run's files [default: out/<scenario name>].
+    /// Folder for the run's files (default: `out/<scenario name>`).
     #[arg(long)]
     out: Option<PathBuf>,
     /// Trace one row every N plant steps.
@@ -585,6 +632,76 @@ fn run(cli: Cli) -> Result<ExitCode> {
             report_outcome(&report, &dir)
         }
         Command::Bench { action } => match action {
+            BenchAction::Hold {
+                profile,
+                bus,
+                slip,
+                i_d,
+                i_q,
+                seconds,
+                arm,
+                json,
+            } => {
+                use ifoc_rig::realtime::device::{hold, HoldOptions, TripCause};
+                let profile = ifoc_rig::experiment::device::DeviceProfile::from_file(&profile)?;
+                let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+                for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+                    signal_hook::flag::register(sig, std::sync::Arc::clone(&stop))
+                        .context("cannot handle SIGINT and SIGTERM")?;
+                }
+                let opts = HoldOptions {
+                    bus,
+                    slip,
+                    i_d,
+                    i_q,
+                    seconds,
+                    arm,
+                };
+                let r = hold(&profile, &opts, &stop)?;
+                if json {
+                    println!("{}", serde_json::to_string_pretty(&r)?);
+                } else {
+                    println!(
+                        "{}: {} frames {} on {}; ended: {:?} ({}) at {:.3} s, zero current {:.0} µs later",
+                        r.profile,
+                        r.built,
+                        if r.armed { "sent" } else { "built, none sent (listen-only: --arm to send)" },
+                        r.bus,
+                        r.cause,
+                        r.detail,
+                        r.trip_at_s,
+                        r.trip_to_zero_current_us
+                    );
+                    for f in &r.first_frames {
+                        println!("  {f}");
+                    }
+                }
+                Ok(exit::code(match r.cause {
+                    TripCause::End => exit::PASSED,
+                    TripCause::Interrupted => exit::INCOMPLETE,
+                    _ => exit::FAILED,
+                }))
+            }
+            BenchAction::Check {
+                profile,
+                bus,
+                duration,
+                json,
+            } => {
+                let profile = ifoc_rig::experiment::device::DeviceProfile::from_file(&profile)?;
+                let report = ifoc_rig::realtime::device::check_live(
+                    &profile,
+                    &bus,
+                    std::time::Duration::from_secs_f64(duration),
+                )
+                .with_context(|| format!("cannot listen on {bus}"))?;
+                if json {
+                    println!("{}", serde_json::to_string_pretty(&report)?);
+                } else {
+                    print!("{}", report.table());
+                }
+                Ok(exit::code(exit::of_check(report.passed)))
+            }
             BenchAction::Rt {
                 bus,
                 scenario,
@@ -671,8 +788,8 @@ fn run(cli: Cli) -> Result<ExitCode> {
         },
         Command::Vcan { action } => {
             let msg = match action {
-                VcanAction::Up { name } => ifoc_rig::realtime::socketcan::vcan(&name, true)?,
-                VcanAction::Down { name } => ifoc_rig::realtime::socketcan::vcan(&name, false)?,
+                VcanAction::Up { name } => ifoc_rig::realtime::netlink::vcan(&name, true)?,
+                VcanAction::Down { name } => ifoc_rig::realtime::netlink::vcan(&name, false)?,
             };
             ifoc_rig::outln!("{msg}")?;
             Ok(ExitCode::SUCCESS)

@@ -15,6 +15,7 @@ use ifoc_tests::{python, repo_root, rig_bin, temp_dir};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
+mod device;
 mod faults;
 mod isolation;
 mod lifecycle;
@@ -495,6 +496,50 @@ fn rig_vcan_reports_an_existing_interface() {
         String::from_utf8_lossy(&out.stderr).contains("no CAN interface named \"vcan9\""),
         "{}",
         String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+/// `rig vcan up|down` over rtnetlink: an interface it creates carries frames, a second `up`
+/// finds it, `down` deletes it, and a second `down` says there is none (the kernel's ENODEV).
+#[test]
+fn rig_vcan_creates_brings_up_and_deletes_an_interface() {
+    let iface = "ifocnl0";
+    let rig = |args: &[&str]| Command::new(rig_bin()).args(args).output().unwrap();
+    let text = |o: &std::process::Output| {
+        format!(
+            "{}{}",
+            String::from_utf8_lossy(&o.stdout),
+            String::from_utf8_lossy(&o.stderr)
+        )
+    };
+    // Left over from an interrupted run: start from none.
+    let _ = rig(&["vcan", "down", iface]);
+    let up = rig(&["vcan", "up", iface]);
+    assert!(up.status.success(), "{}", text(&up));
+    assert_eq!(text(&up).trim(), format!("{iface} is up"));
+    let mut a = SocketCanBus::open(iface).expect("a socket on the new interface");
+    let mut b = SocketCanBus::open(iface).unwrap();
+    let f = Frame::new(0x123, [7; 8]);
+    a.send(&f).unwrap();
+    assert_eq!(
+        next_frame(&mut b),
+        f,
+        "the new interface is up and carries frames"
+    );
+    drop((a, b));
+    let again = rig(&["vcan", "up", iface]);
+    assert!(again.status.success(), "{}", text(&again));
+    assert_eq!(text(&again).trim(), format!("{iface} is up (it existed)"));
+    let down = rig(&["vcan", "down", iface]);
+    assert!(down.status.success(), "{}", text(&down));
+    assert_eq!(text(&down).trim(), format!("{iface} deleted"));
+    assert!(SocketCanBus::open(iface).is_err(), "deleted");
+    let twice = rig(&["vcan", "down", iface]);
+    assert!(!twice.status.success());
+    assert!(
+        text(&twice).contains(&format!("there is no interface {iface} to delete")),
+        "{}",
+        text(&twice)
     );
 }
 

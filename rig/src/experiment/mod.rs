@@ -15,6 +15,7 @@
 pub mod analysis;
 pub mod bus;
 pub mod checks;
+pub mod device;
 pub mod domain;
 pub mod exit;
 pub mod faults;
