@@ -197,6 +197,25 @@ enum BenchAction {
         #[arg(long)]
         json: bool,
     },
+    /// The watchdog of a device the rig commands (started by an armed `rig bench hold`; also
+    /// usable beside other tools): listens to the command message of the profile and, when
+    /// the process PARENT_PID is gone or its commands stop for SILENCE seconds with the device
+    /// enabled, sends the zero-current command and the disable, continuing the alive counter.
+    /// Prints `ready` once it listens. Exit 0 when it stood down, 1 when it tripped the device.
+    Watchdog {
+        /// The device profile.
+        profile: PathBuf,
+        /// CAN interface the device is on.
+        #[arg(long, default_value = "can0")]
+        bus: String,
+        /// The process whose commands it watches; it must be the watchdog's parent.
+        #[arg(long)]
+        parent_pid: u32,
+        /// Seconds without a valid command, the device enabled, before it trips
+        /// [default: the profile's shortest receive timeout, at least three command periods].
+        #[arg(long, value_parser = domain::parser("seconds"))]
+        silence: Option<f64>,
+    },
     /// The telemetry benchmark's publishing side (started by `rig bench telemetry`).
     #[command(hide = true)]
     TelemetryPublisher {
@@ -680,6 +699,58 @@ fn run(cli: Cli) -> Result<ExitCode> {
                     TripCause::End => exit::PASSED,
                     TripCause::Interrupted => exit::INCOMPLETE,
                     _ => exit::FAILED,
+                }))
+            }
+            BenchAction::Watchdog {
+                profile,
+                bus,
+                parent_pid,
+                silence,
+            } => {
+                use ifoc_rig::experiment::device::watchdog::Verdict;
+                use ifoc_rig::realtime::device::{watchdog, watchdog_silence, WatchdogOptions};
+                let profile = ifoc_rig::experiment::device::DeviceProfile::from_file(&profile)?;
+                if nix::unistd::getppid().as_raw() as u32 != parent_pid {
+                    anyhow::bail!(
+                        "--parent-pid {parent_pid} is not this watchdog's parent ({}): it would never see that process end",
+                        nix::unistd::getppid()
+                    );
+                }
+                let opts = WatchdogOptions {
+                    bus,
+                    parent_pid,
+                    silence: silence.unwrap_or_else(|| watchdog_silence(&profile)),
+                };
+                let r = watchdog(&profile, &opts, || {
+                    use std::io::Write;
+                    let mut out = std::io::stdout();
+                    let _ = writeln!(out, "ready");
+                    let _ = out.flush();
+                })?;
+                match r.verdict {
+                    Verdict::StandDown => eprintln!(
+                        "rig bench watchdog: the rig ended with {} disabled; stood down",
+                        r.profile
+                    ),
+                    v => eprintln!(
+                        "rig bench watchdog: {} on {}: zero current and disable sent ({})",
+                        r.profile,
+                        r.bus,
+                        if v == Verdict::RigGone {
+                            "the rig is gone with the device enabled"
+                        } else {
+                            "the rig's commands stopped with the device enabled"
+                        }
+                    ),
+                }
+                eprintln!(
+                    "{}",
+                    serde_json::to_string(&serde_json::json!({ "watchdog": r }))?
+                );
+                Ok(exit::code(if r.verdict == Verdict::StandDown {
+                    exit::PASSED
+                } else {
+                    exit::FAILED
                 }))
             }
             BenchAction::Check {

@@ -23,13 +23,15 @@ Protocol (what the device does):
         [--bad-checksum-every N] [--skip-counter-every N] [--silent-after S]
 
 --time-scale is the simulated seconds per wall second of the motor (the rig's --time-scale).
-Prints {"ready": true} once it is on the bus, and one JSON line at the end: frames sent and received, commands accepted and refused,
+Prints {"ready": true} once it is on the bus, and one JSON line at the end (after --duration
+seconds, or at SIGTERM): frames sent and received, commands accepted and refused,
 final state and speed.
 """
 import argparse
 import json
 import math
 import os
+import signal
 import sys
 import time
 import tomllib
@@ -128,9 +130,12 @@ def main():
         counter = (counter + step) % 16
 
     end = t0 + a.duration
+    # SIGTERM ends the run early, with its summary.
+    stopping = []
+    signal.signal(signal.SIGTERM, lambda *_: stopping.append(True))
     while True:
         now = time.monotonic()
-        if now >= end:
+        if now >= end or stopping:
             break
         # Commands until the next status is due.
         msg = bus.recv(timeout=max(0.0, next_send - now))

@@ -10,9 +10,9 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, ChildStdout, Command, Output, Stdio};
 use std::time::Duration;
 
-/// The example profile, as a slower device would keep it: commands and status every 5 ms (the emulator's
-/// Python loop on the emulated machine keeps 5 ms, not 1 ms), a 50 ms timeout. Written beside
-/// a copy of the DBC.
+/// The example profile, as a slower device would keep it: commands and status every 50 ms (the
+/// emulator's Python loop on the emulated machine stalls for tens of milliseconds, up to about a
+/// second at worst), a 1 s timeout. Written beside a copy of the DBC.
 fn slow_profile(dir: &Path) -> PathBuf {
     let src = repo_root().join("profiles/example_inverter.toml");
     let text = std::fs::read_to_string(&src).unwrap();
@@ -36,7 +36,9 @@ fn slow_profile(dir: &Path) -> PathBuf {
 fn emulator(seconds: f64, extra: &[&str]) -> (Child, BufReader<ChildStdout>) {
     let mut child = Command::new(python())
         .arg(repo_root().join("scripts/crosscheck/device_emulator.py"))
-        .args(["--bus", BUS, "--period", "0.05", "--duration"])
+        // The device's own command timeout, as the profile's: 1 s (commands every 50 ms).
+        .args(["--bus", BUS, "--period", "0.05", "--command-timeout", "1.0"])
+        .arg("--duration")
         .arg(seconds.to_string())
         .arg("--dbc")
         .arg(repo_root().join("profiles/example_inverter.dbc"))
@@ -50,6 +52,16 @@ fn emulator(seconds: f64, extra: &[&str]) -> (Child, BufReader<ChildStdout>) {
     out.read_line(&mut line).unwrap();
     assert_eq!(line.trim(), r#"{"ready": true}"#, "the emulator started");
     (child, out)
+}
+
+/// The emulator's summary, after it ends early on SIGTERM.
+fn ended(device: (Child, BufReader<ChildStdout>)) -> Value {
+    let st = Command::new("kill")
+        .args(["-TERM", &device.0.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(st.success());
+    finished(device)
 }
 
 fn finished((mut child, mut out): (Child, BufReader<ChildStdout>)) -> Value {
@@ -94,8 +106,9 @@ fn verdict<'a>(report: &'a Value, message: &str, check: &str) -> &'a Value {
 }
 
 fn candump(log: &Path) -> Child {
-    Command::new("candump")
-        .args(["-L", "-r", "4194304", BUS])
+    // Line-buffered (coreutils' stdbuf): a test that waits for a frame reads the log as it goes.
+    Command::new("stdbuf")
+        .args(["-oL", "candump", "-L", "-r", "4194304", BUS])
         .stdout(std::fs::File::create(log).unwrap())
         .stderr(Stdio::piped())
         .spawn()
@@ -235,26 +248,147 @@ fn hold(profile: &Path, extra: &[&str]) -> (Output, Value) {
     (out, report)
 }
 
-/// The INV_Cmd frames of a candump log, decoded by the rig's DBC codec: (enable, i_d, i_q).
-fn commands(log: &Path) -> Vec<(f64, f64, f64)> {
-    let db = ifoc_protocol::dbc::DbcDatabase::from_dbc(
+/// The example DBC, read by the rig's codec.
+fn example_dbc() -> ifoc_protocol::dbc::DbcDatabase {
+    ifoc_protocol::dbc::DbcDatabase::from_dbc(
         &std::fs::read_to_string(repo_root().join("profiles/example_inverter.dbc")).unwrap(),
     )
-    .unwrap();
-    let m = db.message("INV_Cmd").unwrap();
+    .unwrap()
+}
+
+/// The frames of id `id` (candump's spelling) in a `candump -L` log: kernel receive time (s,
+/// the realtime clock) and data.
+fn frames_at(log: &Path, id: &str) -> Vec<(f64, [u8; 8])> {
+    let pat = format!(" {id}#");
     std::fs::read_to_string(log)
         .unwrap()
         .lines()
-        .filter_map(|l| l.split_once(" 0CF20A01#"))
-        .map(|(_, hex)| {
+        .filter_map(|l| {
+            let (head, hex) = l.split_once(&pat)?;
+            let t: f64 = head
+                .trim_start_matches('(')
+                .split(')')
+                .next()?
+                .parse()
+                .ok()?;
             let mut d = [0u8; 8];
-            for (i, b) in d.iter_mut().enumerate() {
+            for (i, b) in d.iter_mut().enumerate().take(hex.len() / 2) {
                 *b = u8::from_str_radix(&hex[2 * i..2 * i + 2], 16).unwrap();
             }
-            let v = |n: &str| m.signal(n).unwrap().decode(&d);
-            (v("INV_EnableCmd"), v("INV_IdRef"), v("INV_IqRef"))
+            Some((t, d))
         })
         .collect()
+}
+
+/// The INV_Cmd frames of a candump log, decoded by the rig's DBC codec: (time, enable, i_d,
+/// i_q).
+fn commands_at(log: &Path) -> Vec<(f64, f64, f64, f64)> {
+    let db = example_dbc();
+    let m = db.message("INV_Cmd").unwrap();
+    frames_at(log, "0CF20A01")
+        .into_iter()
+        .map(|(t, d)| {
+            let v = |n: &str| m.signal(n).unwrap().decode(&d);
+            (t, v("INV_EnableCmd"), v("INV_IdRef"), v("INV_IqRef"))
+        })
+        .collect()
+}
+
+/// The INV_Cmd frames of a candump log: (enable, i_d, i_q).
+fn commands(log: &Path) -> Vec<(f64, f64, f64)> {
+    commands_at(log)
+        .into_iter()
+        .map(|(_, e, d, q)| (e, d, q))
+        .collect()
+}
+
+/// The speeds (rad/s) of the INV_Status frames of page 0 in a candump log, with their times.
+fn speeds_at(log: &Path) -> Vec<(f64, f64)> {
+    let db = example_dbc();
+    let m = db.message("INV_Status").unwrap();
+    let speed = m.signal("INV_SpeedRpm").unwrap();
+    frames_at(log, "0CF20B02")
+        .into_iter()
+        .filter(|(_, d)| m.is_present(speed, d))
+        .map(|(t, d)| (t, speed.decode(&d) * std::f64::consts::PI / 30.0))
+        .collect()
+}
+
+/// The watchdog's report among a hold's standard error.
+fn watchdog_report(out: &Output) -> Value {
+    let err = String::from_utf8_lossy(&out.stderr);
+    let line = err
+        .lines()
+        .find(|l| l.starts_with(r#"{"watchdog""#))
+        .unwrap_or_else(|| panic!("no watchdog report: {err}"));
+    serde_json::from_str::<Value>(line).unwrap()["watchdog"].clone()
+}
+
+fn now_s() -> f64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap()
+        .as_secs_f64()
+}
+
+/// An armed hold started in the background, its JSON report read at the end.
+fn spawn_hold(profile: &Path, seconds: &str) -> Child {
+    Command::new(rig_bin())
+        .args(["bench", "hold"])
+        .arg(profile)
+        .args([
+            "--bus",
+            BUS,
+            "--slip",
+            "0.34",
+            "--i-d",
+            "4",
+            "--i-q",
+            "0.1",
+            "--json",
+            "--arm",
+            "--seconds",
+            seconds,
+        ])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap()
+}
+
+/// Waits until candump has logged an INV_Cmd frame with the device enabled after `since`.
+fn wait_for_enabled_command(log: &Path, since: f64) {
+    let deadline = std::time::Instant::now() + Duration::from_secs(30);
+    while !commands_at(log)
+        .iter()
+        .any(|c| c.0 > since && c.1 == 1.0 && c.2 == 4.0)
+    {
+        assert!(
+            std::time::Instant::now() < deadline,
+            "the hold sent no enabled command within 30 s"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+/// The first zero-current command (enable still on) after `t0` and the disable after it, as
+/// candump logged them.
+fn trip_frames_after(log: &Path, t0: f64) -> (f64, f64) {
+    let cmds = commands_at(log);
+    let k = cmds
+        .iter()
+        .position(|c| c.0 >= t0 && (c.1, c.2, c.3) == (1.0, 0.0, 0.0))
+        .unwrap_or_else(|| panic!("no zero-current command after {t0}: {cmds:?}"));
+    let off = cmds[k + 1..]
+        .first()
+        .unwrap_or_else(|| panic!("no disable after the zero-current command"));
+    assert_eq!((off.1, off.2, off.3), (0.0, 0.0, 0.0), "then the disable");
+    (cmds[k].0, off.0)
+}
+
+fn p99(v: &mut [f64]) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[((v.len() as f64 * 0.99).ceil() as usize).clamp(1, v.len()) - 1]
 }
 
 #[test]
@@ -315,4 +449,166 @@ fn bench_hold_trips_to_zero_current_when_the_device_falls_silent() {
     let n = cmds.len();
     assert_eq!(cmds[n - 2], (1.0, 0.0, 0.0));
     assert_eq!(cmds[n - 1], (0.0, 0.0, 0.0));
+}
+
+/// kill -9 of an armed hold: it cannot send anything, and its watchdog, a process of its own,
+/// sees it gone with the device enabled and sends the zero-current command and the disable,
+/// continuing its alive counter: the device accepts them and ends disabled.
+#[test]
+fn an_armed_hold_killed_with_sigkill_is_tripped_by_its_watchdog() {
+    let dir = temp_dir("vcan-bench-hold-kill9");
+    let profile = slow_profile(&dir);
+    let log = dir.join("bus.log");
+    let dump = candump(&log);
+    std::thread::sleep(Duration::from_millis(300));
+    let device = emulator(10.0, &[]);
+    std::thread::sleep(Duration::from_millis(200));
+    let started = now_s();
+    let mut h = spawn_hold(&profile, "30");
+    wait_for_enabled_command(&log, started);
+    std::thread::sleep(Duration::from_millis(500));
+    let t_kill = now_s();
+    h.kill().unwrap();
+    // Its standard error is the watchdog's too: this returns when the watchdog has ended.
+    let out = h.wait_with_output().unwrap();
+    let summary = finished(device);
+    stop(dump);
+    assert_eq!(out.status.code(), None, "killed by a signal");
+    assert!(out.stdout.is_empty(), "the killed hold reported nothing");
+    let w = watchdog_report(&out);
+    assert_eq!(w["verdict"], "rig_gone", "{w}");
+    assert_eq!(w["sent"], 2, "{w}");
+    let (zero, off) = trip_frames_after(&log, t_kill);
+    assert!(off >= zero);
+    let cmds = commands_at(&log);
+    let before: Vec<_> = cmds.iter().filter(|c| c.0 < t_kill).collect();
+    assert_eq!(
+        (before.last().unwrap().2, before.last().unwrap().3),
+        (4.0, 0.1),
+        "the held command until the kill"
+    );
+    assert_eq!(
+        cmds.iter().filter(|c| c.0 >= t_kill).count(),
+        2,
+        "after the kill, the watchdog's two frames and nothing else: {cmds:?}"
+    );
+    // The device, in its own terms, accepted them: counters continued, checksums valid.
+    assert_eq!(summary["refused"], 0, "{summary}");
+    assert_eq!(summary["accepted"].as_u64().unwrap(), cmds.len() as u64);
+    assert_eq!(summary["state"], 1, "Ready after the disable: {summary}");
+    eprintln!(
+        "kill -9 to zero current on the bus: {:.3} ms",
+        (zero - t_kill) * 1e3
+    );
+}
+
+/// Trip to zero current, over repeated trials on one device (IFOC_TRIP_TRIALS each, default
+/// 3): Ctrl-C (SIGINT to the hold), a limit breach (a profile whose speed limit, set just above
+/// the speed of the moment, the motor passes) and kill -9 of the hold (its watchdog). Each trial must end in the zero-current
+/// command and the disable, from the right party; the times from the trip to the
+/// zero-current frame on the bus (candump's kernel times) are printed, with their p99, and not
+/// asserted.
+#[test]
+fn every_trip_ends_in_zero_current_then_disable_over_repeated_trials() {
+    let trials: usize = std::env::var("IFOC_TRIP_TRIALS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(3);
+    let dir = temp_dir("vcan-bench-trips");
+    let profile = slow_profile(&dir);
+    let text = std::fs::read_to_string(&profile).unwrap();
+    let limited = dir.join("slow_inverter_limited.toml");
+    assert!(text.contains("speed = 400.0"));
+    let log = dir.join("bus.log");
+    let dump = candump(&log);
+    std::thread::sleep(Duration::from_millis(300));
+    let device = emulator(600.0, &[]);
+    std::thread::sleep(Duration::from_millis(200));
+    let mut times: [(&str, Vec<f64>); 3] =
+        [("ctrl_c", vec![]), ("limit", vec![]), ("kill_9", vec![])];
+    for _ in 0..trials {
+        // Ctrl-C.
+        let started = now_s();
+        let h = spawn_hold(&profile, "30");
+        wait_for_enabled_command(&log, started);
+        // The signal sent from here (a `kill` process takes tens of milliseconds to start on
+        // the emulated machine, which would count as the hold's).
+        let t0 = now_s();
+        nix::sys::signal::kill(
+            nix::unistd::Pid::from_raw(h.id() as i32),
+            nix::sys::signal::Signal::SIGINT,
+        )
+        .unwrap();
+        let out = h.wait_with_output().unwrap();
+        assert_eq!(out.status.code(), Some(4), "interrupted");
+        let r: Value = serde_json::from_slice(&out.stdout).unwrap();
+        assert_eq!(r["cause"], "interrupted", "{r}");
+        assert_eq!(watchdog_report(&out)["verdict"], "stand_down");
+        let (zero, _) = trip_frames_after(&log, t0);
+        eprintln!(
+            "ctrl-c: signal at {t0:.6}, zero current on the bus at {zero:.6}; the hold's own figure {} µs",
+            r["trip_to_zero_current_us"]
+        );
+        times[0].1.push(zero - t0);
+        // A limit breach: a speed limit 0.5 rad/s above the speed now, which the motor passes
+        // while the hold drives it.
+        let now = speeds_at(&log).last().expect("the device's speed").1;
+        let limit = now.abs() + 0.5;
+        std::fs::write(
+            &limited,
+            text.replace("speed = 400.0", &format!("speed = {limit:.6}")),
+        )
+        .unwrap();
+        let started = now_s();
+        let out = spawn_hold(&limited, "30").wait_with_output().unwrap();
+        assert_eq!(out.status.code(), Some(1), "a trip");
+        let r: Value = serde_json::from_slice(&out.stdout).unwrap();
+        assert_eq!(r["cause"], "limit", "{r}");
+        assert_eq!(watchdog_report(&out)["verdict"], "stand_down");
+        let enabled = commands_at(&log)
+            .into_iter()
+            .find(|c| c.0 > started && c.1 == 1.0 && c.2 == 4.0)
+            .expect("the hold drove the device before the breach")
+            .0;
+        let breach = speeds_at(&log)
+            .into_iter()
+            .find(|(t, w)| *t > enabled && w.abs() > limit)
+            .expect("a speed beyond the limit on the bus")
+            .0;
+        let (zero, _) = trip_frames_after(&log, breach);
+        assert!(
+            commands_at(&log)
+                .iter()
+                .any(|c| c.0 > started && c.0 < zero && c.2 == 4.0),
+            "the limit tripped only after the hold drove the device (limit {limit} rad/s, the speed was {now} rad/s)"
+        );
+        times[1].1.push(zero - breach);
+        // kill -9: the watchdog.
+        let started = now_s();
+        let mut h = spawn_hold(&profile, "30");
+        wait_for_enabled_command(&log, started);
+        let t0 = now_s();
+        h.kill().unwrap();
+        let out = h.wait_with_output().unwrap();
+        assert_eq!(watchdog_report(&out)["verdict"], "rig_gone");
+        let (zero, _) = trip_frames_after(&log, t0);
+        times[2].1.push(zero - t0);
+    }
+    let summary = ended(device);
+    stop(dump);
+    assert_eq!(summary["state"], 1, "Ready at the end: {summary}");
+    let mut figures = serde_json::Map::new();
+    for (what, v) in times.iter_mut() {
+        assert_eq!(v.len(), trials);
+        assert!(v.iter().all(|t| *t >= 0.0), "{what}: {v:?}");
+        let max = v.iter().cloned().fold(0.0, f64::max);
+        figures.insert(
+            what.to_string(),
+            serde_json::json!({ "trials": v.len(), "p99_ms": p99(v) * 1e3, "max_ms": max * 1e3 }),
+        );
+    }
+    eprintln!(
+        "trip to zero current on the bus: {}",
+        Value::Object(figures)
+    );
 }

@@ -444,12 +444,18 @@ fn check_reaction(
             let period = 1.0 / s.rates.control_hz;
             let within = e.within_periods.unwrap_or(0.0);
             let want = NodeEvent::Detected(node, class);
+            // Over a bus each node keeps its own clock, started by the rig's `Start` at its own
+            // period boundary: over a loaded bus a receiver's clock may lag the sender's (on
+            // which the faults are applied) by a period or two, so the first faulty frame can
+            // be counted up to two periods "before" the fault's start. Such a count is taken as
+            // at the start ([`DETECTION_CLOCK_SKEW_PERIODS`]).
+            let skew = DETECTION_CLOCK_SKEW_PERIODS * period;
             let first = events
                 .iter()
-                .filter(|(t, ev)| *ev == want && *t >= f.at)
+                .filter(|(t, ev)| *ev == want && *t >= f.at - skew - 1e-9)
                 .map(|(t, _)| *t)
                 .next();
-            let periods = first.map(|t| (t - f.at) / period);
+            let periods = first.map(|t| ((t - f.at) / period).max(0.0));
             out(
                 periods.is_some_and(|p| p <= within),
                 periods,
@@ -740,6 +746,10 @@ pub fn evaluate(
     e.finish(mode, extra)
 }
 
+/// Control periods a detection may be timestamped before its fault's start and still count (as
+/// at the start): the lag of a receiving node's clock behind the sender's over a loaded bus.
+pub const DETECTION_CLOCK_SKEW_PERIODS: f64 = 2.0;
+
 /// As [`evaluate`], with the nodes' events of the run for the fault reactions: `(t, what)` as
 /// the node processes' summaries list them.
 pub fn evaluate_with_events<'w>(
@@ -771,6 +781,64 @@ impl Evaluator<'_> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A detection up to two control periods before its fault's start (the receiver's clock
+    /// behind the sender's) counts as at the start; one earlier is not the fault's.
+    #[test]
+    fn a_detection_on_a_lagging_clock_counts_and_an_earlier_one_does_not() {
+        let src = std::fs::read_to_string(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../scenarios/fault_base.toml"
+        ))
+        .unwrap()
+            + r#"
+[[fault]]
+kind = "wrong_length"
+at = 1.0
+target = "feedback"
+duration = 0.1
+len = 4
+[[expect]]
+kind = "detected"
+fault = 0
+node = "controller"
+class = "wrong_length"
+within_periods = 3
+"#;
+        let s = Scenario::from_str_at(&src, std::path::Path::new("skew.toml")).unwrap();
+        let period = 1.0 / s.rates.control_hz;
+        let rows: Vec<TraceRow> = (0..=2000)
+            .map(|k| TraceRow {
+                t: k as f64 * 1e-3,
+                w: 100.0,
+                w_ref: 100.0,
+                ..Default::default()
+            })
+            .collect();
+        let outcome = |t: f64| {
+            let r = evaluate_with_events(
+                &s,
+                RunMode::Bus,
+                &rows,
+                [(t, "controller: E2E detected wrong_length")],
+                serde_json::Value::Null,
+            );
+            let e = r
+                .expectations
+                .iter()
+                .find(|e| e.kind == ExpectKind::Detected)
+                .unwrap()
+                .clone();
+            (e.pass, e.measured)
+        };
+        assert_eq!(outcome(1.0 - period), (true, Some(0.0)));
+        assert_eq!(outcome(1.0 - 2.0 * period), (true, Some(0.0)));
+        let (pass, at) = outcome(1.0 + 2.5 * period);
+        assert!(pass && (at.unwrap() - 2.5).abs() < 1e-9, "{at:?}");
+        assert_eq!(outcome(1.0 - 2.5 * period), (false, None));
+        let (pass, at) = outcome(1.0 + 3.5 * period);
+        assert!(!pass && (at.unwrap() - 3.5).abs() < 1e-9, "{at:?}");
+    }
 
     /// The codec's quantization moves the predicted upper fold by less than 0.1 % over the
     /// drives the rig is meant for (the κ part computed by `predicted_folds`, plus the flux part:

@@ -263,6 +263,36 @@ pub struct HoldReport {
     pub trip_at_s: f64,
     /// Microseconds from detecting the trip to the zero-current frame leaving.
     pub trip_to_zero_current_us: f64,
+    /// The watchdog process that outlives this one (armed only).
+    pub watchdog: Option<WatchdogInfo>,
+}
+
+/// The watchdog of an armed hold.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct WatchdogInfo {
+    /// Its process id.
+    pub pid: u32,
+    /// Milliseconds of silence, the device enabled, after which it trips the device.
+    pub silence_ms: f64,
+}
+
+/// How long the watchdog lets the rig's commands pause, the device enabled, before it trips
+/// the device: the shortest receive timeout of the device's messages (the rig's own trip
+/// comes first), and never under three command periods.
+pub fn watchdog_silence(profile: &DeviceProfile) -> f64 {
+    use crate::experiment::device::Direction;
+    let period = profile
+        .message_of(profile.i_q.at.message)
+        .map(|m| m.period)
+        .unwrap_or(0.0);
+    let timeout = profile
+        .messages
+        .iter()
+        .filter(|m| m.direction == Direction::FromDevice)
+        .filter_map(|m| m.timeout)
+        .fold(f64::INFINITY, f64::min);
+    let t = if timeout.is_finite() { timeout } else { 0.0 };
+    t.max(3.0 * period)
 }
 
 fn candump_line(iface: &str, f: &DeviceFrame) -> String {
@@ -295,11 +325,6 @@ pub fn hold(
         .map_err(|e| anyhow::anyhow!("the command asked for: {e}"))?;
     let mut dec = FeedbackDecoder::new(profile);
     let mut socket = ListenSocket::open(&opts.bus)?;
-    let armed = if opts.arm {
-        Some(ArmedSocket::open(&opts.bus)?)
-    } else {
-        None
-    };
     let cmd_msg = profile
         .message_of(profile.i_q.at.message)
         .expect("the command message");
@@ -310,6 +335,15 @@ pub fn hold(
         .filter(|m| m.direction == Direction::FromDevice)
         .filter_map(|m| m.timeout)
         .fold(f64::INFINITY, f64::min);
+    // Armed, the device gets a watchdog first: a process of its own that trips it if this one
+    // dies. It is listening before the first frame goes out.
+    let (armed, watchdog) = if opts.arm {
+        let silence = watchdog_silence(profile);
+        let w = spawn_watchdog(profile, &opts.bus, silence)?;
+        (Some(ArmedSocket::open(&opts.bus)?), Some((w.id(), silence)))
+    } else {
+        (None, None)
+    };
     let mut report = HoldReport {
         profile: profile.name.clone(),
         bus: opts.bus.clone(),
@@ -326,6 +360,10 @@ pub fn hold(
         detail: String::new(),
         trip_at_s: 0.0,
         trip_to_zero_current_us: 0.0,
+        watchdog: watchdog.map(|(pid, silence)| WatchdogInfo {
+            pid,
+            silence_ms: silence * 1e3,
+        }),
     };
     let start = Instant::now();
     let send = |f: &DeviceFrame, report: &mut HoldReport| -> anyhow::Result<()> {
@@ -450,4 +488,133 @@ pub fn hold(
     report.trip_at_s = at.duration_since(start).as_secs_f64();
     report.feedback_lost = dec.lost;
     Ok(report)
+}
+
+/// What `rig bench watchdog` watches.
+#[derive(Debug, Clone)]
+pub struct WatchdogOptions {
+    /// The device's interface.
+    pub bus: String,
+    /// The process whose commands it watches (its parent): when the watchdog's parent is no
+    /// longer this process, the rig is gone.
+    pub parent_pid: u32,
+    /// Seconds without a valid command, the device enabled, before it trips.
+    pub silence: f64,
+}
+
+/// What the watchdog did.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct WatchdogReport {
+    /// The profile's name.
+    pub profile: String,
+    /// The interface.
+    pub bus: String,
+    /// Why it ended.
+    pub verdict: crate::experiment::device::watchdog::Verdict,
+    /// Valid commands of the rig it heard.
+    pub commands_seen: u64,
+    /// Frames of the command message that were not valid.
+    pub commands_invalid: u64,
+    /// Milliseconds from the last valid command to the verdict.
+    pub since_last_command_ms: Option<f64>,
+    /// Frames it sent: 2 on a trip (zero current, disable), else 0.
+    pub sent: u64,
+    /// Microseconds from the verdict to its zero-current frame leaving (on a trip).
+    pub verdict_to_zero_current_us: Option<f64>,
+}
+
+/// The watchdog of a device the rig commands: opens the device's bus, calls `ready`, then
+/// listens to the rig's commands until the rig (its parent, `opts.parent_pid`) is gone or its
+/// commands stop for `opts.silence` with the device enabled; then, unless the rig's last command
+/// had the device disabled, sends the zero-current command and the disable, continuing the
+/// rig's alive counter.
+pub fn watchdog(
+    profile: &DeviceProfile,
+    opts: &WatchdogOptions,
+    ready: impl FnOnce(),
+) -> anyhow::Result<WatchdogReport> {
+    use crate::experiment::device::watchdog::{Verdict, WatchdogState};
+    let mut state = WatchdogState::new(profile, opts.silence).map_err(anyhow::Error::msg)?;
+    let mut socket = ListenSocket::open(&opts.bus)?;
+    let armed = ArmedSocket::open(&opts.bus)?;
+    ready();
+    let start = Instant::now();
+    let rig_alive = || nix::unistd::getppid().as_raw() as u32 == opts.parent_pid;
+    // Short waits: the rig's death is seen within one of them.
+    let wait = Duration::from_secs_f64((opts.silence / 4.0).min(5e-4));
+    let verdict = loop {
+        let alive = rig_alive();
+        if !alive {
+            // What the rig sent before it went is read first: its last word counts.
+            while let Some(f) = socket.recv(Duration::ZERO)? {
+                state.heard(start.elapsed().as_secs_f64(), &f);
+            }
+        }
+        if let Some(v) = state.verdict(start.elapsed().as_secs_f64(), alive) {
+            break v;
+        }
+        if let Some(f) = socket.recv(wait)? {
+            state.heard(start.elapsed().as_secs_f64(), &f);
+        }
+    };
+    let at = Instant::now();
+    let mut report = WatchdogReport {
+        profile: profile.name.clone(),
+        bus: opts.bus.clone(),
+        verdict,
+        commands_seen: state.seen,
+        commands_invalid: state.invalid,
+        since_last_command_ms: state
+            .since_last(at.duration_since(start).as_secs_f64())
+            .map(|s| s * 1e3),
+        sent: 0,
+        verdict_to_zero_current_us: None,
+    };
+    if verdict != Verdict::StandDown {
+        let [zero, off] = state.trip_frames();
+        armed.send(&zero)?;
+        report.verdict_to_zero_current_us = Some(at.elapsed().as_secs_f64() * 1e6);
+        armed.send(&off)?;
+        report.sent = 2;
+    }
+    Ok(report)
+}
+
+/// A watchdog process (`rig bench watchdog`) for `profile` on `bus`, the calling process its
+/// rig: started in a process group of its own (a Ctrl-C at the terminal is the rig's to
+/// handle), returned once it listens. It outlives this process: when this process ends with the
+/// device enabled, it trips the device.
+pub fn spawn_watchdog(
+    profile: &DeviceProfile,
+    bus: &str,
+    silence: f64,
+) -> anyhow::Result<std::process::Child> {
+    use anyhow::Context;
+    use std::io::Read;
+    let exe = std::env::current_exe().context("cannot find the rig executable")?;
+    let mut cmd = std::process::Command::new(exe);
+    cmd.args(["bench", "watchdog"])
+        .arg(&profile.file)
+        .args(["--bus", bus])
+        .args(["--parent-pid", &std::process::id().to_string()])
+        .args(["--silence", &silence.to_string()])
+        .stdin(std::process::Stdio::null())
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::inherit());
+    std::os::unix::process::CommandExt::process_group(&mut cmd, 0);
+    let mut child = cmd.spawn().context("cannot start rig bench watchdog")?;
+    let mut line = Vec::new();
+    if let Some(out) = child.stdout.as_mut() {
+        let mut b = [0u8; 1];
+        while out.read(&mut b).unwrap_or(0) == 1 && b[0] != b'\n' {
+            line.push(b[0]);
+        }
+    }
+    if line != b"ready" {
+        let st = child.wait()?;
+        anyhow::bail!("the device's watchdog did not start ({st}); nothing was sent");
+    }
+    // Its standard output is not read again: it writes nothing more there.
+    drop(child.stdout.take());
+    Ok(child)
 }

@@ -174,6 +174,12 @@ impl<'p> CommandEncoder<'p> {
         [zero, self.frame(0.0, 0.0, 0.0, self.profile.enable.off)]
     }
 
+    /// Commands from now on carry the enable signal at `raw` (a watchdog taking over a device
+    /// the rig had enabled: its zero-current frame keeps the enable on, as the rig's would).
+    pub fn set_enable(&mut self, raw: i64) {
+        self.enable = raw;
+    }
+
     /// The counter value the next frame carries.
     pub fn next_counter(&self) -> u64 {
         self.counter
