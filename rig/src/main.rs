@@ -55,7 +55,8 @@ enum Command {
     /// campaign.json, summary.md and junit.xml. Exit code 1 if any expectation fails.
     Campaign(CampaignArgs),
     /// Run a scenario on the real plant and controller processes over SocketCAN (vcan0 or a
-    /// real bus), then check it like `rig sim`. Without SocketCAN, says why and runs in-process.
+    /// real bus), then check it like `rig sim`. Without SocketCAN, says why and exits 3 (or runs
+    /// in-process with --allow-sim).
     Run(RunArgs),
     /// Measure the real-time path against baselines on the same machine: wake-up jitter beside
     /// cyclictest, round trip beside a raw-socket echo (see docs/benchmarks.md).
@@ -98,9 +99,10 @@ struct RunArgs {
     /// Lock the nodes' memory (mlockall).
     #[arg(long)]
     lock_memory: bool,
-    /// Fail instead of running in-process when SocketCAN is unavailable.
+    /// Run the scenario in-process (as `rig sim`) when SocketCAN is unavailable, instead of
+    /// exiting 3. The report then says `mode: sim`.
     #[arg(long)]
-    no_fallback: bool,
+    allow_sim: bool,
     /// Run the nodes in lockstep: the plant answers each command at once after integrating one
     /// control period, and the controller measures the command-to-feedback round trip.
     #[arg(long)]
@@ -627,12 +629,19 @@ fn run(cli: Cli) -> Result<ExitCode> {
             let dir = args
                 .out
                 .unwrap_or_else(|| PathBuf::from("out").join(format!("{}-run", scenario.name)));
+            // Never a silent fallback: a run asked for on the bus runs there, or says why not
+            // (exit 3), unless the in-process run is asked for too.
             if let Err(e) = ifoc_rig::realtime::socketcan::SocketCanBus::open(&args.bus) {
-                if args.no_fallback {
-                    return Err(e.into());
+                if !args.allow_sim {
+                    return Err(anyhow::Error::new(e).context(format!(
+                        "rig run needs SocketCAN on {bus}: on Linux with CAN, `sudo rig vcan up {bus}` (or bring up a real interface); `rig sim` or `rig run --allow-sim` runs the scenario in-process",
+                        bus = args.bus
+                    )));
                 }
                 eprintln!("rig run: the SocketCAN path is unavailable: {e}");
-                eprintln!("rig run: running the scenario in-process instead (rig sim); on a Linux machine with CAN, `sudo rig vcan up {}` enables the real path", args.bus);
+                eprintln!(
+                    "rig run: --allow-sim: running the scenario in-process (mode sim in the report)"
+                );
                 let report = ifoc_rig::cli::run_folder::run_sim(&scenario, 10, &dir)?;
                 return report_outcome(&report, &dir);
             }

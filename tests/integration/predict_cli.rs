@@ -275,3 +275,91 @@ fn can_decode_checks_the_frames_of_the_run_it_is_given() {
         "{text}"
     );
 }
+
+/// `rig run` never falls back silently: without SocketCAN on its bus (here an interface that
+/// does not exist, or a kernel without CAN) it exits 3, says what to do and writes no folder;
+/// with `--allow-sim` it runs in-process and its report says so.
+#[test]
+fn rig_run_without_socketcan_exits_3_unless_the_in_process_run_is_allowed() {
+    let dir = temp_dir("run-no-socketcan");
+    let scenario = ifoc_tests::repo_root().join("scenarios/kappa2_no_jump.toml");
+    let out = dir.join("run");
+    let args = |extra: &[&str]| {
+        let mut v = vec![
+            "run",
+            scenario.to_str().unwrap(),
+            "--bus",
+            "ifocnone9",
+            "--out",
+            out.to_str().unwrap(),
+        ];
+        v.extend_from_slice(extra);
+        v.into_iter().map(String::from).collect::<Vec<_>>()
+    };
+    let a = args(&[]);
+    let o = rig(&a.iter().map(String::as_str).collect::<Vec<_>>());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(3), "{err}");
+    assert!(
+        err.contains("rig run needs SocketCAN on ifocnone9"),
+        "{err}"
+    );
+    assert!(err.contains("--allow-sim"), "{err}");
+    assert!(!out.exists(), "no folder without a run");
+    let a = args(&["--allow-sim"]);
+    let o = rig(&a.iter().map(String::as_str).collect::<Vec<_>>());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(0), "{err}");
+    assert!(
+        err.contains("--allow-sim: running the scenario in-process"),
+        "{err}"
+    );
+    let report: Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
+    assert_eq!(report["mode"], "sim");
+}
+
+/// `rig can decode LOG | head -c 64`: the reader goes away, the decoding goes on to its verdict
+/// without printing (its frames are unstamped: not ok, exit 1), and nothing panics.
+#[test]
+fn a_closed_pipe_ends_rig_can_decode_quietly() {
+    use std::io::Read;
+    let dir = temp_dir("can-decode-pipe");
+    let c = ifoc_protocol::bundled_codec();
+    let f = c
+        .encode(&ifoc_protocol::Message::CurrentCommand(
+            ifoc_protocol::CurrentCommand {
+                slip: 1.0,
+                i_d: 4.0,
+                i_q: 0.5,
+            },
+        ))
+        .frame;
+    let hex: String = f.payload().iter().map(|b| format!("{b:02X}")).collect();
+    let mut log = String::new();
+    for i in 0..50_000u32 {
+        log.push_str(&format!(
+            "({}.{:06}) vcan0 {:03X}#{hex}\n",
+            1000 + i / 1000,
+            (i % 1000) * 1000,
+            f.id
+        ));
+    }
+    let p = dir.join("big.log");
+    std::fs::write(&p, log).unwrap();
+    let mut child = std::process::Command::new(ifoc_tests::rig_bin())
+        .args(["can", "decode", p.to_str().unwrap()])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut first = [0u8; 64];
+    let n = child.stdout.as_mut().unwrap().read(&mut first).unwrap();
+    assert!(n > 0, "it printed");
+    drop(child.stdout.take());
+    let out = child.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!err.contains("panicked"), "{err}");
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert!(err.contains("50000 frames, 50000 not ok"), "{err}");
+}

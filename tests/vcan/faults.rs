@@ -370,7 +370,6 @@ fn a_gateway_killed_mid_run_leaves_both_nodes_safe_and_nothing_behind() {
             BUS,
             "--time-scale",
             "0.1",
-            "--no-fallback",
             "--out",
             out.to_str().unwrap(),
         ])

@@ -189,7 +189,7 @@ fn a_second_rig_run_on_a_busy_bus_refuses_and_starts_no_node() {
             "--time-scale",
             "0.2",
         ])
-        .args(["--no-fallback", "--out", first_out.to_str().unwrap()])
+        .args(["--out", first_out.to_str().unwrap()])
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
@@ -212,7 +212,7 @@ fn a_second_rig_run_on_a_busy_bus_refuses_and_starts_no_node() {
             "--time-scale",
             "0.2",
         ])
-        .args(["--no-fallback", "--out", second_out.to_str().unwrap()])
+        .args(["--out", second_out.to_str().unwrap()])
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()

@@ -39,7 +39,6 @@ fn spawn_rig(scenario: &Path, out: &Path, scale: &str) -> Child {
             BUS,
             "--time-scale",
             scale,
-            "--no-fallback",
             "--out",
             out.to_str().unwrap(),
         ])

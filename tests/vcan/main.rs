@@ -729,7 +729,6 @@ fn rig_run_under(
             BUS,
             "--time-scale",
             scale,
-            "--no-fallback",
             "--out",
             out.to_str().unwrap(),
         ])

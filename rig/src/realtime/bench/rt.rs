@@ -452,13 +452,7 @@ pub fn run(exe: &Path, opts: &RtBenchOptions) -> Result<RtBenchReport> {
     let st = Command::new(exe)
         .arg("run")
         .arg(&opts.scenario)
-        .args([
-            "--bus",
-            &opts.bus,
-            "--lockstep",
-            "--no-fallback",
-            "--lock-memory",
-        ])
+        .args(["--bus", &opts.bus, "--lockstep", "--lock-memory"])
         .args(["--rt-priority", &prio])
         .args(["--time-scale", &opts.time_scale.to_string()])
         .arg("--out")
