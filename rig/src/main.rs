@@ -23,6 +23,12 @@ use std::process::ExitCode;
 struct Cli {
     #[command(subcommand)]
     command: Command,
+    /// More log on standard error: -v info, -vv debug, -vvv trace (RUST_LOG, when set, decides).
+    #[arg(short, long, action = clap::ArgAction::Count, global = true)]
+    verbose: u8,
+    /// Errors only on standard error; no progress bar.
+    #[arg(short, long, global = true)]
+    quiet: bool,
 }
 
 #[derive(Subcommand)]
@@ -329,9 +335,6 @@ struct CampaignArgs {
     /// Trace one row every N plant steps (the jump detector needs ≤ 10 at 10 kHz).
     #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u32).range(1..))]
     decimation: u32,
-    /// No progress bar.
-    #[arg(long)]
-    quiet: bool,
     /// Largest number of cases the campaign may have (a guard against a grid far larger than
     /// meant).
     #[arg(long, default_value_t = domain::DEFAULT_MAX_CASES, value_parser = clap::value_parser!(u64).range(1..))]
@@ -453,14 +456,8 @@ struct PlotArgs {
 }
 
 fn main() -> ExitCode {
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn")),
-        )
-        .with_writer(std::io::stderr)
-        .init();
     let cli = Cli::parse();
+    ifoc_rig::realtime::logging::init(ifoc_rig::realtime::logging::level(cli.quiet, cli.verbose));
     match run(cli) {
         Ok(code) => code,
         Err(e) => {
@@ -471,6 +468,7 @@ fn main() -> ExitCode {
 }
 
 fn run(cli: Cli) -> Result<ExitCode> {
+    let quiet = cli.quiet;
     match cli.command {
         Command::Predict { system, json } => {
             let setup = system.resolve()?;
@@ -577,7 +575,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
                 .and_then(|_| signal_hook::flag::register(sig, std::sync::Arc::clone(&stop)))
                 .context("cannot handle SIGINT, SIGTERM and SIGHUP")?;
             }
-            let bar = if args.quiet {
+            let bar = if quiet {
                 indicatif::ProgressBar::hidden()
             } else {
                 indicatif::ProgressBar::new(c.len() as u64).with_style(

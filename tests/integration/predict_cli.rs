@@ -363,3 +363,41 @@ fn a_closed_pipe_ends_rig_can_decode_quietly() {
     assert_eq!(out.status.code(), Some(1), "{err}");
     assert!(err.contains("50000 frames, 50000 not ok"), "{err}");
 }
+
+/// Logging: `-v` shows info events on standard error (the run folder written, with its
+/// files), the default shows none, `--quiet` nothing at all, and `RUST_LOG` decides when set.
+#[test]
+fn verbose_quiet_and_rust_log_set_what_rig_logs() {
+    let dir = temp_dir("logging");
+    let scenario = ifoc_tests::repo_root().join("scenarios/kappa2_no_jump.toml");
+    let sim = |flags: &[&str], rust_log: Option<&str>| {
+        let out = dir.join(format!("run{}", flags.join("").replace('-', "_")));
+        let mut cmd = std::process::Command::new(ifoc_tests::rig_bin());
+        cmd.args(flags)
+            .args([
+                "sim",
+                scenario.to_str().unwrap(),
+                "--out",
+                out.to_str().unwrap(),
+            ])
+            .env_remove("RUST_LOG");
+        if let Some(v) = rust_log {
+            cmd.env("RUST_LOG", v);
+        }
+        let o = cmd.output().unwrap();
+        assert_eq!(o.status.code(), Some(0), "{o:?}");
+        String::from_utf8_lossy(&o.stderr).into_owned()
+    };
+    let verbose = sim(&["-v"], None);
+    assert!(
+        verbose.contains("INFO") && verbose.contains("run folder written"),
+        "{verbose}"
+    );
+    assert!(verbose.contains("report.json"), "{verbose}");
+    let default = sim(&[], None);
+    assert!(!default.contains("INFO"), "{default}");
+    let quiet = sim(&["--quiet"], None);
+    assert!(quiet.is_empty(), "{quiet}");
+    let env = sim(&[], Some("ifoc_rig=info"));
+    assert!(env.contains("run folder written"), "{env}");
+}

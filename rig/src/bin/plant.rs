@@ -24,6 +24,8 @@ fn main() -> ExitCode {
         return ExitCode::from(ifoc_rig::experiment::exit::ENVIRONMENT);
     }
     let a = Args::parse();
+    // The rig's level comes through RUST_LOG.
+    ifoc_rig::realtime::logging::init("warn");
     ifoc_rig::realtime::node_process::exit_if_orphaned("plant", a.node.parent_pid);
     let args: NodeArgs = a.node.into();
     let run = ifoc_rig::realtime::node_process::plant_publisher(&args)

@@ -467,6 +467,14 @@ pub fn write_report(dir: &Path, report: &RunReport, plot_rows: &[TraceRow]) -> R
         .with_context(|| format!("cannot write {}", files.report.display()))?;
     std::fs::write(&files.summary, summary)
         .with_context(|| format!("cannot write {}", files.summary.display()))?;
+    tracing::info!(
+        report = %files.report.display(),
+        summary = %files.summary.display(),
+        plot = %files.plot.display(),
+        passed = report.passed,
+        complete = report.validity.complete,
+        "run folder written"
+    );
     Ok(files)
 }
 
@@ -522,6 +530,13 @@ pub fn run_sim(
         "realtime_factor": outcome.t_end / wall_s,
         "peak_rss_bytes": peak_rss_bytes(),
     });
+    for ev in &outcome.events {
+        if ev.what.contains("safe") || ev.what.contains("timeout") || ev.what.contains("babbling") {
+            tracing::warn!(t = ev.t, "{}", ev.what);
+        } else {
+            tracing::info!(t = ev.t, "{}", ev.what);
+        }
+    }
     eval.sim_events(&outcome.events);
     let report = eval.finish(crate::experiment::checks::RunMode::Sim, extra);
     write_report(staging.path(), &report, &envelope.rows())?;

@@ -483,6 +483,14 @@ pub fn hold(
     send(&zero, &mut report)?;
     report.trip_to_zero_current_us = at.elapsed().as_secs_f64() * 1e6;
     send(&off, &mut report)?;
+    match cause {
+        TripCause::End => {
+            tracing::info!(profile = %profile.name, "held its time; zero current and disable sent")
+        }
+        c => {
+            tracing::warn!(profile = %profile.name, cause = ?c, %detail, "trip: zero current and disable sent")
+        }
+    }
     report.cause = cause;
     report.detail = detail;
     report.trip_at_s = at.duration_since(start).as_secs_f64();
@@ -571,6 +579,7 @@ pub fn watchdog(
         verdict_to_zero_current_us: None,
     };
     if verdict != Verdict::StandDown {
+        tracing::warn!(profile = %profile.name, bus = %opts.bus, ?verdict, "watchdog trips the device");
         let [zero, off] = state.trip_frames();
         armed.send(&zero)?;
         report.verdict_to_zero_current_us = Some(at.elapsed().as_secs_f64() * 1e6);

@@ -419,6 +419,14 @@ pub fn run(
         sum.wire_early_us = late.1.to_json();
         sum.wire_lead_us = lead.get() * 1e6;
     }
+    tracing::info!(
+        t_end = sum.t_end,
+        to_controller = sum.to_controller,
+        to_plant = sum.to_plant,
+        faults = ?sum.faults,
+        send_errors = sum.send_errors,
+        "gateway ended"
+    );
     Ok(sum)
 }
 

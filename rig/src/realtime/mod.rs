@@ -5,7 +5,7 @@
 //! faults on the bus ([`gateway`]), the supervisor of a bus run ([`supervise`]: starts and stops
 //! the processes, records) with its bus monitor ([`bus_monitor`]), SocketCAN, vcan interfaces over
 //! rtnetlink and the candump log format ([`socketcan`], [`netlink`], [`candump`]), the listening socket of a
-//! device and `rig bench check` ([`device`]), the process's real-time settings ([`rt`]), telemetry over
+//! device and `rig bench check` ([`device`]), the process's real-time settings ([`rt`]), its log ([`logging`]), telemetry over
 //! iceoryx2 and its MCAP recording ([`telemetry`]) and the benchmarks of this path ([`mod@bench`]).
 //!
 //! It builds on the experiment core ([`crate::experiment`]) for everything a run means — the
@@ -17,6 +17,7 @@ pub mod bus_monitor;
 pub mod candump;
 pub mod device;
 pub mod gateway;
+pub mod logging;
 pub mod netlink;
 pub mod node_process;
 pub mod rt;

@@ -347,6 +347,32 @@ fn finish(
         st
     };
     let _ = bus.send(&status.frame(st, fault, rx, out.overruns));
+    // The run's events, now that the loop has ended (nothing is logged while it runs).
+    for (t, what) in &out.events {
+        if what.contains("safe") || what.contains("timeout") || what.contains("babbling") {
+            tracing::warn!(node, t, "{what}");
+        } else {
+            tracing::info!(node, t, "{what}");
+        }
+    }
+    if out.events_dropped > 0 {
+        tracing::warn!(
+            node,
+            dropped = out.events_dropped,
+            "events beyond the summary's room"
+        );
+    }
+    tracing::info!(
+        node,
+        steps = out.steps,
+        t_end = out.t_end,
+        overruns = out.overruns,
+        rx_ok = rx.ok,
+        rx_wrong_crc = rx.wrong_crc,
+        rx_timeouts = rx.timeouts,
+        state = ?st,
+        "loop ended"
+    );
     NodeSummary {
         node: node.into(),
         steps: out.steps,

@@ -102,6 +102,13 @@ pub fn apply(s: &RtSettings) -> Vec<String> {
             )),
         }
     }
+    for line in &out {
+        if line.contains("refused") {
+            tracing::warn!(target: "ifoc_rig::rt", "{line}");
+        } else {
+            tracing::info!(target: "ifoc_rig::rt", "{line}");
+        }
+    }
     out
 }
 

@@ -490,6 +490,7 @@ pub fn run_processes(
             let st = child.wait()?;
             bail!("rig gateway did not start ({st}); see its message above");
         }
+        tracing::info!(pid = child.id(), plant_side = %opts.bus, controller_side = %controller_bus, "gateway started");
         gw.0.push(("gateway".into(), child));
     }
     for name in ["plant", "controller"] {
@@ -518,6 +519,7 @@ pub fn run_processes(
             .stderr(Stdio::inherit())
             .spawn()
             .with_context(|| format!("cannot start {name}"))?;
+        tracing::info!(node = name, pid = child.id(), bus = %bus, "node started");
         children.0.push((name.to_string(), child));
     }
     // Both announce Ready before anything starts.
@@ -550,6 +552,11 @@ pub fn run_processes(
     let sim_now = |start: Instant| start.elapsed().as_secs_f64() * opts.time_scale;
     if started {
         rig_control(&mut port, &mut control, RigCommand::Start, opts.time_scale)?;
+        tracing::info!(
+            run_id = format_args!("{run_id:08x}"),
+            time_scale = opts.time_scale,
+            "both nodes Ready; Start sent"
+        );
     }
     let wall_budget = Duration::from_secs_f64(s.duration / opts.time_scale * 1.5 + 30.0);
     let kill_at: Vec<(String, f64)> = s
@@ -577,6 +584,7 @@ pub fn run_processes(
             let expected = scheduled.iter().any(|(n, _)| n == name);
             if let Ok(Some(st)) = c.try_wait() {
                 if !st.success() && !expected && !seen_dead {
+                    tracing::error!(node = %name, status = %st, t = t_sim, "died, with no kill_process fault scheduling it");
                     died.push(format!(
                         "{name} died ({st}) at about t = {t_sim:.3} s (simulated), with no kill_process fault scheduling it"
                     ));
@@ -596,6 +604,7 @@ pub fn run_processes(
                 if let Some((_, c)) = children.0.iter_mut().find(|(n, _)| n == who) {
                     if let Ok(None) = c.try_wait() {
                         let _ = c.kill();
+                        tracing::warn!(node = %who, t = at * opts.time_scale, "killed by the scenario's kill_process fault");
                         scheduled.push((who.clone(), at * opts.time_scale));
                         exits.push(format!(
                             "{who} killed by the rig at t = {:.3} s (simulated)",
@@ -661,6 +670,11 @@ pub fn run_processes(
             ));
         }
         let status = c.wait()?;
+        if status.success() {
+            tracing::info!(node = %name, %status, "node ended");
+        } else {
+            tracing::warn!(node = %name, %status, "node ended");
+        }
         exits.push(format!("{name}: {status}"));
         if let Some(out) = c.stdout.take() {
             let lines = std::io::BufReader::new(out).lines().map_while(|l| l.ok());
