@@ -319,6 +319,10 @@ enum CanAction {
         /// `extra.run_id`), or 0, the tools' own.
         #[arg(long, default_value_t = 0)]
         run_id: u32,
+        /// The run's simulated seconds per wall second (`rig run --time-scale`): the receive
+        /// timeouts are judged on the run's time, not the log's wall time.
+        #[arg(long, default_value_t = 1.0, value_parser = domain::parser("time_scale"))]
+        time_scale: f64,
     },
 }
 
@@ -895,8 +899,13 @@ fn run(cli: Cli) -> Result<ExitCode> {
                 ifoc_rig::cli::cantool::send(&bus, &message, &values, count, period, run_id)?;
                 Ok(ExitCode::SUCCESS)
             }
-            CanAction::Decode { log, json, run_id } => {
-                let bad = ifoc_rig::cli::cantool::decode_log(&log, json, run_id)?;
+            CanAction::Decode {
+                log,
+                json,
+                run_id,
+                time_scale,
+            } => {
+                let bad = ifoc_rig::cli::cantool::decode_log(&log, json, run_id, time_scale)?;
                 Ok(exit::code(exit::of_check(bad == 0)))
             }
         },

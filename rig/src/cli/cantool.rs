@@ -46,6 +46,15 @@ pub fn message_values(m: &Message) -> Map<String, Value> {
     v
 }
 
+/// The bundled DBC through the generic codec: the value names of its enumerated signals.
+fn bundled_dbc() -> &'static ifoc_protocol::dbc::DbcDatabase {
+    static DB: std::sync::OnceLock<ifoc_protocol::dbc::DbcDatabase> = std::sync::OnceLock::new();
+    DB.get_or_init(|| {
+        ifoc_protocol::dbc::DbcDatabase::from_dbc(ifoc_protocol::BUNDLED_DBC)
+            .expect("the bundled DBC reads")
+    })
+}
+
 /// Classifies and decodes frames of every message with one E2E receiver per message.
 pub struct Inspector {
     receivers: HashMap<u32, E2eReceiver>,
@@ -69,11 +78,18 @@ impl Inspector {
     /// The same for the frames of run `run` (the identity `rig run` reports as
     /// `extra.run_id`): its frames are `Ok`, another run's `WrongRun`.
     pub fn for_run(run: u32) -> Self {
+        Self::for_run_at(run, 1.0)
+    }
+
+    /// The same for a run at `time_scale` simulated seconds per wall second (a log's times
+    /// are wall times): each message's timeout, ten of its periods, is `1 / time_scale` as long
+    /// in the log.
+    pub fn for_run_at(run: u32, time_scale: f64) -> Self {
         let c = codec();
         let receivers = MessageKind::ALL
             .iter()
             .map(|&k| {
-                let timeout = c.layout(k).period_s().map_or(1.0, |p| 10.0 * p);
+                let timeout = c.layout(k).period_s().map_or(1.0, |p| 10.0 * p) / time_scale;
                 (c.id(k), c.receiver(k, timeout).for_run(run))
             })
             .collect();
@@ -108,7 +124,20 @@ impl Inspector {
                     "data": hex(f.payload()),
                 });
                 if let Ok(m) = codec().decode(f) {
-                    o["values"] = Value::Object(message_values(&m));
+                    let mut values = message_values(&m);
+                    // Enumerated signals by the DBC's value names (`ready`, not `Ready`).
+                    if let Some(dm) = bundled_dbc().by_id(f.id, false) {
+                        let mut data = [0u8; 8];
+                        data[..f.payload().len()].copy_from_slice(f.payload());
+                        for sig in dm.signals.iter().filter(|s| !s.labels.is_empty()) {
+                            if let (Some(l), true) =
+                                (sig.label(&data), values.contains_key(&sig.name))
+                            {
+                                values.insert(sig.name.clone(), json!(l));
+                            }
+                        }
+                    }
+                    o["values"] = Value::Object(values);
                 }
                 o
             }
@@ -337,18 +366,34 @@ pub fn send(
 /// Decodes a candump log, printing every frame; returns how many frames were not `Ok`. A last
 /// line cut off before its line end (the log of a writer that was killed) is not decoded: it is
 /// reported on stderr (and as a `{"cut_line": …}` object with `json`) and counts as not `Ok`.
-pub fn decode_log(path: &Path, json: bool, run: u32) -> Result<u64> {
+pub fn decode_log(path: &Path, json: bool, run: u32, time_scale: f64) -> Result<u64> {
     let f = std::fs::File::open(path).with_context(|| format!("cannot open {}", path.display()))?;
     let log = read_log_tolerant(std::io::BufReader::new(f))
         .with_context(|| path.display().to_string())?;
     let frames = log.frames;
     let mut written = Ok(());
-    let (mut bad, stats) = decode_frames_of_run(&frames, json, run, |line| {
+    let mut insp = Inspector::for_run_at(run, time_scale);
+    let (mut bad, stats) = decode_with(&mut insp, &frames, json, |line| {
         if written.is_ok() {
             written = crate::outln!("{line}");
         }
     });
     written?;
+    // Frames of other nodes on a shared bus: not the rig's, skipped and counted, not errors.
+    let o = log.other;
+    if o.total() > 0 {
+        eprintln!(
+            "{}: {} frames of other nodes skipped ({} with 29-bit ids, {} remote, {} CAN FD)",
+            path.display(),
+            o.total(),
+            o.extended,
+            o.remote,
+            o.fd
+        );
+        if json {
+            crate::outln!("{}", serde_json::json!({ "other_frames": o }))?;
+        }
+    }
     if let Some(c) = &log.cut {
         bad += 1;
         eprintln!(
@@ -381,9 +426,17 @@ pub fn decode_frames_of_run(
     frames: &[LoggedFrame],
     json: bool,
     run: u32,
+    line: impl FnMut(String),
+) -> (u64, Value) {
+    decode_with(&mut Inspector::for_run(run), frames, json, line)
+}
+
+fn decode_with(
+    insp: &mut Inspector,
+    frames: &[LoggedFrame],
+    json: bool,
     mut line: impl FnMut(String),
 ) -> (u64, Value) {
-    let mut insp = Inspector::for_run(run);
     let t0 = frames.first().map_or(0, |f| f.t_us);
     let mut bad = 0;
     for lf in frames {
@@ -454,6 +507,57 @@ mod tests {
                 0.003
             )["e2e"],
             "UnknownId"
+        );
+    }
+
+    #[test]
+    fn decoded_states_carry_the_dbcs_value_names() {
+        let c = codec();
+        let m = Message::Status {
+            node: ifoc_protocol::Node::Plant,
+            status: ifoc_protocol::NodeStatus {
+                state: ifoc_protocol::NodeState::SafeStop,
+                fault: ifoc_protocol::FaultCode::CommandTimeout,
+                ..Default::default()
+            },
+        };
+        let mut f = c.encode(&m).frame;
+        c.sender(MessageKind::PlantStatus).stamp(&mut f).unwrap();
+        let o = Inspector::new().inspect(&BusEvent::Frame(f), 0.0);
+        assert_eq!(o["values"]["State"], "safe_stop", "{o}");
+        assert_eq!(o["values"]["FaultCode"], "command_timeout", "{o}");
+        assert_eq!(o["values"]["Timeouts"], 0, "{o}");
+    }
+
+    #[test]
+    fn the_time_scale_keeps_a_slowed_runs_log_free_of_false_timeouts() {
+        let c = codec();
+        let m = Message::CurrentCommand(CurrentCommand {
+            slip: 1.0,
+            i_d: 4.0,
+            i_q: 0.5,
+        });
+        // A run at a twentieth of real time: a 1 ms command period is 20 ms of the log's time.
+        let mut tx = c.sender(MessageKind::CurrentCommand);
+        let frames: Vec<LoggedFrame> = (0..200u64)
+            .map(|k| {
+                let mut f = c.encode(&m).frame;
+                tx.stamp(&mut f).unwrap();
+                LoggedFrame {
+                    t_us: 1_000_000 + k * 20_000,
+                    iface: "vcan0".into(),
+                    event: BusEvent::Frame(f),
+                }
+            })
+            .collect();
+        let timeouts = |insp: &mut Inspector| {
+            let (_, stats) = decode_with(insp, &frames, true, |_| {});
+            stats["CurrentCommand"]["timeouts"].as_u64().unwrap()
+        };
+        assert_eq!(timeouts(&mut Inspector::for_run_at(0, 0.05)), 0);
+        assert!(
+            timeouts(&mut Inspector::for_run(0)) > 0,
+            "judged on wall time, every gap times out"
         );
     }
 }

@@ -47,17 +47,44 @@ pub struct CutLine {
 /// A log as read: the frames of its whole lines, and the last line if it was cut off.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Log {
-    /// The frames of every whole line.
+    /// The frames of every whole line that are classic standard-id data or error frames.
     pub frames: Vec<LoggedFrame>,
     /// The last line, if it has no line end: not decoded.
     pub cut: Option<CutLine>,
+    /// Frames of other kinds (other nodes on a shared bus): skipped, counted.
+    pub other: OtherFrames,
+}
+
+/// Frames of a log that cannot be the rig's (extended ids, remote frames, CAN FD): what other
+/// nodes on a shared bus send. Skipped and counted.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
+pub struct OtherFrames {
+    /// Data frames with a 29-bit id.
+    pub extended: u64,
+    /// Remote frames.
+    pub remote: u64,
+    /// CAN FD frames.
+    pub fd: u64,
+}
+
+impl OtherFrames {
+    /// All of them.
+    pub fn total(&self) -> u64 {
+        self.extended + self.remote + self.fd
+    }
 }
 
 /// Reads a whole candump log; a cut last line (no line end: the writer stopped in the middle of
-/// it) is an error naming it. Remote, extended and FD frames are reported as errors: they are
-/// not part of the rig's message set.
+/// it) is an error naming it, and so is a remote, extended or FD frame: none is part of the
+/// rig's message set ([`read_log_tolerant`] skips and counts them).
 pub fn read_log(r: impl BufRead) -> Result<Vec<LoggedFrame>, LogError> {
-    let log = read_log_tolerant(r)?;
+    let mut bytes = Vec::new();
+    let mut r = r;
+    r.read_to_end(&mut bytes).map_err(|e| LogError {
+        line: 1,
+        message: e.to_string(),
+    })?;
+    let log = read_lines(&bytes, true)?;
     match log.cut {
         None => Ok(log.frames),
         Some(c) => Err(LogError {
@@ -71,25 +98,37 @@ pub fn read_log(r: impl BufRead) -> Result<Vec<LoggedFrame>, LogError> {
 }
 
 /// Reads a candump log as [`read_log`] does, except that a last line without its line end is
-/// handed back apart, undecoded, in [`Log::cut`]: what a log of a writer that was killed holds.
+/// handed back apart, undecoded, in [`Log::cut`] (what a log of a writer that was killed
+/// holds), and frames of other kinds than the rig's (extended ids, remote, FD: other nodes on a
+/// shared bus) are skipped and counted in [`Log::other`]. A line that is not a candump record
+/// is still an error naming it.
 pub fn read_log_tolerant(mut r: impl BufRead) -> Result<Log, LogError> {
     let mut bytes = Vec::new();
     r.read_to_end(&mut bytes).map_err(|e| LogError {
         line: 1,
         message: e.to_string(),
     })?;
+    read_lines(&bytes, false)
+}
+
+fn read_lines(bytes: &[u8], strict: bool) -> Result<Log, LogError> {
     let whole = bytes.iter().rposition(|b| *b == b'\n').map_or(0, |i| i + 1);
     let cut = (whole < bytes.len()).then(|| CutLine {
         line: bytes[..whole].iter().filter(|b| **b == b'\n').count() + 1,
         text: String::from_utf8_lossy(&bytes[whole..]).into_owned(),
     });
-    let frames = read_whole_lines(&bytes[..whole])?;
-    Ok(Log { frames, cut })
+    let (frames, other) = read_whole_lines(&bytes[..whole], strict)?;
+    Ok(Log { frames, cut, other })
 }
 
-fn read_whole_lines(r: impl BufRead) -> Result<Vec<LoggedFrame>, LogError> {
+fn read_whole_lines(
+    r: impl BufRead,
+    strict: bool,
+) -> Result<(Vec<LoggedFrame>, OtherFrames), LogError> {
+    use socketcan::EmbeddedFrame;
     let mut reader = Reader::from_reader(r);
     let mut out = Vec::new();
+    let mut other = OtherFrames::default();
     let mut line = 0;
     loop {
         line += 1;
@@ -103,6 +142,22 @@ fn read_whole_lines(r: impl BufRead) -> Result<Vec<LoggedFrame>, LogError> {
                 })
             }
         };
+        let kind = match &rec.frame {
+            CanAnyFrame::Normal(f) if f.is_extended() => Some(&mut other.extended),
+            CanAnyFrame::Remote(_) => Some(&mut other.remote),
+            CanAnyFrame::Fd(_) => Some(&mut other.fd),
+            _ => None,
+        };
+        if let Some(n) = kind {
+            if strict {
+                return Err(LogError {
+                    line,
+                    message: "not a classic standard-id data or error frame".into(),
+                });
+            }
+            *n += 1;
+            continue;
+        }
         let event = match &rec.frame {
             CanAnyFrame::Normal(f) => from_socketcan(&socketcan::CanFrame::Data(*f)),
             CanAnyFrame::Error(f) => from_socketcan(&socketcan::CanFrame::Error(*f)),
@@ -118,7 +173,7 @@ fn read_whole_lines(r: impl BufRead) -> Result<Vec<LoggedFrame>, LogError> {
             event,
         });
     }
-    Ok(out)
+    Ok((out, other))
 }
 
 /// Writes one frame as a candump log line.
@@ -209,6 +264,28 @@ mod tests {
         // A cut first line.
         let log = read_log_tolerant(&whole[..10]).unwrap();
         assert_eq!(log.cut.map(|c| c.line), Some(1));
+    }
+
+    #[test]
+    fn frames_of_other_nodes_are_skipped_and_counted_and_refused_by_the_strict_reader() {
+        let log = "(1.000000) vcan0 100#01\n\
+                   (1.001000) can0 18FF0102#0102\n\
+                   (1.002000) can0 123#R\n\
+                   (1.003000) can0 124##1112233\n\
+                   (1.004000) vcan0 101#0203\n";
+        let l = read_log_tolerant(log.as_bytes()).unwrap();
+        assert_eq!(l.frames.len(), 2);
+        assert_eq!(
+            l.other,
+            OtherFrames {
+                extended: 1,
+                remote: 1,
+                fd: 1
+            }
+        );
+        assert_eq!(l.frames[1].t_us, 1_004_000);
+        let e = read_log(log.as_bytes()).unwrap_err();
+        assert_eq!(e.line, 2, "{e}");
     }
 
     #[test]
