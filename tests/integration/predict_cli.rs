@@ -224,6 +224,49 @@ fn campaign_cli_writes_junit_and_fails_when_a_case_fails() {
         junit.contains("tests=\"4\"") && junit.contains("failures=\"1\""),
         "{junit}"
     );
+    // junitparser, as CI servers' readers, sees a suite per case with its parameters, start and
+    // host, and the failure typed, with the measured and accepted values in its text.
+    let w = std::process::Command::new(ifoc_tests::python())
+        .arg(ifoc_tests::repo_root().join("scripts/crosscheck/junit_witness.py"))
+        .arg(dir.join("out/junit.xml"))
+        .output()
+        .unwrap();
+    assert!(w.status.success(), "{}", String::from_utf8_lossy(&w.stderr));
+    let seen: Value = serde_json::from_slice(&w.stdout).unwrap();
+    let suites = seen["suites"].as_array().unwrap();
+    assert_eq!(suites.len(), 2, "{seen}");
+    let k2 = suites.iter().find(|s| s["name"] == "k2").unwrap();
+    assert_eq!(k2["properties"]["kappa"], "2", "{k2}");
+    assert_eq!(
+        (k2["tests"].as_u64(), k2["failures"].as_u64()),
+        (Some(2), Some(1)),
+        "{k2}"
+    );
+    assert!(k2["timestamp"].as_str().unwrap().starts_with("20"), "{k2}");
+    assert!(!k2["hostname"].as_str().unwrap().is_empty(), "{k2}");
+    let failed: Vec<&Value> = k2["cases"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .flat_map(|c| c["results"].as_array().unwrap())
+        .collect();
+    assert_eq!(failed.len(), 1, "{k2}");
+    assert_eq!(failed[0]["kind"], "Failure");
+    assert_eq!(failed[0]["type"], "JumpUp", "{k2}");
+    assert!(
+        failed[0]["text"].as_str().unwrap().contains("accepted:"),
+        "{k2}"
+    );
+    for s in suites {
+        for c in s["cases"].as_array().unwrap() {
+            let cls = c["classname"].as_str().unwrap();
+            assert_eq!(cls, format!("t.{}", s["name"].as_str().unwrap()), "{c}");
+            assert!(
+                c["system_out"].as_str().unwrap().contains("[[ATTACHMENT|"),
+                "{c}"
+            );
+        }
+    }
     let summary: Value =
         serde_json::from_str(&std::fs::read_to_string(dir.join("out/campaign.json")).unwrap())
             .unwrap();

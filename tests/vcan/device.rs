@@ -449,6 +449,23 @@ fn bench_hold_trips_to_zero_current_when_the_device_falls_silent() {
     let n = cmds.len();
     assert_eq!(cmds[n - 2], (1.0, 0.0, 0.0));
     assert_eq!(cmds[n - 1], (0.0, 0.0, 0.0));
+    // Not before the timeout: the zero current follows the device's last frame by at least
+    // the profile's 1 s (less the hold's reading of it after candump's kernel stamp).
+    let zero = commands_at(&log)[n - 2].0;
+    let last = frames_at(&log, "0CF20B02")
+        .into_iter()
+        .map(|f| f.0)
+        .filter(|t| *t < zero)
+        .fold(f64::NAN, f64::max);
+    assert!(
+        zero - last >= 1.0 - 0.005,
+        "tripped {} s after the last frame",
+        zero - last
+    );
+    eprintln!(
+        "timeout to zero current on the bus: {:.3} ms after the 1 s timeout",
+        (zero - last - 1.0) * 1e3
+    );
 }
 
 /// kill -9 of an armed hold: it cannot send anything, and its watchdog, a process of its own,

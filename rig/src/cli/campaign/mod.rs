@@ -591,6 +591,15 @@ pub struct ExpectSummary {
     pub pass: bool,
     /// What was compared.
     pub detail: String,
+    /// The measured value, if any.
+    #[serde(default)]
+    pub measured: Option<f64>,
+    /// The predicted or required value, if any.
+    #[serde(default)]
+    pub predicted: Option<f64>,
+    /// The interval `measured` had to be in, if any.
+    #[serde(default)]
+    pub accepted: Option<[f64; 2]>,
 }
 
 /// One case's outcome, a line of `results.jsonl`: its full report is in its folder.
@@ -612,6 +621,9 @@ pub struct CaseSummary {
     pub expectations: Vec<ExpectSummary>,
     /// Wall time of the simulation, evaluation and writing (s).
     pub wall_s: f64,
+    /// When it started (RFC 3339, UTC, whole seconds).
+    #[serde(default)]
+    pub started: Option<String>,
 }
 
 impl CaseSummary {
@@ -631,9 +643,13 @@ impl CaseSummary {
                     kind: e.kind,
                     pass: e.pass,
                     detail: e.detail.clone(),
+                    measured: e.measured,
+                    predicted: e.predicted,
+                    accepted: e.accepted,
                 })
                 .collect(),
             wall_s,
+            started: None,
         }
     }
 }
@@ -757,7 +773,7 @@ fn run_with(
     run_case: impl Fn(&Case) -> anyhow::Result<RunReport> + Sync,
 ) -> anyhow::Result<CampaignReport> {
     let t = std::time::Instant::now();
-    let mut sink = results::Sink::create(out)?;
+    let mut sink = results::Sink::create(out, &c.name)?;
     let threads = threads.max(1);
     let (ran, error) = crate::experiment::parallel::for_each_ordered_until(
         c.len(),
@@ -767,9 +783,12 @@ fn run_with(
         tick,
         |i| {
             let t = std::time::Instant::now();
+            let started = humantime::format_rfc3339_seconds(std::time::SystemTime::now());
             let case = c.case(i);
             let report = run_case(&case)?;
-            Ok::<_, anyhow::Error>(CaseSummary::of(case, &report, t.elapsed().as_secs_f64()))
+            let mut summary = CaseSummary::of(case, &report, t.elapsed().as_secs_f64());
+            summary.started = Some(started.to_string());
+            Ok::<_, anyhow::Error>(summary)
         },
         |_, summary| sink.push(&summary?),
     );
@@ -928,7 +947,9 @@ mod tests {
             faults: None,
             expect: None,
         };
-        let mut sink = results::Sink::create(&dir).unwrap();
+        let mut sink = results::Sink::create(&dir, &c.name).unwrap();
+        let mut case = case;
+        case.values.insert("kappa".into(), 4.5);
         sink.push(&CaseSummary {
             case,
             passed: false,
@@ -940,8 +961,12 @@ mod tests {
                 kind: ExpectKind::JumpUp,
                 pass: false,
                 detail: "no jump in [1, 2] s <>&".into(),
+                measured: Some(0.75),
+                predicted: Some(0.8),
+                accepted: Some([0.78, 0.84]),
             }],
             wall_s: f64::NAN,
+            started: Some("2026-12-17T10:00:00Z".into()),
         })
         .unwrap();
         let r = sink.finish(&c, 1, 1.0).unwrap();
@@ -951,10 +976,34 @@ mod tests {
             xml.contains("tests=\"2\"")
                 && xml.contains("failures=\"2\"")
                 && xml.contains("not valid")
-                && xml.contains("a|b &lt;x&gt; &amp; &quot;y&quot; \u{FFFD}#validity")
+                && xml.contains("<testsuite name=\"a|b &lt;x&gt; &amp; &quot;y&quot; \u{FFFD}\"")
                 && !xml.contains('\u{7}'),
             "{xml}"
         );
+        // The case's parameters, start and host; failures typed, with the measured, predicted
+        // and accepted values in their body; the artefacts attached; no dot in a class name
+        // but the one between the campaign and the case.
+        assert!(
+            xml.contains("<property name=\"kappa\" value=\"4.5\"/>"),
+            "{xml}"
+        );
+        assert!(xml.contains("timestamp=\"2026-12-17T10:00:00\""), "{xml}");
+        assert!(xml.contains(" hostname=\""), "{xml}");
+        assert!(
+            xml.contains("<failure type=\"JumpUp\" message=\"no jump in [1, 2] s &lt;&gt;&amp;\">"),
+            "{xml}"
+        );
+        assert!(
+            xml.contains("measured: 0.75\npredicted: 0.8\naccepted: [0.78, 0.84]"),
+            "{xml}"
+        );
+        assert!(xml.contains("<failure type=\"invalid\""), "{xml}");
+        assert!(xml.contains("[[ATTACHMENT|"), "{xml}");
+        assert!(xml.contains("cases/x/report.json]]"), "{xml}");
+        for cls in xml.split("classname=\"").skip(1) {
+            let cls = &cls[..cls.find('"').unwrap()];
+            assert_eq!(cls.matches('.').count(), 1, "{cls}");
+        }
         // Well-formed: every element read back by an XML parser.
         let mut reader = quick_xml::Reader::from_str(&xml);
         let mut cases = 0;

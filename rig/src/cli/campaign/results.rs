@@ -26,6 +26,10 @@ const JUNIT_BODY: &str = ".junit-cases.xml.part";
 /// Where the results go while the campaign runs.
 pub(super) struct Sink {
     dir: PathBuf,
+    /// The campaign's name, with no dot: the package of the JUnit class names.
+    package: String,
+    /// This machine's name, for the JUnit suites.
+    hostname: String,
     jsonl: BufWriter<File>,
     rows: BufWriter<File>,
     junit: BufWriter<File>,
@@ -66,15 +70,37 @@ fn cell(s: &str) -> String {
     s.replace('|', "\\|").replace(['\n', '\r'], " ")
 }
 
+/// A name for a JUnit class name: no dots (CI servers split packages and classes at them, so
+/// `kappa=4.5` would become a package `kappa=4` and a class `5`) and no spaces.
+fn class_part(s: &str) -> String {
+    s.chars()
+        .map(|c| match c {
+            '.' => '_',
+            c if c.is_whitespace() => '_',
+            c => c,
+        })
+        .collect()
+}
+
+/// A JUnit timestamp: RFC 3339 without its zone (the schema's `xs:dateTime` pattern), UTC.
+fn junit_time(rfc3339: &str) -> String {
+    rfc3339.trim_end_matches('Z').to_string()
+}
+
 fn secs(s: f64) -> String {
     format!("{:.3}", if s.is_finite() && s > 0.0 { s } else { 0.0 })
 }
 
 impl Sink {
-    pub(super) fn create(dir: &Path) -> anyhow::Result<Self> {
+    pub(super) fn create(dir: &Path, campaign: &str) -> anyhow::Result<Self> {
         std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
         Ok(Sink {
             dir: dir.to_path_buf(),
+            package: class_part(campaign),
+            hostname: nix::unistd::gethostname()
+                .ok()
+                .and_then(|h| h.into_string().ok())
+                .unwrap_or_else(|| "localhost".into()),
             jsonl: create(dir, "results.jsonl")?,
             rows: create(dir, ROWS)?,
             junit: create(dir, JUNIT_BODY)?,
@@ -133,44 +159,103 @@ impl Sink {
             }
         }
 
-        let classname = xml(&cr.case.name);
-        let time = secs(cr.wall_s);
+        // One suite per case: its parameters as properties, its start, this host; a test case
+        // for its validity (carrying the case's time) and one per expectation.
+        let classname = xml(&format!("{}.{}", self.package, class_part(&cr.case.name)));
+        let case_dir = self.dir.join("cases").join(&cr.case.folder);
+        let attachments: String = ["report.json", "summary.md"]
+            .iter()
+            .map(|f| format!("[[ATTACHMENT|{}]]", case_dir.join(f).display()))
+            .collect::<Vec<_>>()
+            .join("\n");
+        let failures =
+            usize::from(cr.invalid.is_some()) + cr.expectations.iter().filter(|e| !e.pass).count();
+        let tests = 1 + cr.expectations.len();
         let mut x = String::new();
         let _ = write!(
             x,
-            "        <testcase name=\"{}#validity\" classname=\"{classname}\" time=\"{time}\">",
-            xml(&cr.case.name)
+            "    <testsuite name=\"{}\" tests=\"{tests}\" failures=\"{failures}\" errors=\"0\" skipped=\"0\" time=\"{}\"",
+            xml(&cr.case.name),
+            secs(cr.wall_s)
         );
-        self.tests += 1;
+        if let Some(t) = &cr.started {
+            let _ = write!(x, " timestamp=\"{}\"", xml(&junit_time(t)));
+        }
+        let _ = writeln!(x, " hostname=\"{}\">", xml(&self.hostname));
+        x.push_str("        <properties>\n");
+        let _ = writeln!(
+            x,
+            "            <property name=\"folder\" value=\"{}\"/>",
+            xml(&cr.case.folder)
+        );
+        for (k, v) in &cr.case.values {
+            let _ = writeln!(
+                x,
+                "            <property name=\"{}\" value=\"{v}\"/>",
+                xml(k)
+            );
+        }
+        if let Some(l) = cr.load_up_nm {
+            let _ = writeln!(
+                x,
+                "            <property name=\"predicted_load_up_nm\" value=\"{l}\"/>"
+            );
+        }
+        x.push_str("        </properties>\n");
+        let _ = write!(
+            x,
+            "        <testcase name=\"validity\" classname=\"{classname}\" time=\"{}\">",
+            secs(cr.wall_s)
+        );
+        self.tests += tests;
+        self.failures += failures;
         match &cr.invalid {
-            None => x.push_str("</testcase>\n"),
+            None => {}
             Some(why) => {
-                self.failures += 1;
                 let _ = write!(
                     x,
-                    "\n            <failure message=\"{}\"/>\n        </testcase>\n",
-                    xml(&format!("the run is not valid: {why}"))
+                    "\n            <failure type=\"invalid\" message=\"{}\">{}</failure>",
+                    xml(&format!("the run is not valid: {why}")),
+                    xml(why)
                 );
             }
         }
+        let _ = writeln!(
+            x,
+            "\n            <system-out>{}</system-out>\n        </testcase>",
+            xml(&attachments)
+        );
         for (i, e) in cr.expectations.iter().enumerate() {
-            self.tests += 1;
             let _ = writeln!(
                 x,
-                "        <testcase name=\"{}#{i}:{:?}\" classname=\"{classname}\" time=\"{time}\">",
-                xml(&cr.case.name),
+                "        <testcase name=\"{i}:{:?}\" classname=\"{classname}\" time=\"0\">",
                 e.kind
             );
             if !e.pass {
-                self.failures += 1;
-                let _ = writeln!(x, "            <failure message=\"{}\"/>", xml(&e.detail));
+                let num = |v: Option<f64>| v.map_or("none".to_string(), |v| format!("{v}"));
+                let body = format!(
+                    "{}\nmeasured: {}\npredicted: {}\naccepted: {}",
+                    e.detail,
+                    num(e.measured),
+                    num(e.predicted),
+                    e.accepted
+                        .map_or("none".to_string(), |[a, b]| format!("[{a}, {b}]"))
+                );
+                let _ = writeln!(
+                    x,
+                    "            <failure type=\"{:?}\" message=\"{}\">{}</failure>",
+                    e.kind,
+                    xml(&e.detail),
+                    xml(&body)
+                );
             }
             let _ = write!(
                 x,
                 "            <system-out>{}</system-out>\n        </testcase>\n",
-                xml(&e.detail)
+                xml(&format!("{}\n{attachments}", e.detail))
             );
         }
+        x.push_str("    </testsuite>\n");
         self.junit.write_all(x.as_bytes())?;
         Ok(())
     }
@@ -253,7 +338,8 @@ impl Sink {
         }
         w.flush()?;
 
-        // junit.xml: one suite; per case that ran its test cases, per case not run one error.
+        // junit.xml: one suite per case that ran (streamed), and one for the cases not run,
+        // each an error.
         let tests = self.tests + not_run;
         let mut w = create(dir, "junit.xml")?;
         writeln!(w, "<?xml version=\"1.0\" encoding=\"UTF-8\"?>")?;
@@ -264,21 +350,23 @@ impl Sink {
             self.failures,
             secs(wall_s)
         )?;
-        writeln!(
-            w,
-            "    <testsuite name=\"{}\" tests=\"{tests}\" disabled=\"0\" errors=\"{not_run}\" failures=\"{}\">",
-            xml(&c.name),
-            self.failures
-        )?;
         std::io::copy(&mut File::open(dir.join(JUNIT_BODY))?, &mut w)?;
-        for name in not_run_names() {
-            let n = xml(&name);
+        if not_run > 0 {
             writeln!(
                 w,
-                "        <testcase name=\"{n}#not_run\" classname=\"{n}\">\n            <error message=\"not run: the campaign was interrupted\"/>\n        </testcase>"
+                "    <testsuite name=\"not run\" tests=\"{not_run}\" failures=\"0\" errors=\"{not_run}\" skipped=\"0\" time=\"0\" hostname=\"{}\">",
+                xml(&self.hostname)
             )?;
+            for name in not_run_names() {
+                writeln!(
+                    w,
+                    "        <testcase name=\"not_run\" classname=\"{}\" time=\"0\">\n            <error type=\"interrupted\" message=\"not run: the campaign was interrupted\"/>\n        </testcase>",
+                    xml(&format!("{}.{}", self.package, class_part(&name)))
+                )?;
+            }
+            writeln!(w, "    </testsuite>")?;
         }
-        writeln!(w, "    </testsuite>\n</testsuites>")?;
+        writeln!(w, "</testsuites>")?;
         w.flush()?;
         for name in [ROWS, JUNIT_BODY] {
             std::fs::remove_file(dir.join(name))
