@@ -360,6 +360,31 @@ struct CampaignArgs {
     /// Run only the case of this name (repeat for more), in the order given.
     #[arg(long = "case", value_name = "NAME")]
     cases: Vec<String>,
+    /// Which cases keep their trace and plot (over the bus also their recording and bus logs)
+    /// beside report.json and summary.md.
+    #[arg(long, value_enum, default_value_t = KeepArg::Failed)]
+    keep: KeepArg,
+}
+
+/// `--keep`: which campaign cases keep their artefacts.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+enum KeepArg {
+    /// Those that failed or are not valid.
+    Failed,
+    /// Every case.
+    All,
+    /// None.
+    None,
+}
+
+impl From<KeepArg> for ifoc_rig::cli::campaign::Keep {
+    fn from(k: KeepArg) -> Self {
+        match k {
+            KeepArg::Failed => Self::Failed,
+            KeepArg::All => Self::All,
+            KeepArg::None => Self::None,
+        }
+    }
 }
 
 /// Where a campaign's cases run.
@@ -594,6 +619,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
                     &c,
                     threads,
                     args.decimation,
+                    args.keep.into(),
                     staging.path(),
                     &stop,
                     || bar.inc(1),
@@ -609,9 +635,14 @@ fn run(cli: Cli) -> Result<ExitCode> {
                         out: PathBuf::new(),
                         controller_bus: args.controller_bus.clone(),
                     };
-                    ifoc_rig::cli::campaign::run_on_bus(&c, &opts, staging.path(), &stop, || {
-                        bar.inc(1)
-                    })?
+                    ifoc_rig::cli::campaign::run_on_bus(
+                        &c,
+                        &opts,
+                        args.keep.into(),
+                        staging.path(),
+                        &stop,
+                        || bar.inc(1),
+                    )?
                 }
             };
             bar.finish_and_clear();

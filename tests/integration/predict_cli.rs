@@ -273,6 +273,35 @@ fn campaign_cli_writes_junit_and_fails_when_a_case_fails() {
     assert_eq!(summary["cases"], 2);
     assert_eq!(summary["passed"], 1);
     assert!(dir.join("out/cases/k4/report.json").exists());
+    // --keep failed (the default): the failing case keeps its trace and plot, to see why; the
+    // passing one its report and summary only. --keep all and --keep none as they say.
+    let has =
+        |root: &str, case: &str, f: &str| dir.join(root).join("cases").join(case).join(f).exists();
+    for f in ["trace.csv", "timeseries.svg", "report.json", "summary.md"] {
+        assert!(has("out", "k2", f), "k2 keeps {f}");
+    }
+    assert!(!has("out", "k4", "trace.csv") && !has("out", "k4", "timeseries.svg"));
+    for (keep, root) in [("all", "out-all"), ("none", "out-none")] {
+        let o = rig(&[
+            "campaign",
+            c.to_str().unwrap(),
+            "--out",
+            dir.join(root).to_str().unwrap(),
+            "--quiet",
+            "--keep",
+            keep,
+        ]);
+        assert_eq!(o.status.code(), Some(1), "{o:?}");
+        for case in ["k2", "k4"] {
+            assert!(has(root, case, "report.json"));
+            assert_eq!(has(root, case, "trace.csv"), keep == "all", "{keep} {case}");
+            assert_eq!(
+                has(root, case, "timeseries.svg"),
+                keep == "all",
+                "{keep} {case}"
+            );
+        }
+    }
 }
 
 /// `rig can decode --run-id N` checks the frames of run N: the frames of a live run (its report's

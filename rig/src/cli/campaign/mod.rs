@@ -703,6 +703,40 @@ pub fn run_case(base: &Scenario, case: &Case, decimation: u32) -> RunReport {
     )
 }
 
+/// Which cases keep their trace and time-series plot (and, over the bus, their telemetry
+/// recording and bus logs) beside `report.json` and `summary.md`, which every case keeps.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Keep {
+    /// The cases that failed or are not valid: what is needed to see why.
+    #[default]
+    Failed,
+    /// Every case.
+    All,
+    /// None.
+    None,
+}
+
+impl Keep {
+    /// Whether a case that passed (`passed`) keeps its artefacts.
+    pub fn keeps(self, passed: bool) -> bool {
+        match self {
+            Keep::All => true,
+            Keep::Failed => !passed,
+            Keep::None => false,
+        }
+    }
+}
+
+/// The files of a bus case's folder that only [`Keep`] keeps.
+pub const BULKY_FILES: [&str; 5] = [
+    "trace.csv",
+    "timeseries.svg",
+    "telemetry.mcap",
+    "bus.log",
+    "bus-controller.log",
+];
+
 /// Writes a case's folder: its `report.json` and `summary.md`.
 pub fn write_case(cases_dir: &Path, case: &Case, r: &RunReport) -> anyhow::Result<()> {
     use anyhow::Context;
@@ -731,13 +765,29 @@ pub fn run(
     c: &Campaign,
     threads: usize,
     decimation: u32,
+    keep: Keep,
     out: &Path,
     stop: &AtomicBool,
     tick: impl Fn() + Sync,
 ) -> anyhow::Result<CampaignReport> {
     let cases_dir = out.join("cases");
     run_with(c, threads, out, stop, tick, |case| {
+        let whole = |case: &Case| {
+            crate::cli::run_folder::run_sim(
+                &apply(&c.base, case),
+                decimation,
+                &cases_dir.join(&case.folder),
+            )
+        };
+        if keep == Keep::All {
+            return whole(case);
+        }
         let report = run_case(&c.base, case, decimation);
+        if keep.keeps(report.passed) {
+            // The case again, written whole (trace, plot, report, summary): the simulation is
+            // deterministic, and the folder's report is the one returned.
+            return whole(case);
+        }
         write_case(&cases_dir, case, &report)?;
         Ok(report)
     })
@@ -749,6 +799,7 @@ pub fn run(
 pub fn run_on_bus(
     c: &Campaign,
     opts: &crate::realtime::supervise::RunOptions,
+    keep: Keep,
     out: &Path,
     stop: &AtomicBool,
     tick: impl Fn() + Sync,
@@ -759,7 +810,22 @@ pub fn run_on_bus(
         let s = apply(&c.base, case);
         let mut o = opts.clone();
         o.out = cases_dir.join(&case.folder);
-        crate::cli::run_folder::run_bus(&s, &o)
+        let report = crate::cli::run_folder::run_bus(&s, &o)?;
+        if !keep.keeps(report.passed) {
+            for f in BULKY_FILES {
+                let p = o.out.join(f);
+                match std::fs::remove_file(&p) {
+                    Ok(()) => {}
+                    Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+                    Err(e) => {
+                        return Err(
+                            anyhow::Error::new(e).context(format!("cannot remove {}", p.display()))
+                        )
+                    }
+                }
+            }
+        }
+        Ok(report)
     })
 }
 
@@ -863,7 +929,16 @@ mod tests {
         let p = write_tmp("junit", "base = \"base.toml\"\n[[case]]\nname = \"ok\"\nkappa = 4.0\n[[case]]\nname = \"no-fold\"\nkappa = 2.0\n");
         let c = Campaign::from_file(&p).unwrap();
         let out = p.parent().unwrap().join("out");
-        let r = run(&c, 2, 10, &out, &AtomicBool::new(false), || {}).unwrap();
+        let r = run(
+            &c,
+            2,
+            10,
+            Keep::default(),
+            &out,
+            &AtomicBool::new(false),
+            || {},
+        )
+        .unwrap();
         assert_eq!(
             r.passed, 1,
             "κ = 2 has no fold, so its jump_up expectation fails"
@@ -909,7 +984,16 @@ mod tests {
         );
         let c = Campaign::from_file(&p).unwrap();
         let out = p.parent().unwrap().join("out");
-        let r = run(&c, 1, 10, &out, &AtomicBool::new(true), || {}).unwrap();
+        let r = run(
+            &c,
+            1,
+            10,
+            Keep::default(),
+            &out,
+            &AtomicBool::new(true),
+            || {},
+        )
+        .unwrap();
         assert!(r.interrupted && r.run == 0 && r.passed == 0 && !r.all_passed());
         assert_eq!((r.not_run, r.first_not_run), (3, 0));
         let xml = std::fs::read_to_string(out.join("junit.xml")).unwrap();
