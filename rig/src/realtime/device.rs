@@ -280,19 +280,24 @@ pub struct WatchdogInfo {
 /// the device: the shortest receive timeout of the device's messages (the rig's own trip
 /// comes first), and never under three command periods.
 pub fn watchdog_silence(profile: &DeviceProfile) -> f64 {
-    use crate::experiment::device::Direction;
     let period = profile
         .message_of(profile.i_q.at.message)
         .map(|m| m.period)
         .unwrap_or(0.0);
-    let timeout = profile
+    let timeout = shortest_feedback_timeout(profile);
+    let t = if timeout.is_finite() { timeout } else { 0.0 };
+    t.max(3.0 * period)
+}
+
+/// The shortest receive timeout of the device's messages (s); infinite when none has one.
+fn shortest_feedback_timeout(profile: &DeviceProfile) -> f64 {
+    use crate::experiment::device::Direction;
+    profile
         .messages
         .iter()
         .filter(|m| m.direction == Direction::FromDevice)
         .filter_map(|m| m.timeout)
-        .fold(f64::INFINITY, f64::min);
-    let t = if timeout.is_finite() { timeout } else { 0.0 };
-    t.max(3.0 * period)
+        .fold(f64::INFINITY, f64::min)
 }
 
 fn candump_line(iface: &str, f: &DeviceFrame) -> String {
@@ -316,7 +321,6 @@ pub fn hold(
     stop: &std::sync::atomic::AtomicBool,
 ) -> anyhow::Result<HoldReport> {
     use crate::experiment::device::command::{CommandEncoder, FeedbackDecoder, FromDevice};
-    use crate::experiment::device::Direction;
     use std::sync::atomic::Ordering;
     let mut enc = CommandEncoder::new(profile).map_err(anyhow::Error::msg)?;
     // The command itself within the limits, before anything goes out.
@@ -329,12 +333,7 @@ pub fn hold(
         .message_of(profile.i_q.at.message)
         .expect("the command message");
     let period = Duration::from_secs_f64(cmd_msg.period);
-    let timeout = profile
-        .messages
-        .iter()
-        .filter(|m| m.direction == Direction::FromDevice)
-        .filter_map(|m| m.timeout)
-        .fold(f64::INFINITY, f64::min);
+    let timeout = shortest_feedback_timeout(profile);
     // Armed, the device gets a watchdog first: a process of its own that trips it if this one
     // dies. It is listening before the first frame goes out.
     let (armed, watchdog) = if opts.arm {
