@@ -47,7 +47,7 @@
 //! | SpeedFeedback | CmdEcho | `cmd_echo` | 1 | 0 | 15 | - |
 //! | SpeedFeedback | FbCrc | CRC-8 | 1 | 0 | 255 | - |
 //! | ControllerStatus | State | `state` | 1 | 0 | 4 | - |
-//! | ControllerStatus | FaultCode | `fault` | 1 | 0 | 5 | - |
+//! | ControllerStatus | FaultCode | `fault` | 1 | 0 | 6 | - |
 //! | ControllerStatus | CrcErrors | `crc_errors` | 1 | 0 | 255 | - |
 //! | ControllerStatus | LostFrames | `lost_frames` | 1 | 0 | 255 | - |
 //! | ControllerStatus | Timeouts | `timeouts` | 1 | 0 | 255 | - |
@@ -55,7 +55,7 @@
 //! | ControllerStatus | CsCounter | alive counter | 1 | 0 | 15 | - |
 //! | ControllerStatus | CsCrc | CRC-8 | 1 | 0 | 255 | - |
 //! | PlantStatus | State | `state` | 1 | 0 | 4 | - |
-//! | PlantStatus | FaultCode | `fault` | 1 | 0 | 5 | - |
+//! | PlantStatus | FaultCode | `fault` | 1 | 0 | 6 | - |
 //! | PlantStatus | CrcErrors | `crc_errors` | 1 | 0 | 255 | - |
 //! | PlantStatus | LostFrames | `lost_frames` | 1 | 0 | 255 | - |
 //! | PlantStatus | Timeouts | `timeouts` | 1 | 0 | 255 | - |

@@ -129,6 +129,9 @@ pub enum FaultCode {
     DeadlineOverrun,
     /// The rig stopped the run.
     StoppedByRig,
+    /// A real device playing the node tripped, went silent or was asked beyond its profile's
+    /// limits; the bridge to it put it in its safe state (`rig bridge`).
+    DeviceTrip,
 }
 
 /// State and error counters of one node; sent as `ControllerStatus` or `PlantStatus`.
@@ -241,6 +244,7 @@ impl ValueTable for FaultCode {
         (FaultCode::E2eError, "e2e_error"),
         (FaultCode::DeadlineOverrun, "deadline_overrun"),
         (FaultCode::StoppedByRig, "stopped_by_rig"),
+        (FaultCode::DeviceTrip, "device_trip"),
     ];
 
     fn index(self) -> usize {

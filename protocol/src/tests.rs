@@ -220,6 +220,7 @@ fn status_round_trips_for_both_nodes_and_every_state_and_fault() {
         FaultCode::E2eError,
         FaultCode::DeadlineOverrun,
         FaultCode::StoppedByRig,
+        FaultCode::DeviceTrip,
     ];
     for node in [Node::Controller, Node::Plant] {
         for (i, &state) in states.iter().enumerate() {
@@ -518,7 +519,7 @@ fn decode_rejects_unknown_id_wrong_length_and_values_outside_the_dbc() {
         c.decode(&short),
         Err(DecodeError::WrongLength { id: 0x100, len: 7 })
     );
-    // State 5..15 is outside [0|4]; FaultCode 6 is outside [0|5]; Command 4 outside [0|3].
+    // State 5..15 is outside [0|4]; FaultCode 7 is outside [0|6]; Command 4 outside [0|3].
     let mut status = [0u8; 8];
     status[0] = 5;
     assert_eq!(
@@ -529,12 +530,12 @@ fn decode_rejects_unknown_id_wrong_length_and_values_outside_the_dbc() {
         })
     );
     status[0] = 0;
-    status[1] = 6;
+    status[1] = 7;
     assert_eq!(
         c.decode(&Frame::new(0x111, status)),
         Err(DecodeError::OutOfRange {
             signal: "FaultCode",
-            raw: 6
+            raw: 7
         })
     );
     assert_eq!(
@@ -888,6 +889,6 @@ fn states_and_faults_read_back_from_their_u8() {
         assert_eq!(FaultCode::try_from(*f as u8), Ok(*f));
     }
     assert_eq!(NodeState::try_from(5), Err(5));
-    assert_eq!(FaultCode::try_from(6), Err(6));
+    assert_eq!(FaultCode::try_from(7), Err(7));
     assert_eq!(FaultCode::try_from(200), Err(200));
 }

@@ -53,6 +53,10 @@ enum Command {
     /// scenario's bus faults and wire model on the run's time (started by `rig run` when the
     /// scenario has bus faults or a `[bus] bitrate`; see `rig/src/realtime/gateway.rs`).
     Gateway(GatewayArgs),
+    /// Play the plant node on the rig's bus for a real device on its own bus, through the
+    /// device's profile (started by `rig run --external plant`; see
+    /// `rig/src/realtime/bridge.rs`).
+    Bridge(BridgeArgs),
     /// Resolve a scenario into what each node process is given (`plant.json`: motor, load,
     /// rates, timeouts; `controller.json`: drive settings and its estimate ĉ1(t), never the
     /// motor), as `rig run` does; for starting a node by hand (`plant --setup plant.json`).
@@ -113,6 +117,52 @@ struct RunArgs {
     /// control period, and the controller measures the command-to-feedback round trip.
     #[arg(long)]
     lockstep: bool,
+    /// A side played by a real device instead of the rig's own process: `plant` (a
+    /// current-fed inverter and motor; the rig runs its controller against it) or `controller`
+    /// (a drive controller under test; the rig runs its plant emulator for it).
+    #[arg(long, value_enum, requires_all = ["profile", "device_bus"])]
+    external: Option<ExternalSide>,
+    /// The device's profile (TOML, see profiles/), with --external.
+    #[arg(long)]
+    profile: Option<PathBuf>,
+    /// The device's CAN interface, with --external (not the rig's --bus).
+    #[arg(long)]
+    device_bus: Option<String>,
+    /// Transmit to the device. Without it the rig only listens: it builds, counts and shows
+    /// every frame it would send, sends none, and the run is not judged.
+    #[arg(long, requires = "external")]
+    arm: bool,
+}
+
+/// Which side of the loop a real device plays.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+enum ExternalSide {
+    /// The plant: the rig runs its controller against the device.
+    Plant,
+    /// The controller: the rig runs its plant emulator for the device.
+    Controller,
+}
+
+#[derive(Args)]
+struct BridgeArgs {
+    #[command(flatten)]
+    node: ifoc_rig::realtime::node_process::NodeCli,
+    /// The device's profile (TOML).
+    #[arg(long)]
+    profile: PathBuf,
+    /// The device's CAN interface.
+    #[arg(long)]
+    device_bus: String,
+    /// Transmit to the device (otherwise listen only).
+    #[arg(long)]
+    arm: bool,
+    /// Forward every this many frames to the device (commands to a plant, feedback to a
+    /// controller).
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..))]
+    every: u64,
+    /// The node the device plays.
+    #[arg(long, value_enum, default_value = "plant")]
+    role: ExternalSide,
 }
 
 #[derive(Subcommand)]
@@ -543,6 +593,45 @@ fn run(cli: Cli) -> Result<ExitCode> {
             ifoc_rig::outln!("{}", serde_json::to_string(&summary)?)?;
             Ok(ExitCode::SUCCESS)
         }
+        Command::Bridge(args) => {
+            // The rig's death is a SIGTERM here, handled as a stop: zero current, then disable.
+            nix::sys::prctl::set_pdeathsig(nix::sys::signal::Signal::SIGTERM)
+                .map_err(|e| anyhow::anyhow!("cannot ask for a signal at the rig's death: {e}"))?;
+            let parent_pid = args.node.parent_pid;
+            ifoc_rig::realtime::node_process::exit_if_orphaned("bridge", parent_pid);
+            let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+            for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+                signal_hook::flag::register(sig, std::sync::Arc::clone(&stop))
+                    .context("cannot handle SIGINT and SIGTERM")?;
+            }
+            let bargs = ifoc_rig::realtime::bridge::BridgeArgs {
+                node: args.node.into(),
+                profile: args.profile,
+                device_bus: args.device_bus,
+                arm: args.arm,
+                every: args.every,
+                parent_pid,
+            };
+            Ok(match args.role {
+                ExternalSide::Plant => {
+                    let run = ifoc_rig::realtime::node_process::plant_publisher(&bargs.node)
+                        .and_then(|publish| {
+                            ifoc_rig::realtime::bridge::run_bridge(&bargs, &stop, publish)
+                        });
+                    ifoc_rig::realtime::node_process::finish_process("plant", run)
+                }
+                ExternalSide::Controller => {
+                    let run =
+                        ifoc_rig::realtime::node_process::controller_sample_publisher(&bargs.node)
+                            .and_then(|publish| {
+                                ifoc_rig::realtime::bridge::run_controller_bridge(
+                                    &bargs, &stop, publish,
+                                )
+                            });
+                    ifoc_rig::realtime::node_process::finish_process("controller", run)
+                }
+            })
+        }
         Command::Resolve(args) => {
             let scenario = ifoc_rig::experiment::scenario::Scenario::from_file(&args.scenario)?;
             let r = ifoc_rig::experiment::nodes::resolve(&scenario);
@@ -634,6 +723,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
                         lockstep: false,
                         out: PathBuf::new(),
                         controller_bus: args.controller_bus.clone(),
+                        external: None,
                     };
                     ifoc_rig::cli::campaign::run_on_bus(
                         &c,
@@ -688,6 +778,19 @@ fn run(cli: Cli) -> Result<ExitCode> {
                 lockstep: args.lockstep,
                 out: dir.clone(),
                 controller_bus: args.controller_bus.clone(),
+                external: args
+                    .external
+                    .map(|side| ifoc_rig::realtime::supervise::ExternalDevice {
+                        role: match side {
+                            ExternalSide::Plant => ifoc_rig::experiment::device::DeviceRole::Plant,
+                            ExternalSide::Controller => {
+                                ifoc_rig::experiment::device::DeviceRole::Controller
+                            }
+                        },
+                        profile: args.profile.clone().expect("clap requires it"),
+                        device_bus: args.device_bus.clone().expect("clap requires it"),
+                        arm: args.arm,
+                    }),
             };
             let report = ifoc_rig::cli::run_folder::run_bus(&scenario, &opts)?;
             report_outcome(&report, &dir)

@@ -23,6 +23,11 @@ Protocol (what the device does):
         [--bad-checksum-every N] [--skip-counter-every N] [--silent-after S]
 
 --time-scale is the simulated seconds per wall second of the motor (the rig's --time-scale).
+The motor starts at the scenario's [initial] state (x1, x2, w), or without one at the
+scenario's operating point (the drive's equilibrium of lowest current at the load, speed
+reference and κ of t = 0, found here with scipy's brentq; at rest without a scenario), and its
+clock, which the load profile runs on, starts when the device is first enabled (Running): the
+device's t = 0 is the run's start, as a bench whose load machine starts with the drive.
 Prints {"ready": true} once it is on the bus, and one JSON line at the end (after --duration
 seconds, or at SIGTERM): frames sent and received, commands accepted and refused,
 final state and speed.
@@ -38,7 +43,9 @@ import tomllib
 
 import can
 import cantools
+import numpy as np
 from scipy.integrate import ode
+from scipy.optimize import brentq
 
 sys.path.insert(0, os.path.dirname(__file__))
 from ivp import PAPER_MOTOR, Profile  # noqa: E402  (the scenario's load profile, read independently)
@@ -56,6 +63,44 @@ def crc8_j1850(data):
         for _ in range(8):
             crc = ((crc << 1) ^ 0x1D) & 0xFF if crc & 0x80 else (crc << 1) & 0xFF
     return crc ^ 0xFF
+
+
+def initial_of(v):
+    """A scenario value at t = 0: a number, or a table's `initial`."""
+    return float(v["initial"]) if isinstance(v, dict) else float(v)
+
+
+def operating_point(motor, sc, t_m):
+    """The equilibrium of lowest q-axis current of the motor (1)-(3) under the IFOC law
+    (u1 = kappa c1 u3 / u2_0, u2 = u2_0) at speed w_ref and load t_m: the fluxes solve (1)-(2)
+    for constant inputs, and u3 makes the electrical torque balance load and friction. Returns
+    the state [x1, x2, w] and u3."""
+    c1, c2, c3, c4, c5 = (motor[k] for k in ("c1", "c2", "c3", "c4", "c5"))
+    kappa = initial_of(sc.get("kappa", 1.0))
+    w_ref = initial_of(sc["speed_ref"])
+    u2 = float(sc["drive"]["u2_0"])
+
+    def fluxes(u3):
+        u1 = kappa * c1 * u3 / u2
+        return np.linalg.solve([[-c1, -u1], [u1, -c1]], [-c2 * u3, -c2 * u2])
+
+    def excess(u3):
+        x1, x2 = fluxes(u3)
+        return c5 * (x2 * u3 - x1 * u2) - (t_m + c3 * w_ref / c4)
+
+    grid = np.linspace(0.0, 50.0, 20001)
+    vals = [excess(u) for u in grid]
+    for a, b, fa, fb in zip(grid, grid[1:], vals, vals[1:]):
+        if fa == 0.0:
+            u3 = a
+            break
+        if fa * fb < 0.0:
+            u3 = brentq(excess, a, b, xtol=1e-14)
+            break
+    else:
+        raise SystemExit(f"no operating point up to u3 = 50 A at load {t_m}")
+    x1, x2 = fluxes(u3)
+    return [float(x1), float(x2), w_ref], float(u3)
 
 
 def main():
@@ -77,11 +122,17 @@ def main():
     cmd = db.get_message_by_name("INV_Cmd")
     motor = dict(PAPER_MOTOR)
     load = Profile(0.0)
+    x0 = [0.0, 0.0, 0.0]
     if a.scenario:
         with open(a.scenario, "rb") as f:
             sc = tomllib.load(f)
         motor.update(sc.get("motor", {}))
         load = Profile(sc["load"])
+        ini = sc.get("initial")
+        if ini:
+            x0 = [float(ini["x1"]), float(ini["x2"]), float(ini["w"])]
+        else:
+            x0, _ = operating_point(motor, sc, load(0.0))
     c1, c2, c3, c4, c5 = (motor[k] for k in ("c1", "c2", "c3", "c4", "c5"))
 
     u = [0.0, 0.0, 0.0]  # slip (rad/s), i_d, i_q (A)
@@ -96,7 +147,7 @@ def main():
         ]
 
     integ = ode(rhs).set_integrator("dopri5", rtol=1e-8, atol=1e-10, nsteps=100000)
-    integ.set_initial_value([0.0, 0.0, 0.0], 0.0)
+    integ.set_initial_value(x0, 0.0)
 
     bus = can.interface.Bus(channel=a.bus, interface="socketcan", receive_own_messages=False)
     bus.set_filters([{"can_id": cmd.frame_id, "can_mask": 0x1FFFFFFF, "extended": True}])
@@ -110,6 +161,11 @@ def main():
     sent = received = accepted = refused = 0
     t0 = time.monotonic()
     next_send = t0
+    # The motor's clock: still until the first enable, then wall time since it, scaled.
+    run0 = []
+
+    def motor_time(now):
+        return (now - run0[0]) * a.time_scale if run0 else 0.0
     n = 0
 
     def status_frame(page):
@@ -159,7 +215,9 @@ def main():
                     state = READY if state in (OFF, RUNNING, READY) else state
                 elif en == ENABLE and state == READY:
                     state = RUNNING
-                t = (time.monotonic() - t0) * a.time_scale
+                    if not run0:
+                        run0.append(time.monotonic())
+                t = motor_time(time.monotonic())
                 integ.integrate(t)
                 refs = [v["INV_SlipFreq"], v["INV_IdRef"], v["INV_IqRef"]]
                 u[:] = refs if state == RUNNING else [0.0, 0.0, 0.0]
@@ -167,12 +225,12 @@ def main():
         now = time.monotonic()
         if state == RUNNING and last_valid is not None and now - last_valid > a.command_timeout:
             state, fault = TRIPPED, COMMAND_TIMEOUT
-            t = (now - t0) * a.time_scale
+            t = motor_time(now)
             integ.integrate(t)
             u[:] = [0.0, 0.0, 0.0]
             integ.set_initial_value(integ.y, t)
         if now >= next_send:
-            integ.integrate((now - t0) * a.time_scale)
+            integ.integrate(motor_time(now))
             if now - t0 < a.silent_after:
                 status_frame(0)
                 if n % 100 == 99:

@@ -629,3 +629,540 @@ fn every_trip_ends_in_zero_current_then_disable_over_repeated_trials() {
         Value::Object(figures)
     );
 }
+
+/// The example profile at 20 ms (a command every 20 ms, status every 20 ms) with a 1 s receive
+/// timeout: the rate of `scenarios/fig4_device.toml`'s controller, and room for the
+/// emulator's pauses on the emulated machine.
+fn profile_20ms(dir: &Path) -> PathBuf {
+    let src = repo_root().join("profiles/example_inverter.toml");
+    let text = std::fs::read_to_string(&src).unwrap();
+    let p10 = text
+        .replace("period = 0.001", "period = 0.02")
+        .replace("timeout = 0.02", "timeout = 1.0");
+    assert_eq!(p10.matches("period = 0.02\n").count(), 2, "{p10}");
+    std::fs::copy(
+        repo_root().join("profiles/example_inverter.dbc"),
+        dir.join("example_inverter.dbc"),
+    )
+    .unwrap();
+    let p = dir.join("inverter_20ms.toml");
+    std::fs::write(&p, p10).unwrap();
+    p
+}
+
+/// The emulator at a status period of `period` s, playing `scenario`'s motor and load.
+fn emulator_playing(
+    period: f64,
+    seconds: f64,
+    scenario: &Path,
+    extra: &[&str],
+) -> (Child, BufReader<ChildStdout>) {
+    let mut args: Vec<String> = vec!["--scenario".into(), scenario.display().to_string()];
+    args.extend(extra.iter().map(|s| s.to_string()));
+    let mut child = Command::new(python())
+        .arg(repo_root().join("scripts/crosscheck/device_emulator.py"))
+        .args(["--bus", BUS, "--command-timeout", "1.0"])
+        .args(["--period", &period.to_string(), "--time-scale", TIME_SCALE])
+        .args(["--duration", &seconds.to_string()])
+        .arg("--dbc")
+        .arg(repo_root().join("profiles/example_inverter.dbc"))
+        .args(&args)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("python with python-can, cantools and scipy");
+    let mut out = BufReader::new(child.stdout.take().unwrap());
+    let mut line = String::new();
+    out.read_line(&mut line).unwrap();
+    assert_eq!(line.trim(), r#"{"ready": true}"#, "the emulator started");
+    (child, out)
+}
+
+/// The rig's own bus in a run against the device (the device is on vcan0, its own).
+const RIG_BUS: &str = "vcan1";
+
+/// The time scale of the runs against the emulated device: `scenarios/fig4_device.toml`'s
+/// 500 Hz controller then commands every 20 ms of wall time, which the emulator keeps up with.
+const TIME_SCALE: &str = "0.1";
+
+fn run_external(scenario: &Path, profile: &Path, out: &Path, arm: bool) -> (Output, Value) {
+    let mut cmd = Command::new(rig_bin());
+    cmd.arg("run")
+        .arg(scenario)
+        .args(["--time-scale", TIME_SCALE])
+        .args(["--bus", RIG_BUS, "--external", "plant", "--device-bus", BUS])
+        .arg("--profile")
+        .arg(profile)
+        .arg("--out")
+        .arg(out);
+    if arm {
+        cmd.arg("--arm");
+    }
+    let o = cmd.output().unwrap();
+    let report = std::fs::read_to_string(out.join("report.json"))
+        .map(|t| serde_json::from_str(&t).unwrap())
+        .unwrap_or(Value::Null);
+    (o, report)
+}
+
+/// A short run of `seconds` at `scenarios/fig4_device.toml`'s rates and drive, the load held at
+/// 0.5 N·m: for the safety paths.
+fn short_scenario(dir: &Path, seconds: f64) -> PathBuf {
+    let text = format!(
+        "name = \"device_hold\"\nduration = {seconds}\nkappa = 4.0\nspeed_ref = 100.0\nload = 0.5\n\n\
+         [rates]\nplant_hz = 10000.0\ncontrol_hz = 500.0\nfeedback_hz = 500.0\n\n\
+         [safety]\ncommand_timeout = 0.1\nfeedback_timeout = 0.4\n\n\
+         [drive]\nu2_0 = 4.0\nkp = 0.02\nki = 0.4\n\n[[expect]]\nkind = \"no_jump\"\n"
+    );
+    let p = dir.join("short.toml");
+    std::fs::write(&p, text).unwrap();
+    p
+}
+
+/// Through its profile, the rig's controller against the emulated inverter (its own DBC, its
+/// motor integrated by scipy): the Fig. 4 jump up at the upper fold within the tolerance
+/// `rig sim` is held to; the fluxes and the electrical torque are not measured and say so; the
+/// device ends with zero current, then disabled.
+#[test]
+fn a_run_against_an_external_plant_reproduces_the_fig4_jump() {
+    let dir = temp_dir("vcan-external-plant-fig4");
+    let profile = profile_20ms(&dir);
+    let scenario = repo_root().join("scenarios/fig4_device.toml");
+    let log = dir.join("device.log");
+    let dump = candump(&log);
+    std::thread::sleep(Duration::from_millis(300));
+    let device = emulator_playing(0.02, 200.0, &scenario, &[]);
+    let out = dir.join("run");
+    let (o, report) = run_external(&scenario, &profile, &out, true);
+    let summary = ended(device);
+    stop(dump);
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(0), "{stdout}\n{stderr}\n{report:#}");
+    assert_eq!(report["passed"], true);
+    let e = &report["expectations"][0];
+    assert_eq!(e["kind"], "jump_up");
+    assert_eq!(e["pass"], true, "{e:#}");
+    let measured = e["measured"].as_f64().unwrap();
+    let [lo, hi] = [
+        e["accepted"][0].as_f64().unwrap(),
+        e["accepted"][1].as_f64().unwrap(),
+    ];
+    assert!(measured >= lo && measured <= hi, "{e:#}");
+    // The same scenario in-process lands within the same tolerance.
+    let sim = report["extra"]["hil_vs_sim"]["jumps"][0]["sim_load_nm"]
+        .as_f64()
+        .unwrap();
+    assert!(sim >= lo && sim <= hi, "sim {sim} outside [{lo}, {hi}]");
+    eprintln!("jump up through the device at {measured:.4} N·m, in-process {sim:.4} N·m, accepted [{lo:.4}, {hi:.4}]");
+    assert_eq!(
+        report["validity"]["unmeasured"],
+        serde_json::json!(["x1_wb", "x2_wb", "t_e_nm"])
+    );
+    let trace = std::fs::read_to_string(out.join("trace.csv")).unwrap();
+    let row: Vec<&str> = trace.lines().nth(10).unwrap().split(',').collect();
+    assert_eq!((row[1], row[2], row[11]), ("", "", ""), "{row:?}");
+    let device_side = &report["extra"]["plant"]["device"];
+    assert_eq!(device_side["armed"], true);
+    let sent = device_side["transmitted"].as_u64().unwrap();
+    // The device accepted every frame the rig sent, in its own terms.
+    assert_eq!(
+        summary["accepted"].as_u64().unwrap(),
+        sent,
+        "{summary} {device_side:#}"
+    );
+    let cmds = commands(&log);
+    assert_eq!(cmds.len() as u64, sent, "candump saw every command");
+    let n = cmds.len();
+    assert_eq!(cmds[n - 2], (1.0, 0.0, 0.0), "zero current, still enabled");
+    assert_eq!(cmds[n - 1], (0.0, 0.0, 0.0), "then the disable");
+    assert_eq!(device_side["trip"]["cause"], "end", "{device_side:#}");
+    // The device's bus is in the run folder too, frame for frame.
+    let logged = std::fs::read_to_string(out.join("bus-device.log")).unwrap();
+    assert!(logged.lines().filter(|l| l.contains(" 0CF20A01#")).count() as u64 == sent);
+}
+
+/// Without --arm the rig only listens: it decodes and relays the device's traffic and builds
+/// every frame it would send, candump sees none of them, and the run is not judged (exit 4,
+/// incomplete, saying why).
+#[test]
+fn a_run_against_an_external_plant_without_arm_transmits_nothing() {
+    let dir = temp_dir("vcan-external-plant-listen");
+    let profile = profile_20ms(&dir);
+    let scenario = short_scenario(&dir, 1.0);
+    let log = dir.join("device.log");
+    let dump = candump(&log);
+    std::thread::sleep(Duration::from_millis(300));
+    let device = emulator_playing(0.02, 60.0, &scenario, &[]);
+    let out = dir.join("run");
+    let (o, report) = run_external(&scenario, &profile, &out, false);
+    let summary = ended(device);
+    stop(dump);
+    assert_eq!(
+        o.status.code(),
+        Some(4),
+        "{}{report:#}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let why = report["validity"]["incomplete"].to_string();
+    assert!(why.contains("listen-only"), "{why}");
+    let device_side = &report["extra"]["plant"]["device"];
+    assert_eq!(device_side["transmitted"], 0);
+    assert!(
+        device_side["counts"]["device_frames"].as_u64().unwrap() > 10,
+        "{device_side:#}"
+    );
+    assert!(!device_side["first_frames"].as_array().unwrap().is_empty());
+    assert!(
+        device_side["counts"]["speed_relayed"].as_u64().unwrap() > 10,
+        "{device_side:#}"
+    );
+    assert!(commands(&log).is_empty(), "candump saw a command");
+    assert_eq!(summary["received"], 0, "{summary}");
+}
+
+/// The device falls silent mid-run: after its profile's timeout the rig sends the zero-current
+/// command, then the disable, and the run is marked incomplete with the reason.
+#[test]
+fn a_run_against_an_external_plant_trips_when_the_device_falls_silent() {
+    let dir = temp_dir("vcan-external-plant-silent");
+    let profile = profile_20ms(&dir);
+    let scenario = short_scenario(&dir, 1.0);
+    let log = dir.join("device.log");
+    let dump = candump(&log);
+    std::thread::sleep(Duration::from_millis(300));
+    let device = emulator_playing(0.02, 60.0, &scenario, &["--silent-after", "4.0"]);
+    let out = dir.join("run");
+    let (o, report) = run_external(&scenario, &profile, &out, true);
+    ended(device);
+    stop(dump);
+    assert_eq!(
+        o.status.code(),
+        Some(4),
+        "{}{report:#}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let device_side = &report["extra"]["plant"]["device"];
+    assert_eq!(
+        device_side["trip"]["cause"], "device_silent",
+        "{device_side:#}"
+    );
+    assert!(report["validity"]["incomplete"]
+        .to_string()
+        .contains("DeviceSilent"));
+    let cmds = commands(&log);
+    let n = cmds.len();
+    assert_eq!(cmds[n - 2], (1.0, 0.0, 0.0), "zero current, still enabled");
+    assert_eq!(cmds[n - 1], (0.0, 0.0, 0.0), "then the disable");
+    let zero = commands_at(&log)[n - 2].0;
+    let last = frames_at(&log, "0CF20B02")
+        .into_iter()
+        .map(|f| f.0)
+        .filter(|t| *t < zero)
+        .fold(f64::NAN, f64::max);
+    assert!(
+        zero - last >= 1.0 - 0.005,
+        "tripped {} s after the last frame",
+        zero - last
+    );
+}
+
+/// No device on its bus: the rig says which device never answered and exits 3 (the
+/// environment lacks it), having sent nothing.
+#[test]
+fn a_run_against_an_external_plant_that_never_answers_sends_nothing() {
+    let dir = temp_dir("vcan-external-plant-absent");
+    let profile = profile_20ms(&dir);
+    let scenario = short_scenario(&dir, 1.0);
+    let log = dir.join("device.log");
+    let dump = candump(&log);
+    std::thread::sleep(Duration::from_millis(300));
+    let (o, _) = run_external(&scenario, &profile, &dir.join("run"), true);
+    stop(dump);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(3), "{err}");
+    assert!(
+        err.contains("never answered") && err.contains("example_inverter"),
+        "{err}"
+    );
+    assert_eq!(std::fs::read_to_string(&log).unwrap().lines().count(), 0);
+}
+
+/// The example drive controller's profile at 20 ms (its commands and the speed it is sent),
+/// with a 1 s receive timeout, beside a copy of its DBC.
+fn ecu_profile_20ms(dir: &Path) -> PathBuf {
+    let text = std::fs::read_to_string(repo_root().join("profiles/example_ecu.toml")).unwrap();
+    let p10 = text
+        .replace("period = 0.001", "period = 0.02")
+        .replace("timeout = 0.02", "timeout = 1.0");
+    assert_eq!(p10.matches("period = 0.02\n").count(), 2, "{p10}");
+    std::fs::copy(
+        repo_root().join("profiles/example_ecu.dbc"),
+        dir.join("example_ecu.dbc"),
+    )
+    .unwrap();
+    let p = dir.join("ecu_20ms.toml");
+    std::fs::write(&p, p10).unwrap();
+    p
+}
+
+/// `scripts/crosscheck/controller_emulator.py` (python-can, cantools; the IFOC law of the
+/// scenario) on vcan0 at a 20 ms period, once it says it is on the bus.
+fn ecu_emulator(seconds: f64, scenario: &Path, extra: &[&str]) -> (Child, BufReader<ChildStdout>) {
+    let mut child = Command::new(python())
+        .arg(repo_root().join("scripts/crosscheck/controller_emulator.py"))
+        .args(["--bus", BUS, "--period", "0.02", "--time-scale", TIME_SCALE])
+        .args([
+            "--feedback-timeout",
+            "1.0",
+            "--duration",
+            &seconds.to_string(),
+        ])
+        .arg("--dbc")
+        .arg(repo_root().join("profiles/example_ecu.dbc"))
+        .arg("--scenario")
+        .arg(scenario)
+        .args(extra)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("python with python-can and cantools");
+    let mut out = BufReader::new(child.stdout.take().unwrap());
+    let mut line = String::new();
+    out.read_line(&mut line).unwrap();
+    assert_eq!(
+        line.trim(),
+        r#"{"ready": true}"#,
+        "the controller emulator started"
+    );
+    (child, out)
+}
+
+fn run_external_controller(
+    scenario: &Path,
+    profile: &Path,
+    out: &Path,
+    arm: bool,
+) -> (Output, Value) {
+    let mut cmd = Command::new(rig_bin());
+    cmd.arg("run")
+        .arg(scenario)
+        .args(["--time-scale", TIME_SCALE])
+        .args([
+            "--bus",
+            RIG_BUS,
+            "--external",
+            "controller",
+            "--device-bus",
+            BUS,
+        ])
+        .arg("--profile")
+        .arg(profile)
+        .arg("--out")
+        .arg(out);
+    if arm {
+        cmd.arg("--arm");
+    }
+    let o = cmd.output().unwrap();
+    let report = std::fs::read_to_string(out.join("report.json"))
+        .map(|t| serde_json::from_str(&t).unwrap())
+        .unwrap_or(Value::Null);
+    (o, report)
+}
+
+/// The ECU_Feedback frames (the speed the rig sent the controller) of a candump log.
+fn ecu_feedback_frames(log: &Path) -> usize {
+    frames_at(log, "18FF1081").len()
+}
+
+/// The rig's plant emulator for a drive controller it did not write, through that
+/// controller's profile: the Fig. 4 jump up within the tolerance `rig sim` is held to; the
+/// controller's integral is not measured and says so; the controller accepted every speed
+/// frame the rig sent it.
+#[test]
+fn a_run_against_an_external_controller_reproduces_the_fig4_jump() {
+    let dir = temp_dir("vcan-external-controller-fig4");
+    let profile = ecu_profile_20ms(&dir);
+    let scenario = repo_root().join("scenarios/fig4_device.toml");
+    let log = dir.join("device.log");
+    let dump = candump(&log);
+    std::thread::sleep(Duration::from_millis(300));
+    let device = ecu_emulator(200.0, &scenario, &[]);
+    let out = dir.join("run");
+    let (o, report) = run_external_controller(&scenario, &profile, &out, true);
+    let summary = ended(device);
+    stop(dump);
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(0), "{stdout}\n{stderr}\n{report:#}");
+    let e = &report["expectations"][0];
+    assert_eq!(
+        (e["kind"].as_str(), e["pass"].as_bool()),
+        (Some("jump_up"), Some(true)),
+        "{e:#}"
+    );
+    let measured = e["measured"].as_f64().unwrap();
+    let [lo, hi] = [
+        e["accepted"][0].as_f64().unwrap(),
+        e["accepted"][1].as_f64().unwrap(),
+    ];
+    let sim = report["extra"]["hil_vs_sim"]["jumps"][0]["sim_load_nm"]
+        .as_f64()
+        .unwrap();
+    assert!(sim >= lo && sim <= hi, "sim {sim} outside [{lo}, {hi}]");
+    eprintln!("jump up with the external controller at {measured:.4} N·m, in-process {sim:.4} N·m, accepted [{lo:.4}, {hi:.4}]");
+    assert_eq!(
+        report["validity"]["unmeasured"],
+        serde_json::json!(["integral_rad"])
+    );
+    let trace = std::fs::read_to_string(out.join("trace.csv")).unwrap();
+    let row: Vec<&str> = trace.lines().nth(10).unwrap().split(',').collect();
+    assert_eq!(row[6], "", "{row:?}");
+    let device_side = &report["extra"]["controller"]["device"];
+    let sent = device_side["transmitted"].as_u64().unwrap();
+    assert!(sent > 100, "{device_side:#}");
+    assert_eq!(
+        summary["accepted"].as_u64().unwrap(),
+        sent,
+        "{summary} {device_side:#}"
+    );
+    assert_eq!(summary["refused"], 0);
+    assert_eq!(
+        ecu_feedback_frames(&log) as u64,
+        sent,
+        "candump saw every speed frame"
+    );
+    assert!(
+        device_side["counts"]["commands_forwarded"]
+            .as_u64()
+            .unwrap()
+            > 100
+    );
+    assert_eq!(device_side["trip"]["cause"], "end", "{device_side:#}");
+}
+
+/// Without --arm the rig sends the controller nothing: candump sees no speed frame, the
+/// controller never starts, and the run is not judged (exit 4).
+#[test]
+fn a_run_against_an_external_controller_without_arm_transmits_nothing() {
+    let dir = temp_dir("vcan-external-controller-listen");
+    let profile = ecu_profile_20ms(&dir);
+    let scenario = short_scenario(&dir, 1.0);
+    let log = dir.join("device.log");
+    let dump = candump(&log);
+    std::thread::sleep(Duration::from_millis(300));
+    let device = ecu_emulator(60.0, &scenario, &[]);
+    let (o, report) = run_external_controller(&scenario, &profile, &dir.join("run"), false);
+    let summary = ended(device);
+    stop(dump);
+    assert_eq!(
+        o.status.code(),
+        Some(4),
+        "{}{report:#}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert!(report["validity"]["incomplete"]
+        .to_string()
+        .contains("listen-only"));
+    let device_side = &report["extra"]["controller"]["device"];
+    assert_eq!(device_side["transmitted"], 0);
+    assert!(
+        device_side["counts"]["device_frames"].as_u64().unwrap() > 10,
+        "{device_side:#}"
+    );
+    assert_eq!(ecu_feedback_frames(&log), 0, "candump saw a speed frame");
+    assert_eq!(summary["received"], 0, "{summary}");
+}
+
+/// A controller that suddenly asks 45 A more: the rig refuses the command (the profile's
+/// limits), sends its plant zero current at once, and the plant's own command timeout then
+/// holds it in its safe state; the run is marked incomplete with the reason.
+#[test]
+fn a_run_against_an_external_controller_beyond_the_limits_trips_to_zero_current() {
+    let dir = temp_dir("vcan-external-controller-limit");
+    let profile = ecu_profile_20ms(&dir);
+    let scenario = short_scenario(&dir, 1.5);
+    let device = ecu_emulator(
+        60.0,
+        &scenario,
+        &["--iq-step-at", "2.5", "--iq-step", "45.0"],
+    );
+    let (o, report) = run_external_controller(&scenario, &profile, &dir.join("run"), true);
+    ended(device);
+    assert_eq!(
+        o.status.code(),
+        Some(4),
+        "{}{report:#}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let device_side = &report["extra"]["controller"]["device"];
+    assert_eq!(device_side["trip"]["cause"], "limit", "{device_side:#}");
+    assert!(report["validity"]["incomplete"]
+        .to_string()
+        .contains("Limit"));
+    let plant_events = report["extra"]["plant"]["events"].to_string();
+    assert!(
+        plant_events.contains("plant: command timeout, safe state"),
+        "{plant_events}"
+    );
+    assert!(
+        device_side["trip_to_zero_current_us"].as_f64().is_some(),
+        "{device_side:#}"
+    );
+}
+
+/// kill -9 of the rig in the middle of an armed run against a real plant: its bridge is told
+/// by the kernel (the parent-death signal) and ends the run as a stop, with the zero-current
+/// command and the disable; the device accepts both and ends disabled.
+#[test]
+fn a_rig_killed_with_sigkill_during_an_external_plant_run_leaves_the_device_disabled() {
+    let dir = temp_dir("vcan-external-plant-sigkill");
+    let profile = profile_20ms(&dir);
+    let scenario = short_scenario(&dir, 3.0);
+    let log = dir.join("device.log");
+    let dump = candump(&log);
+    std::thread::sleep(Duration::from_millis(300));
+    let device = emulator_playing(0.02, 120.0, &scenario, &[]);
+    let since = now_s();
+    let mut rig = Command::new(rig_bin())
+        .arg("run")
+        .arg(&scenario)
+        .args(["--time-scale", TIME_SCALE])
+        .args([
+            "--bus",
+            RIG_BUS,
+            "--external",
+            "plant",
+            "--device-bus",
+            BUS,
+            "--arm",
+        ])
+        .arg("--profile")
+        .arg(&profile)
+        .arg("--out")
+        .arg(dir.join("run"))
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    wait_for_enabled_command(&log, since);
+    std::thread::sleep(Duration::from_millis(500));
+    let killed = now_s();
+    rig.kill().unwrap();
+    rig.wait().unwrap();
+    std::thread::sleep(Duration::from_secs(3));
+    let summary = ended(device);
+    stop(dump);
+    let (zero, off) = trip_frames_after(&log, killed);
+    assert!(off >= zero);
+    assert!(
+        commands_at(&log).iter().all(|c| c.0 <= off),
+        "nothing after the disable"
+    );
+    assert_eq!(summary["state"], 1, "Ready after the disable: {summary}");
+    assert_eq!(summary["refused"], 0, "{summary}");
+    eprintln!(
+        "kill -9 of the rig to zero current on the bus: {:.1} ms",
+        (zero - killed) * 1e3
+    );
+}

@@ -339,6 +339,14 @@ impl TraceFile {
         })
     }
 
+    /// Leaves the cells of the columns in `mask` empty ([`TraceWriter::unmeasured`]).
+    pub fn unmeasured(self, mask: u16) -> Self {
+        TraceFile {
+            w: self.w.unmeasured(mask),
+            ..self
+        }
+    }
+
     /// Appends a row.
     pub fn push(&mut self, r: &TraceRow) {
         if self.err.is_none() {
@@ -482,7 +490,14 @@ pub fn write_report(dir: &Path, report: &RunReport, plot_rows: &[TraceRow]) -> R
 pub fn write_run(dir: &Path, report: &RunReport, rows: &[TraceRow]) -> Result<RunFiles> {
     std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     // The trace first: it is the raw record.
-    let mut trace = TraceFile::create(&dir.join("trace.csv"))?;
+    let names: Vec<&str> = report
+        .validity
+        .unmeasured
+        .iter()
+        .map(String::as_str)
+        .collect();
+    let mut trace = TraceFile::create(&dir.join("trace.csv"))?
+        .unmeasured(crate::experiment::trace::column_mask(&names).0);
     for r in rows {
         trace.push(r);
     }

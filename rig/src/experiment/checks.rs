@@ -109,6 +109,10 @@ pub struct Validity {
     pub diverged: Option<Divergence>,
     /// Simulated time the trace covers, from its first to its last row (s).
     pub covered_s: f64,
+    /// Trace columns the run could not measure (a real device's inside): empty cells in
+    /// `trace.csv`, read by no check.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub unmeasured: Vec<String>,
 }
 
 /// The first non-finite value of a trace.
@@ -292,8 +296,16 @@ fn check_jump(
 
 /// The first non-finite value of a row, if any, named by its CSV column.
 pub fn first_non_finite(r: &TraceRow) -> Option<Divergence> {
+    first_non_finite_of(r, 0)
+}
+
+/// As [`first_non_finite`], leaving out the columns of `unmeasured` (a mask of positions).
+pub fn first_non_finite_of(r: &TraceRow, unmeasured: u16) -> Option<Divergence> {
     let values = r.values();
-    let i = values.iter().position(|v| !v.is_finite())?;
+    let i = values
+        .iter()
+        .enumerate()
+        .position(|(i, v)| unmeasured & (1 << i) == 0 && !v.is_finite())?;
     Some(Divergence {
         t: r.t,
         quantity: crate::experiment::trace::CSV_HEADER
@@ -352,6 +364,8 @@ pub struct Evaluator<'a> {
     windows: Vec<MaxAbsAfter>,
     /// The nodes' events (safe states, E2E detections), for the fault reactions.
     events: Vec<(f64, NodeEvent)>,
+    /// Columns the run does not measure ([`crate::experiment::trace::column_mask`]).
+    unmeasured: u16,
 }
 
 /// Where `recovers` of fault `i` looks: from its end plus `within` to the start of the next
@@ -547,7 +561,36 @@ impl<'a> Evaluator<'a> {
                 })
                 .collect(),
             events: Vec::new(),
+            unmeasured: 0,
         }
+    }
+
+    /// Declares the trace columns (CSV names) the run cannot measure, before the first row:
+    /// they are not checked for finite values, and an expectation that reads one is refused
+    /// (the columns it reads are returned, with the expectation's kind, as the error).
+    pub fn unmeasured(&mut self, names: &[&str]) -> Result<(), String> {
+        let (mask, unknown) = crate::experiment::trace::column_mask(names);
+        if !unknown.is_empty() {
+            return Err(format!("not trace columns: {}", unknown.join(", ")));
+        }
+        for e in &self.s.expect {
+            let needs: Vec<&str> = e
+                .kind
+                .columns()
+                .iter()
+                .copied()
+                .filter(|c| names.contains(c))
+                .collect();
+            if !needs.is_empty() {
+                return Err(format!(
+                    "expectation {:?} reads {}, which this run cannot measure",
+                    e.kind,
+                    needs.join(", ")
+                ));
+            }
+        }
+        self.unmeasured = mask;
+        Ok(())
     }
 
     /// Takes a node's event (a safe state, an E2E detection) at `t`.
@@ -575,7 +618,7 @@ impl<'a> Evaluator<'a> {
         self.prev_t = self.last_t;
         self.last_t = r.t;
         if self.diverged.is_none() {
-            self.diverged = first_non_finite(r);
+            self.diverged = first_non_finite_of(r, self.unmeasured);
         }
         self.jumps.push(r);
         self.speed_error.push(r.t, r.w_ref - r.w);
@@ -612,6 +655,12 @@ impl<'a> Evaluator<'a> {
             incomplete,
             diverged: self.diverged.clone(),
             covered_s: self.last_t - self.first_t,
+            unmeasured: crate::experiment::trace::CSV_HEADER
+                .split(',')
+                .enumerate()
+                .filter(|(i, _)| self.unmeasured & (1 << i) != 0)
+                .map(|(_, c)| c.to_string())
+                .collect(),
         }
     }
 
@@ -759,12 +808,27 @@ pub fn evaluate_with_events<'w>(
     events: impl IntoIterator<Item = (f64, &'w str)>,
     extra: serde_json::Value,
 ) -> RunReport {
+    evaluate_measured(s, mode, rows, events, &[], extra)
+        .expect("every column measured: no expectation is refused")
+}
+
+/// As [`evaluate_with_events`], for a run that cannot measure the columns `unmeasured`
+/// ([`Evaluator::unmeasured`]: an expectation that reads one is refused, as the error).
+pub fn evaluate_measured<'w>(
+    s: &Scenario,
+    mode: RunMode,
+    rows: &[TraceRow],
+    events: impl IntoIterator<Item = (f64, &'w str)>,
+    unmeasured: &[&str],
+    extra: serde_json::Value,
+) -> Result<RunReport, String> {
     let mut e = Evaluator::new(s);
+    e.unmeasured(unmeasured)?;
     for r in rows {
         e.push(r);
     }
     e.events_named(events);
-    e.finish(mode, extra)
+    Ok(e.finish(mode, extra))
 }
 
 impl Evaluator<'_> {

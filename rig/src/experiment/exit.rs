@@ -59,6 +59,7 @@ pub fn of_error(e: &anyhow::Error) -> u8 {
     use crate::experiment::bus::{BusBusy, TransportError};
     let missing = e.chain().any(|c| {
         c.is::<BusBusy>()
+            || c.is::<crate::experiment::device::DeviceSilent>()
             || matches!(
                 c.downcast_ref::<TransportError>(),
                 Some(TransportError::NoCanSupport(_) | TransportError::NoSuchInterface { .. })

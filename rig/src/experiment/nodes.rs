@@ -688,9 +688,16 @@ impl PlantNode {
     /// The speed feedback frame for the present state. It echoes the alive counter of the last
     /// command accepted, which ties it to the command it answers.
     pub fn feedback(&mut self) -> Frame {
+        self.feedback_of(self.motor.state.w, self.motor.time)
+    }
+
+    /// The speed feedback frame for a speed measured elsewhere (rad/s) at `plant_time` (s): what
+    /// the bridge to a real device (`rig bridge`) sends for the device's own reading, echoing
+    /// the last command accepted as [`PlantNode::feedback`] does.
+    pub fn feedback_of(&mut self, speed: f64, plant_time: f64) -> Frame {
         let msg = SpeedFeedback {
-            speed: self.motor.state.w,
-            plant_time: self.motor.time,
+            speed,
+            plant_time,
             cmd_echo: self.command_rx.last_counter().unwrap_or(0),
         };
         let mut frame = self.codec.encode(&Message::SpeedFeedback(msg)).frame;
@@ -703,11 +710,7 @@ impl PlantNode {
     /// plant enters its safe state (by timeout here, or by babbling in a frame since the last
     /// step).
     pub fn step(&mut self, now: f64) -> Option<NodeEvent> {
-        if self.command_rx.check_timeout(now) {
-            self.command_timeout();
-        }
-        let event = self.pending_event.take();
-        self.detections.update(self.command_rx.stats(), now);
+        let event = self.supervise(now);
         self.load_now = self.cfg.load.value_at(now, &mut self.load_cursor);
         if self.map_inputs != self.applied {
             self.map = Rk4Map::new(&self.cfg.motor, &self.applied, self.cfg.step);
@@ -716,6 +719,36 @@ impl PlantNode {
         self.motor.state = self.map.apply(&self.motor.state, self.load_now);
         self.motor.time += self.cfg.step;
         event
+    }
+
+    /// The part of a step that is not physics: the command timeout checked at `now`, the E2E
+    /// detections updated, and the safe-state event since the last step, if any. [`PlantNode::step`]
+    /// calls it first; the bridge to a real device calls it alone (its motor is the device's).
+    pub fn supervise(&mut self, now: f64) -> Option<NodeEvent> {
+        if self.command_rx.check_timeout(now) {
+            self.command_timeout();
+        }
+        let event = self.pending_event.take();
+        self.detections.update(self.command_rx.stats(), now);
+        event
+    }
+
+    /// The safe state for a reason outside the commands (a real device that tripped, went
+    /// silent or breached a limit): currents zero, `fault` latched. Returns whether the plant
+    /// was running (a trip is entered once).
+    pub fn trip(&mut self, fault: FaultCode) -> bool {
+        if self.state != NodeState::Running {
+            return false;
+        }
+        self.state = NodeState::SafeStop;
+        self.fault = fault;
+        self.applied = MotorInputs::ZERO;
+        true
+    }
+
+    /// What it was configured with.
+    pub fn config(&self) -> &PlantConfig {
+        &self.cfg
     }
 
     /// The motor (state and time).
@@ -888,15 +921,18 @@ impl ControllerNode {
     /// Takes what the bus delivered: a frame or an error frame.
     pub fn on_event(&mut self, ev: &BusEvent, now: f64) {
         match ev {
-            BusEvent::Frame(f) => self.on_frame(f, now),
+            BusEvent::Frame(f) => {
+                self.on_frame(f, now);
+            }
             BusEvent::ErrorFrame(_) => self.on_error_frame(now),
         }
     }
 
-    /// Takes a received frame. Only speed feedback concerns the controller.
-    pub fn on_frame(&mut self, frame: &Frame, now: f64) {
+    /// Takes a received frame. Only speed feedback concerns the controller. Returns whether it
+    /// was feedback the E2E check accepted.
+    pub fn on_frame(&mut self, frame: &Frame, now: f64) -> bool {
         if frame.id != self.feedback_id {
-            return;
+            return false;
         }
         // As for the plant: an elapsed timeout is a safe stop before any frame is checked.
         if self.feedback_rx.check_timeout(now) {
@@ -905,7 +941,7 @@ impl ControllerNode {
         let accepted = self.feedback_rx.check(frame, now).is_accepted();
         self.detections.update(self.feedback_rx.stats(), now);
         if !accepted {
-            return;
+            return false;
         }
         if let Ok(Message::SpeedFeedback(f)) = self.codec.decode(frame) {
             self.speed = f.speed;
@@ -918,6 +954,57 @@ impl ControllerNode {
                 self.clock_offset = Some(self.clock_offset.map_or(d, |o: f64| o.min(d)));
             }
         }
+        true
+    }
+
+    /// The part of a tick that is not the control law: the feedback timeout checked at `now`,
+    /// the E2E detections updated, and the safe-stop event since the last tick, if any. The
+    /// bridge to a real controller calls it alone (its law is the device's).
+    pub fn supervise(&mut self, now: f64) -> Option<NodeEvent> {
+        if self.feedback_rx.check_timeout(now) {
+            self.feedback_timeout();
+        }
+        let event = self.pending_event.take();
+        self.detections.update(self.feedback_rx.stats(), now);
+        event
+    }
+
+    /// The command frame for references decided elsewhere (a real controller's), stamped for
+    /// the run as [`ControllerNode::tick`]'s are; zero currents once in safe stop.
+    pub fn command_frame(&mut self, cmd: CurrentCommand) -> Frame {
+        let cmd = if self.state == NodeState::Running {
+            cmd
+        } else {
+            CurrentCommand {
+                slip: 0.0,
+                i_d: 0.0,
+                i_q: 0.0,
+            }
+        };
+        self.last_command = cmd;
+        let encoded = self.codec.encode(&Message::CurrentCommand(cmd));
+        if encoded.saturated.any() {
+            self.saturated_frames += 1;
+        }
+        let mut frame = encoded.frame;
+        let _ = self.command_tx.stamp(&mut frame);
+        frame
+    }
+
+    /// Safe stop for a reason outside the feedback (a real controller that tripped, fell
+    /// silent or asked beyond the limits), `fault` latched. Returns whether it was running.
+    pub fn trip(&mut self, fault: FaultCode) -> bool {
+        if self.state != NodeState::Running {
+            return false;
+        }
+        self.state = NodeState::SafeStop;
+        self.fault = fault;
+        true
+    }
+
+    /// What it was configured with.
+    pub fn config(&self) -> &ControllerConfig {
+        &self.cfg
     }
 
     /// How far this controller's clock is ahead of the plant's: the least, over the accepted

@@ -68,11 +68,31 @@ impl TraceRow {
 /// The number of columns of a trace.
 const COLUMNS: usize = 14;
 
+/// The position of the column named `name` (its CSV name) in a row's [`TraceRow::values`].
+pub fn column(name: &str) -> Option<usize> {
+    CSV_HEADER.split(',').position(|c| c == name)
+}
+
+/// The columns named, as a mask over the positions (bit i: column i); the names not columns.
+pub fn column_mask<'n>(names: &[&'n str]) -> (u16, Vec<&'n str>) {
+    let mut mask = 0u16;
+    let mut unknown = Vec::new();
+    for n in names {
+        match column(n) {
+            Some(i) => mask |= 1 << i,
+            None => unknown.push(*n),
+        }
+    }
+    (mask, unknown)
+}
+
 /// A trace written as CSV row by row: the header when created, then one line per
 /// [`TraceWriter::push`], through a buffer of its own (nothing else is held).
 #[derive(Debug)]
 pub struct TraceWriter<W: Write> {
     csv: csv::Writer<W>,
+    /// Columns the run did not measure: their cells are left empty.
+    unmeasured: u16,
 }
 
 impl<W: Write> TraceWriter<W> {
@@ -84,7 +104,15 @@ impl<W: Write> TraceWriter<W> {
             .buffer_capacity(capacity)
             .from_writer(w);
         csv.write_record(CSV_HEADER.split(',')).map_err(into_io)?;
-        Ok(TraceWriter { csv })
+        Ok(TraceWriter { csv, unmeasured: 0 })
+    }
+
+    /// Leaves the cells of the columns in `mask` ([`column_mask`]) empty: quantities the run
+    /// did not measure (a real device's rotor fluxes), which a reader takes as missing, never
+    /// as a number.
+    pub fn unmeasured(mut self, mask: u16) -> Self {
+        self.unmeasured = mask;
+        self
     }
 
     /// Writes the header (the default buffer in front of `w`).
@@ -94,7 +122,17 @@ impl<W: Write> TraceWriter<W> {
 
     /// Appends a row.
     pub fn push(&mut self, r: &TraceRow) -> io::Result<()> {
-        self.csv.serialize(r).map_err(into_io)
+        if self.unmeasured == 0 {
+            return self.csv.serialize(r).map_err(into_io);
+        }
+        let mut cells: [String; COLUMNS] = Default::default();
+        for (i, v) in r.values().iter().enumerate() {
+            if self.unmeasured & (1 << i) == 0 {
+                // Debug: the shortest form that reads back to the same f64 (NaN, inf, -inf).
+                cells[i] = format!("{v:?}");
+            }
+        }
+        self.csv.write_record(&cells).map_err(into_io)
     }
 
     /// The writer underneath (what it has been handed so far, short of the buffer).
@@ -185,6 +223,13 @@ pub fn read_csv(text: &str) -> Result<Vec<TraceRow>, ReadCsvError> {
         }
         let line = record.position().map_or(0, |p| p.line() as usize);
         let row = |reason: String| ReadCsvError::Row { line, reason };
+        // An empty cell is a quantity the run did not measure: missing, read as NaN.
+        if record.iter().any(str::is_empty) && record.len() == COLUMNS {
+            record = record
+                .iter()
+                .map(|c| if c.is_empty() { "NaN" } else { c })
+                .collect();
+        }
         match record.len() {
             COLUMNS => {}
             n if n > COLUMNS => return Err(row(format!("more than {COLUMNS} columns"))),
@@ -212,6 +257,28 @@ pub fn read_csv(text: &str) -> Result<Vec<TraceRow>, ReadCsvError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn unmeasured_columns_are_empty_cells_that_read_back_as_missing() {
+        let (mask, unknown) = column_mask(&["x1_wb", "t_e_nm", "nope"]);
+        assert_eq!(unknown, ["nope"]);
+        let row = TraceRow {
+            t: 0.5,
+            x1: 7.0,
+            w: 1e-7,
+            t_e: 3.0,
+            kappa: 4.0,
+            ..Default::default()
+        };
+        let mut w = TraceWriter::new(Vec::new()).unwrap().unmeasured(mask);
+        w.push(&row).unwrap();
+        let text = String::from_utf8(w.finish().unwrap()).unwrap();
+        let line = text.lines().nth(1).unwrap();
+        assert_eq!(line, "0.5,,0.0,1e-7,0.0,0.0,0.0,0.0,0.0,0.0,0.0,,4.0,0.0");
+        let back = read_csv(&text).unwrap();
+        assert!(back[0].x1.is_nan() && back[0].t_e.is_nan());
+        assert_eq!((back[0].t, back[0].w, back[0].kappa), (0.5, 1e-7, 4.0));
+    }
 
     #[test]
     fn csv_round_trips_exactly() {

@@ -47,6 +47,11 @@ impl ListenSocket {
         })
     }
 
+    /// The socket, for waiting on it together with another.
+    pub fn fd(&self) -> std::os::fd::BorrowedFd<'_> {
+        std::os::fd::AsFd::as_fd(&self.socket)
+    }
+
     /// The next data frame within `timeout` (none: the time passed); remote and error frames
     /// are skipped.
     pub fn recv(&mut self, timeout: Duration) -> Result<Option<DeviceFrame>, TransportError> {
@@ -80,6 +85,57 @@ impl ListenSocket {
             Err(e) => Err(io(e)),
         }
     }
+}
+
+/// Records every classic frame on `iface` into `path` as a candump log (`(s.µs) iface
+/// ID#DATA`, wall-clock time stamps as `bus.log` has) until `stop`; returns the frames logged.
+/// The socket is open when this returns: nothing sent after it is missed.
+pub fn log_bus(
+    iface: &str,
+    path: &std::path::Path,
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+) -> anyhow::Result<std::thread::JoinHandle<anyhow::Result<u64>>> {
+    use anyhow::Context;
+    use std::io::Write;
+    let mut socket = ListenSocket::open(iface)?;
+    let file =
+        std::fs::File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
+    let iface = iface.to_string();
+    let path = path.to_path_buf();
+    Ok(std::thread::Builder::new()
+        .name("device-bus-log".into())
+        .spawn(move || -> anyhow::Result<u64> {
+            let mut out = std::io::BufWriter::new(file);
+            let mut n = 0u64;
+            let write_err = |e| anyhow::anyhow!("cannot write {}: {e}", path.display());
+            loop {
+                let stopping = stop.load(std::sync::atomic::Ordering::Acquire);
+                match socket.recv(if stopping {
+                    Duration::ZERO
+                } else {
+                    Duration::from_millis(20)
+                })? {
+                    Some(f) => {
+                        let ts = std::time::SystemTime::now()
+                            .duration_since(std::time::UNIX_EPOCH)
+                            .unwrap_or_default();
+                        writeln!(
+                            out,
+                            "({}.{:06}) {}",
+                            ts.as_secs(),
+                            ts.subsec_micros(),
+                            candump_line(&iface, &f)
+                        )
+                        .map_err(write_err)?;
+                        n += 1;
+                    }
+                    None if stopping => break,
+                    None => {}
+                }
+            }
+            out.flush().map_err(write_err)?;
+            Ok(n)
+        })?)
 }
 
 /// What `rig bench check` found.
@@ -290,7 +346,7 @@ pub fn watchdog_silence(profile: &DeviceProfile) -> f64 {
 }
 
 /// The shortest receive timeout of the device's messages (s); infinite when none has one.
-fn shortest_feedback_timeout(profile: &DeviceProfile) -> f64 {
+pub fn shortest_feedback_timeout(profile: &DeviceProfile) -> f64 {
     use crate::experiment::device::Direction;
     profile
         .messages
@@ -300,7 +356,8 @@ fn shortest_feedback_timeout(profile: &DeviceProfile) -> f64 {
         .fold(f64::INFINITY, f64::min)
 }
 
-fn candump_line(iface: &str, f: &DeviceFrame) -> String {
+/// A frame as candump logs it (`iface ID#DATA`).
+pub fn candump_line(iface: &str, f: &DeviceFrame) -> String {
     let id = if f.extended {
         format!("{:08X}", f.id)
     } else {
@@ -407,7 +464,7 @@ pub fn hold(
                 continue;
             };
             match dec.read(f.id, f.extended, f.payload()) {
-                FromDevice::Valid { speed, state } => {
+                FromDevice::Valid { speed, state, .. } => {
                     report.feedback_valid += 1;
                     *last_valid = Instant::now();
                     if speed.is_some() {

@@ -13,6 +13,7 @@
 //! command line ([`crate::cli`]): reports, plots and the run folder are written above it.
 
 pub mod bench;
+pub mod bridge;
 pub mod bus_monitor;
 pub mod candump;
 pub mod device;

@@ -307,6 +307,9 @@ pub struct NodeSummary {
     /// The plant's guard on the command id.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub command_guard: Option<crate::experiment::nodes::GuardStats>,
+    /// A plant played by a real device (`rig bridge`): the device's side.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub device: Option<crate::realtime::bridge::DeviceSide>,
 }
 
 /// A node process's end: its summary as its last line of standard output (exit 0), or its
@@ -396,6 +399,7 @@ fn finish(
         round_trip_us: out.round_trip.as_ref().map(|rt| Latency::of(&rt.hist)),
         round_trip_late: out.round_trip.as_ref().map(|rt| rt.late),
         command_guard: None,
+        device: None,
     }
 }
 
@@ -835,6 +839,31 @@ pub fn controller_publisher(args: &NodeArgs) -> Result<impl FnMut(&ControllerNod
             fault: fault as u8,
         };
         let _ = p.publish(&sample);
+        seq += 1;
+    })
+}
+
+/// A publisher of controller samples made elsewhere (the bridge to a real controller), or
+/// nothing; it numbers them.
+pub fn controller_sample_publisher(
+    args: &NodeArgs,
+) -> Result<impl FnMut(&crate::realtime::telemetry::ControllerSample)> {
+    use crate::realtime::telemetry::{ControllerSample, TelemetryConfig, TelemetryPublisher};
+    let mut publisher = match &args.telemetry {
+        Some((dir, name)) => Some(TelemetryPublisher::<ControllerSample>::open(
+            &TelemetryConfig::new(dir, name),
+        )?),
+        None => None,
+    };
+    if let Some(p) = &publisher {
+        p.wait_for_subscribers(1, Duration::from_secs(10));
+    }
+    let mut seq = 0u64;
+    Ok(move |sample: &ControllerSample| {
+        let Some(p) = publisher.as_mut() else { return };
+        let mut s = *sample;
+        s.seq = seq;
+        let _ = p.publish(&s);
         seq += 1;
     })
 }

@@ -93,6 +93,28 @@ impl SocketCanBus {
         }
     }
 
+    /// As [`SocketCanBus::wait_either`], with any socket as the second (a device's bus).
+    pub fn wait_either_fd(
+        a: &SocketCanBus,
+        b: std::os::fd::BorrowedFd<'_>,
+        timeout: Duration,
+    ) -> Result<(bool, bool), TransportError> {
+        use nix::poll::{ppoll, PollFd, PollFlags};
+        let mut fds = [
+            PollFd::new(a.fd(), PollFlags::POLLIN),
+            PollFd::new(b, PollFlags::POLLIN),
+        ];
+        let ts = nix::sys::time::TimeSpec::from_duration(timeout);
+        match ppoll(&mut fds, Some(ts), None) {
+            Ok(0) | Err(Errno::EINTR) => Ok((false, false)),
+            Ok(_) => {
+                let ready = |f: &PollFd| f.revents().is_some_and(|r| !r.is_empty());
+                Ok((ready(&fds[0]), ready(&fds[1])))
+            }
+            Err(e) => Err(io_err(&a.iface)(e)),
+        }
+    }
+
     /// Waits until a frame can be read, at most `timeout` (ns resolution); false on timeout.
     fn wait_readable(&self, timeout: Duration) -> Result<bool, Errno> {
         use nix::poll::{ppoll, PollFd, PollFlags};

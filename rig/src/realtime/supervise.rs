@@ -44,6 +44,141 @@ pub struct RunOptions {
     /// The controller's CAN interface when the scenario's bus faults or bitrate put `rig gateway` between
     /// the plant (on `bus`) and the controller (on this one).
     pub controller_bus: String,
+    /// One side is a real device on its own bus (`--external plant|controller`): `rig bridge`
+    /// plays that side's node for it.
+    pub external: Option<ExternalDevice>,
+}
+
+/// A real device as one side of the loop.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ExternalDevice {
+    /// The side it plays.
+    pub role: crate::experiment::device::DeviceRole,
+    /// Its profile.
+    pub profile: PathBuf,
+    /// Its bus.
+    pub device_bus: String,
+    /// Whether the rig transmits to it.
+    pub arm: bool,
+}
+
+/// The trace columns a run against a real plant cannot measure: the rotor fluxes and the
+/// electrical torque are the device's inside. Their cells stay empty (CSV) and no check reads
+/// them; the load column is the scenario's prescription, not a measurement.
+pub const UNMEASURED_WITH_EXTERNAL_PLANT: &[&str] = &["x1_wb", "x2_wb", "t_e_nm"];
+
+/// The trace columns a run against a real controller cannot measure: its PI integral is the
+/// device's inside. The speed reference and κ are the scenario's prescriptions for it.
+pub const UNMEASURED_WITH_EXTERNAL_CONTROLLER: &[&str] = &["integral_rad"];
+
+/// The columns a run with `external` cannot measure.
+pub fn unmeasured(external: Option<&ExternalDevice>) -> &'static [&'static str] {
+    use crate::experiment::device::DeviceRole;
+    match external.map(|e| e.role) {
+        None => &[],
+        Some(DeviceRole::Plant) => UNMEASURED_WITH_EXTERNAL_PLANT,
+        Some(DeviceRole::Controller) => UNMEASURED_WITH_EXTERNAL_CONTROLLER,
+    }
+}
+
+/// What a scenario asks that a run against a real device cannot do, checked before anything
+/// starts; returns the profile and how many of the frames the rig relays make one of the
+/// device's periods (commands to a plant, feedback to a controller).
+pub fn check_external(
+    s: &Scenario,
+    opts: &RunOptions,
+    ext: &ExternalDevice,
+) -> Result<(crate::experiment::device::DeviceProfile, u64)> {
+    use crate::experiment::device::{DeviceProfile, DeviceRole};
+    let profile = DeviceProfile::from_file(&ext.profile).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let side = match ext.role {
+        DeviceRole::Plant => "plant",
+        DeviceRole::Controller => "controller",
+    };
+    if profile.role != ext.role {
+        bail!(
+            "--external {side}: profile {} ({}) is of a device that plays the {}",
+            profile.name,
+            ext.profile.display(),
+            if profile.role == DeviceRole::Plant {
+                "plant"
+            } else {
+                "controller"
+            }
+        );
+    }
+    if ext.device_bus == opts.bus || (needs_gateway(s) && ext.device_bus == opts.controller_bus) {
+        bail!(
+            "--device-bus {} is one of the rig's own buses: the device speaks its own message set on a bus of its own",
+            ext.device_bus
+        );
+    }
+    if opts.lockstep {
+        bail!("--lockstep with --external {side}: a real device answers on its own schedule, not once per command");
+    }
+    for f in &s.faults {
+        if f.kind == crate::experiment::scenario::FaultKind::KillProcess
+            && f.target
+                .as_ref()
+                .and_then(crate::experiment::scenario::FaultTarget::process)
+                .is_some_and(|n| n.name() == side)
+        {
+            bail!(
+                "fault kill_process at t = {} s targets the {side}, which is a real device with --external {side}: the rig cannot kill it (target the other side, or run without --external)",
+                f.at
+            );
+        }
+    }
+    crate::experiment::checks::Evaluator::new(s)
+        .unmeasured(unmeasured(Some(ext)))
+        .map_err(|e| anyhow::anyhow!("with --external {side}: {e}"))?;
+    let period_of = |at: usize| profile.message_of(at).map(|m| m.period).unwrap_or(0.0);
+    let whole = |rig_wall: f64, device: f64, what: &str, rate: (&str, f64)| -> Result<u64> {
+        let every = (device / rig_wall).round();
+        if every < 1.0 || (every * rig_wall - device).abs() > 0.01 * device {
+            bail!(
+                "the {what} period at this time scale is {:.3} ms of wall time ({} {} × time scale {}), the device's is {:.3} ms ({}): the device's period must be a whole number of the rig's; change rates.{} or --time-scale",
+                rig_wall * 1e3,
+                rate.0,
+                rate.1,
+                opts.time_scale,
+                device * 1e3,
+                profile.name,
+                rate.0
+            );
+        }
+        Ok(every as u64)
+    };
+    let control_wall = 1.0 / (s.rates.control_hz * opts.time_scale);
+    let commands = period_of(profile.i_q.at.message);
+    let every = match ext.role {
+        DeviceRole::Plant => whole(
+            control_wall,
+            commands,
+            "controller's",
+            ("control_hz", s.rates.control_hz),
+        )?,
+        DeviceRole::Controller => {
+            // Its commands come at the control rate the plant's guard expects.
+            if (commands - control_wall).abs() > 0.01 * control_wall {
+                bail!(
+                    "the device sends a command every {:.3} ms ({}), the scenario's control period at this time scale is {:.3} ms of wall time (control_hz {} × time scale {}): the plant's command guard expects the latter; change rates.control_hz or --time-scale",
+                    commands * 1e3,
+                    profile.name,
+                    control_wall * 1e3,
+                    s.rates.control_hz,
+                    opts.time_scale
+                );
+            }
+            whole(
+                1.0 / (s.rates.feedback_hz * opts.time_scale),
+                period_of(profile.speed.at.message),
+                "plant's feedback",
+                ("feedback_hz", s.rates.feedback_hz),
+            )?
+        }
+    };
+    Ok((profile, every))
 }
 
 /// The real-time settings `rig run` asks of the processes it starts.
@@ -311,6 +446,8 @@ pub struct ProcessRun {
     /// The scheduling policy of the rig's own threads (monitor, recorder, supervision), and
     /// the real-time policy it was started with and left, if any.
     pub rig_policy: (String, Option<String>),
+    /// With a real plant: the frames seen on the device's bus (`bus-device.log`).
+    pub device_bus_frames: Option<u64>,
 }
 
 /// Starts both nodes on `opts.bus`, runs the scenario `s` (a file's, a campaign case's or a
@@ -352,6 +489,15 @@ pub fn run_processes(
             r.dir.display()
         );
     }
+    // A real device: what the scenario asks is checked against it before anything starts.
+    let external = match &opts.external {
+        Some(ext) => {
+            let (_, every) = check_external(s, opts, ext)?;
+            crate::realtime::device::ListenSocket::open(&ext.device_bus)?;
+            Some((ext.clone(), every))
+        }
+        None => None,
+    };
     let gateway = needs_gateway(s);
     if gateway {
         if opts.controller_bus == opts.bus {
@@ -409,10 +555,27 @@ pub fn run_processes(
     let shm_prefix = tcfg
         .prefix()
         .with_context(|| format!("cannot create {}", iox_dir.display()))?;
+    // The device's bus is recorded as it is: every frame, the device's own message set.
+    let device_log = match &external {
+        Some((ext, _)) => Some(crate::realtime::device::log_bus(
+            &ext.device_bus,
+            &dir.join("bus-device.log"),
+            Arc::clone(&stop),
+        )?),
+        None => None,
+    };
     let ropts = crate::realtime::telemetry::RecorderOptions {
         mcap: Some(dir.join("telemetry.mcap")),
         trace: Some(crate::realtime::telemetry::TraceOptions {
-            decimation: (s.rates.plant_hz / 1000.0).round().max(1.0) as u64,
+            // A real plant's samples are its speed reports, each one kept.
+            decimation: if external
+                .as_ref()
+                .is_some_and(|(e, _)| e.role == crate::experiment::device::DeviceRole::Plant)
+            {
+                1
+            } else {
+                (s.rates.plant_hz / 1000.0).round().max(1.0) as u64
+            },
             u2_0: s.drive.u2_0,
             c1: s.motor.c1,
         }),
@@ -499,7 +662,26 @@ pub fn run_processes(
         } else {
             &opts.bus
         };
-        let mut cmd = Command::new(node_binary(name)?);
+        let bridged = external.as_ref().filter(|(e, _)| {
+            (e.role == crate::experiment::device::DeviceRole::Plant) == (name == "plant")
+        });
+        let mut cmd = match bridged {
+            Some((ext, every)) => {
+                let exe = std::env::current_exe().context("cannot find the rig executable")?;
+                let mut c = Command::new(exe);
+                c.arg("bridge")
+                    .args(["--role", name])
+                    .arg("--profile")
+                    .arg(&ext.profile)
+                    .args(["--device-bus", &ext.device_bus])
+                    .args(["--every", &every.to_string()]);
+                if ext.arm {
+                    c.arg("--arm");
+                }
+                c
+            }
+            None => Command::new(node_binary(name)?),
+        };
         cmd.arg("--setup")
             .arg(dir.join(format!("{name}.json")))
             .args(["--bus", bus])
@@ -536,6 +718,22 @@ pub fn run_processes(
         }
         for (name, c) in &mut children.0 {
             if let Some(st) = c.try_wait()? {
+                // A real plant that never answered: the bridge said which (above), and the
+                // environment lacks the device.
+                let bridged = external.as_ref().filter(|(e, _)| {
+                    (e.role == crate::experiment::device::DeviceRole::Plant) == (name == "plant")
+                });
+                if let (Some((ext, _)), Some(3)) = (bridged, st.code()) {
+                    let profile = crate::experiment::device::DeviceProfile::from_file(&ext.profile)
+                        .map_err(|e| anyhow::anyhow!("{e}"))?;
+                    return Err(anyhow::Error::new(
+                        crate::experiment::device::DeviceSilent {
+                            bus: ext.device_bus.clone(),
+                            within: crate::realtime::bridge::answer_within(&profile),
+                            profile: profile.name,
+                        },
+                    ));
+                }
                 bail!("{name} exited before the start ({st})");
             }
         }
@@ -716,6 +914,13 @@ pub fn run_processes(
         m.join()
             .map_err(|_| anyhow::anyhow!("the controller-side bus monitor panicked"))??;
     }
+    let device_bus_frames = match device_log {
+        Some(h) => Some(
+            h.join()
+                .map_err(|_| anyhow::anyhow!("the device's bus logger panicked"))??,
+        ),
+        None => None,
+    };
     rec_stop.store(true, Ordering::Relaxed);
     let recording = rec_thread
         .join()
@@ -760,6 +965,7 @@ pub fn run_processes(
         stale_runs,
         round_trip,
         rig_policy,
+        device_bus_frames,
     })
 }
 
@@ -1027,13 +1233,45 @@ pub fn run_and_evaluate(
         .into_iter()
         .flatten()
         .flat_map(|n| n.events.iter().map(|e| (e.t, e.what.as_str())));
-    let mut report = crate::experiment::checks::evaluate_with_events(
+    let unmeasured = unmeasured(opts.external.as_ref());
+    let mut report = crate::experiment::checks::evaluate_measured(
         s,
         crate::experiment::checks::RunMode::Bus,
         &rows,
         events,
+        unmeasured,
         serde_json::to_value(&figures).context("cannot write the run's figures")?,
-    );
+    )
+    .map_err(anyhow::Error::msg)?;
+    // A real device: a run the rig only listened to is no experiment, and a device trip other
+    // than the node's own safe state cut it short.
+    if let Some(ext) = &opts.external {
+        let node = match ext.role {
+            crate::experiment::device::DeviceRole::Plant => &figures.plant,
+            crate::experiment::device::DeviceRole::Controller => &figures.controller,
+        };
+        let device = node.as_ref().and_then(|p| p.device.as_ref());
+        if !ext.arm {
+            report.mark_incomplete(format!(
+                "listen-only: the rig sent nothing to the device ({} frames built, none transmitted); --arm closes the loop",
+                device.map_or(0, |d| d.counts.device_frames)
+            ));
+        }
+        match device {
+            None => report.mark_incomplete("the bridge to the device reported nothing"),
+            Some(d) => {
+                if let Some(t) = d.trip.as_ref().filter(|t| {
+                    t.cause.is_fault()
+                        && t.cause != crate::experiment::device::link::TripCause::CommandLost
+                }) {
+                    report.mark_incomplete(format!(
+                        "the device was put in its safe state at {:.3} s (wall): {:?}, {}",
+                        t.at_s, t.cause, t.detail
+                    ));
+                }
+            }
+        }
+    }
     if let Some(t_kill) = pr.plant_killed_at {
         let controller_t_end = pr.controller.as_ref().map(|c| c.t_end);
         judge_plant_kill(
@@ -1111,6 +1349,7 @@ mod tests {
             lockstep: true,
             out: PathBuf::new(),
             controller_bus: "vcan1".into(),
+            external: None,
         };
         assert_eq!(
             o.node_flags(),
@@ -1147,6 +1386,7 @@ mod tests {
             round_trip_us: None,
             round_trip_late: None,
             command_guard: None,
+            device: None,
         };
         let line = serde_json::to_string(&good).unwrap();
         let mut exits = Vec::new();
@@ -1176,6 +1416,75 @@ mod tests {
     }
 
     use super::*;
+
+    /// What a real device cannot take part in is refused before anything starts, saying what:
+    /// a profile of the other side, the device's own bus, a kill of the device's side,
+    /// lockstep, a period that is no whole number of the rig's, an expectation that reads a
+    /// column the device's side cannot measure.
+    #[test]
+    fn runs_a_real_device_cannot_take_part_in_are_refused_with_the_reason() {
+        use crate::experiment::device::DeviceRole;
+        let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+        let fig4 = Scenario::from_file(&root.join("scenarios/fig4_device.toml")).unwrap();
+        let opts = |ts: f64| RunOptions {
+            bus: "vcan1".into(),
+            time_scale: ts,
+            rt: RtRequest::default(),
+            lockstep: false,
+            out: PathBuf::new(),
+            controller_bus: "vcan2".into(),
+            external: None,
+        };
+        let ext = |role, profile: &str, bus: &str| ExternalDevice {
+            role,
+            profile: root.join(profile),
+            device_bus: bus.into(),
+            arm: true,
+        };
+        let plant = ext(DeviceRole::Plant, "profiles/example_inverter.toml", "vcan0");
+        let ecu = ext(DeviceRole::Controller, "profiles/example_ecu.toml", "vcan0");
+        // 500 Hz at time scale 2 is a command every 1 ms: the example profiles' period.
+        let (_, every) = check_external(&fig4, &opts(2.0), &plant).unwrap();
+        assert_eq!(every, 1);
+        assert_eq!(check_external(&fig4, &opts(4.0), &plant).unwrap().1, 2);
+        assert_eq!(check_external(&fig4, &opts(2.0), &ecu).unwrap().1, 1);
+        let why = |r: Result<(crate::experiment::device::DeviceProfile, u64)>| {
+            format!("{:#}", r.map(|_| ()).expect_err("refused"))
+        };
+        let wrong_role = ext(DeviceRole::Plant, "profiles/example_ecu.toml", "vcan0");
+        assert!(
+            why(check_external(&fig4, &opts(2.0), &wrong_role)).contains("plays the controller")
+        );
+        let own_bus = ext(DeviceRole::Plant, "profiles/example_inverter.toml", "vcan1");
+        assert!(why(check_external(&fig4, &opts(2.0), &own_bus)).contains("rig's own buses"));
+        let mut lock = opts(2.0);
+        lock.lockstep = true;
+        assert!(why(check_external(&fig4, &lock, &plant)).contains("--lockstep"));
+        // 3 ms of wall time per command against the device's 1 ms.
+        let slow = why(check_external(&fig4, &opts(1.0 / 1.5), &plant));
+        assert!(
+            slow.contains("whole number") && slow.contains("control_hz"),
+            "{slow}"
+        );
+        let ecu_slow = why(check_external(&fig4, &opts(1.0), &ecu));
+        assert!(ecu_slow.contains("command guard"), "{ecu_slow}");
+        let killed = why(check_external(&scenario(""), &opts(1.0), &plant));
+        assert!(
+            killed.contains("kill_process") && killed.contains("the plant"),
+            "{killed}"
+        );
+        // No expectation reads the fluxes today; one that read the integral would be refused
+        // for an external controller, through the same table.
+        let mut e = crate::experiment::checks::Evaluator::new(&fig4);
+        assert!(e.unmeasured(UNMEASURED_WITH_EXTERNAL_CONTROLLER).is_ok());
+        let mut e = crate::experiment::checks::Evaluator::new(&fig4);
+        let refused = e.unmeasured(&["t_m_nm"]).unwrap_err();
+        assert!(
+            refused.contains("JumpUp") && refused.contains("t_m_nm"),
+            "{refused}"
+        );
+        assert!(e.unmeasured(&["no_such_column"]).is_err());
+    }
 
     fn scenario(expect: &str) -> Scenario {
         let src = format!(

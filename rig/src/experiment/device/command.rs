@@ -7,6 +7,8 @@
 //! Pure and allocation-free per frame: the node that owns the device's bus calls it from its
 //! control loop, so the device's watchdog is fed by that loop and by nothing else.
 
+#[cfg(test)]
+use super::profile::ChecksumKind;
 use super::profile::{DeviceMessage, DeviceProfile, DeviceRole, Direction};
 use ifoc_protocol::dbc::DbcMessage;
 
@@ -195,16 +197,96 @@ impl<'p> CommandEncoder<'p> {
     }
 }
 
+/// The references a controller device sent, in the rig's units.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DeviceCommand {
+    /// Slip frequency (rad/s).
+    pub slip: f64,
+    /// Flux current (A).
+    pub i_d: f64,
+    /// Torque current (A).
+    pub i_q: f64,
+    /// Whether its enable signal asks the inverter to run (the profile's `on`).
+    pub run: bool,
+}
+
+/// The rig's side of a controller device's speed message: builds every speed frame the rig
+/// sends it, with its counter and checksum, the speed checked against the profile's limit.
+#[derive(Debug, Clone)]
+pub struct SpeedEncoder<'p> {
+    profile: &'p DeviceProfile,
+    message: &'p DeviceMessage,
+    dbc: &'p DbcMessage,
+    counter: u64,
+}
+
+impl<'p> SpeedEncoder<'p> {
+    /// The encoder of a profile whose device plays the controller (it receives the speed).
+    pub fn new(profile: &'p DeviceProfile) -> Result<Self, String> {
+        if profile.role != DeviceRole::Controller {
+            return Err(format!(
+                "profile {} is of a device that sends the speed, not one that receives it",
+                profile.name
+            ));
+        }
+        let message = profile
+            .message_of(profile.speed.at.message)
+            .expect("a resolved profile lists the message of its quantities");
+        debug_assert_eq!(message.direction, Direction::ToDevice);
+        Ok(SpeedEncoder {
+            profile,
+            message,
+            dbc: profile.dbc_message(message),
+            counter: 0,
+        })
+    }
+
+    /// The frame carrying speed `w` (rad/s), or the limit it breaches (nothing encoded, the
+    /// counter unmoved).
+    pub fn speed(&mut self, w: f64) -> Result<DeviceFrame, LimitBreach> {
+        let p = self.profile;
+        if w.is_nan() || w.abs() > p.limits.speed {
+            return Err(LimitBreach {
+                quantity: "speed",
+                value: w,
+                limit: p.limits.speed,
+            });
+        }
+        let mut data = [0u8; 8];
+        self.dbc.signals[p.speed.at.signal]
+            .encode(w / p.speed.to_rig, &mut data)
+            .expect("a speed within the limit is carried");
+        if let Some(c) = self.message.counter {
+            let s = &self.dbc.signals[c];
+            s.put_raw(self.counter, &mut data);
+            self.counter = (self.counter + 1) & ((1u64 << s.size) - 1);
+        }
+        let mut frame = DeviceFrame {
+            id: self.dbc.id,
+            extended: self.dbc.extended,
+            len: self.dbc.len,
+            data,
+        };
+        if let Some(c) = &self.message.checksum {
+            frame.stamp_checksum(c.kind.algorithm(), &c.data_id, c.byte);
+        }
+        Ok(frame)
+    }
+}
+
 /// What a frame from the device was.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum FromDevice {
     /// A valid frame: the speed (rad/s) and the device's state (raw), when the frame carries
-    /// them.
+    /// them; a controller device's references, when it carries those.
     Valid {
         /// The speed, rad/s.
         speed: Option<f64>,
         /// The state signal's raw value.
         state: Option<i64>,
+        /// A controller device's references (not yet checked against the limits: that needs
+        /// the time between commands, which the receiver knows).
+        command: Option<DeviceCommand>,
     },
     /// Not a message of the profile from the device.
     Other,
@@ -292,7 +374,20 @@ impl<'p> FeedbackDecoder<'p> {
             .as_ref()
             .and_then(|(at, _, _)| read(*at))
             .map(|s| s.raw(&data) as i64);
-        FromDevice::Valid { speed, state }
+        let command = match (read(p.slip.at), read(p.i_d.at), read(p.i_q.at)) {
+            (Some(a), Some(b), Some(c)) => Some(DeviceCommand {
+                slip: a.decode(&data) * p.slip.to_rig,
+                i_d: b.decode(&data) * p.i_d.to_rig,
+                i_q: c.decode(&data) * p.i_q.to_rig,
+                run: read(p.enable.command).is_none_or(|s| s.raw(&data) as i64 == p.enable.on),
+            }),
+            _ => None,
+        };
+        FromDevice::Valid {
+            speed,
+            state,
+            command,
+        }
     }
 
     /// Whether the raw state `state` is one the profile calls tripped.
@@ -315,6 +410,80 @@ mod tests {
             &Path::new(env!("CARGO_MANIFEST_DIR")).join("../profiles/example_inverter.toml"),
         )
         .unwrap()
+    }
+
+    fn ecu() -> DeviceProfile {
+        DeviceProfile::from_file(
+            &Path::new(env!("CARGO_MANIFEST_DIR")).join("../profiles/example_ecu.toml"),
+        )
+        .unwrap()
+    }
+
+    /// A controller device: its references read in the rig's units with its run request, its
+    /// frames' CRC and counter checked; the speed sent to it with counter and checksum, beyond
+    /// the limit refused.
+    #[test]
+    fn a_controller_devices_references_are_read_and_its_speed_is_encoded() {
+        let p = ecu();
+        let db = &p.dbc;
+        let m = db.message("ECU_CurrentRef").unwrap();
+        let mut data = [0u8; 8];
+        m.signal("ECU_Slip")
+            .unwrap()
+            .encode(-12.5, &mut data)
+            .unwrap();
+        m.signal("ECU_IdRef")
+            .unwrap()
+            .encode(4.0, &mut data)
+            .unwrap();
+        m.signal("ECU_IqRef")
+            .unwrap()
+            .encode(2.5, &mut data)
+            .unwrap();
+        m.signal("ECU_Run").unwrap().put_raw(1, &mut data);
+        m.signal("ECU_RefCounter").unwrap().put_raw(3, &mut data);
+        let mut f = DeviceFrame {
+            id: m.id,
+            extended: true,
+            len: 8,
+            data,
+        };
+        f.stamp_checksum(ChecksumKind::Crc8J1850.algorithm(), &[0x3C], 7);
+        let mut dec = FeedbackDecoder::new(&p);
+        let FromDevice::Valid {
+            command: Some(c),
+            speed: None,
+            ..
+        } = dec.read(m.id, true, f.payload())
+        else {
+            panic!("{:?}", dec.read(m.id, true, f.payload()))
+        };
+        assert_eq!((c.slip, c.i_d, c.i_q, c.run), (-12.5, 4.0, 2.5, true));
+        assert_eq!(dec.read(m.id, true, f.payload()), FromDevice::Repeated);
+        let mut bad = f;
+        bad.data[0] ^= 1;
+        assert_eq!(dec.read(m.id, true, bad.payload()), FromDevice::BadChecksum);
+        // Stop: the request not to run.
+        m.signal("ECU_Run").unwrap().put_raw(0, &mut f.data);
+        m.signal("ECU_RefCounter").unwrap().put_raw(4, &mut f.data);
+        f.stamp_checksum(ChecksumKind::Crc8J1850.algorithm(), &[0x3C], 7);
+        let FromDevice::Valid {
+            command: Some(c), ..
+        } = dec.read(m.id, true, f.payload())
+        else {
+            panic!()
+        };
+        assert!(!c.run);
+        let mut enc = SpeedEncoder::new(&p).unwrap();
+        let s = enc.speed(100.0).unwrap();
+        let fb = db.message("ECU_Feedback").unwrap();
+        let rpm = fb.signal("ECU_SpeedRpm").unwrap().decode(&s.data);
+        assert!((rpm - 954.93).abs() < 0.006, "{rpm}");
+        assert!(s.checksum_ok(ChecksumKind::Xor8.algorithm(), &[], 7));
+        let s2 = enc.speed(100.0).unwrap();
+        assert_eq!(fb.signal("ECU_FbCounter").unwrap().raw(&s2.data), 1);
+        assert!(enc.speed(401.0).is_err() && enc.speed(f64::NAN).is_err());
+        assert!(SpeedEncoder::new(&profile()).is_err() && CommandEncoder::new(&p).is_err());
     }
 
     fn values(p: &DeviceProfile, f: &DeviceFrame) -> Vec<(String, f64)> {
@@ -418,7 +587,8 @@ mod tests {
             d
         };
         let mut dec = FeedbackDecoder::new(&p);
-        let FromDevice::Valid { speed, state } = dec.read(m.id, true, &frame(0, 955.0, 2)) else {
+        let FromDevice::Valid { speed, state, .. } = dec.read(m.id, true, &frame(0, 955.0, 2))
+        else {
             panic!()
         };
         assert!((speed.unwrap() - 955.0 * std::f64::consts::PI / 30.0).abs() < 1e-9);
@@ -461,7 +631,8 @@ mod tests {
             dec.read(m.id, true, &p1),
             FromDevice::Valid {
                 speed: None,
-                state: None
+                state: None,
+                command: None
             }
         );
     }

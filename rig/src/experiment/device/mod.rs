@@ -2,11 +2,13 @@
 //! carries the rig's quantities, the frames for the device and from it
 //! ([`command`]: limits, counter, checksum, enable sequence, trip) and the checks of a device's
 //! traffic against its profile ([`check`]); the watchdog that trips the device when the rig dies
-//! ([`watchdog`]). Pure: frames and times in, verdicts out; the sockets are the real-time side's.
+//! ([`watchdog`]); the plant's side of a run against a device ([`link`]). Pure: frames and times in, verdicts out; the sockets are the real-time side's.
 
 pub mod check;
 pub mod command;
+pub mod link;
 pub mod profile;
 pub mod watchdog;
 
+pub use link::DeviceSilent;
 pub use profile::{DeviceProfile, DeviceRole, Direction, ProfileError};

@@ -37,7 +37,7 @@
 //! [limits]                       # enforced on every frame before it is sent
 //! i_d = 10.0                     # A, |i_d| at most
 //! i_q = 40.0                     # A
-//! slip = 150.0                   # rad/s
+//! slip = 300.0                   # rad/s
 //! speed = 400.0                  # rad/s: feedback beyond it trips
 //! i_q_rate = 20000.0             # A/s: the largest change of i_q between two commands
 //! ```
@@ -296,7 +296,8 @@ pub struct Step {
 /// How the device is switched on and off, resolved to raw values.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Enable {
-    /// The enable signal (in a message to the device).
+    /// The enable signal: in the message of the commands (to a plant device; from a controller
+    /// device, its request to run).
     pub command: SignalAt,
     /// Its raw value for "on".
     pub on: i64,
@@ -707,20 +708,33 @@ fn resolve(
         }
     }
 
-    // Enable: a signal in a message to the device; labels from its value table.
+    // Enable: a signal in a message of the commands (to a plant device: the rig switches it on
+    // and off; from a controller device: its request to run the inverter, which the rig's
+    // plant obeys); labels from its value table.
     let e = &raw.enable;
     let command = find_signal("enable.command", &e.command.message, &e.command.signal)?;
     match messages.iter().find(|m| m.message == command.message) {
-        Some(m) if m.direction == Direction::ToDevice => {}
+        Some(m) if m.direction == commands_to => {}
         _ => {
             return Err(err(
                 "enable.command".into(),
                 format!(
-                    "message {} is not a [[message]] to the device",
-                    e.command.message
+                    "message {} is not a [[message]] {} the device",
+                    e.command.message,
+                    if commands_to == Direction::ToDevice {
+                        "to"
+                    } else {
+                        "from"
+                    }
                 ),
             ))
         }
+    }
+    if raw.device == DeviceRole::Controller && (e.status.is_some() || !e.sequence.is_empty()) {
+        return Err(err(
+            "enable".into(),
+            "a device playing the controller switches the inverter itself: `sequence` and `status` are for a device playing the plant".into(),
+        ));
     }
     let level = |what: &str, at: SignalAt, v: &Level| -> Result<i64, ProfileError> {
         let s = sig(at);

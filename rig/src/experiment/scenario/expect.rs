@@ -30,6 +30,19 @@ pub enum ExpectKind {
 }
 
 impl ExpectKind {
+    /// The trace columns (CSV names) the check reads; the fault reactions read the nodes'
+    /// events besides. A run whose trace cannot measure one of them cannot judge the check.
+    pub fn columns(self) -> &'static [&'static str] {
+        match self {
+            ExpectKind::JumpUp | ExpectKind::JumpDown | ExpectKind::NoJump => {
+                &["t_s", "u3_a", "t_m_nm", "kappa", "w_ref_rad_s", "r"]
+            }
+            ExpectKind::SpeedError | ExpectKind::Recovers => &["t_s", "w_rad_s", "w_ref_rad_s"],
+            ExpectKind::IqBound => &["t_s", "u3_a"],
+            ExpectKind::SafeState | ExpectKind::Detected | ExpectKind::RidesThrough => &["t_s"],
+        }
+    }
+
     /// Whether it checks the reaction to a fault (it names one with `fault`).
     pub fn is_fault_reaction(self) -> bool {
         matches!(
