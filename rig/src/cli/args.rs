@@ -151,6 +151,21 @@ impl SystemArgs {
     }
 }
 
+/// The top of the branch diagram's r axis. With folds (κ > 3) the S between them is the
+/// feature: twice the upper fold's current, so the fold region and the unstable branch fill a
+/// third of the height and the upper branch is seen leaving it. Without folds, the current of
+/// the largest load asked for.
+pub fn branch_r_max(cl: &ifoc_theory::ClosedLoop, load_max_nm: f64) -> f64 {
+    match ifoc_theory::fold_currents(cl.kappa) {
+        Some((_, r2)) => 2.0 * r2,
+        None => ifoc_theory::equilibrium_currents(cl.kappa, cl.r_star_for_load(load_max_nm))
+            .as_slice()
+            .last()
+            .copied()
+            .unwrap_or(2.0),
+    }
+}
+
 /// Writes every plot of `rig plot` into `out`, returning the files written.
 pub fn write_plots(setup: &Setup, out: &Path, kappa_max: f64, grid: usize) -> Result<Vec<PathBuf>> {
     let cl = &setup.system;
@@ -162,12 +177,7 @@ pub fn write_plots(setup: &Setup, out: &Path, kappa_max: f64, grid: usize) -> Re
     if nm.exists() {
         files.push(nm);
     }
-    let r_max = ifoc_theory::equilibrium_currents(cl.kappa, cl.r_star_for_load(setup.load_max_nm))
-        .as_slice()
-        .last()
-        .copied()
-        .unwrap_or(2.0)
-        .max(ifoc_theory::fold_currents(cl.kappa).map_or(0.0, |(_, r2)| 1.5 * r2));
+    let r_max = branch_r_max(cl, setup.load_max_nm);
     let p = out.join("branch_diagram.svg");
     crate::cli::plot::branch_diagram(&p, cl, r_max)?;
     files.push(p);
@@ -178,4 +188,40 @@ pub fn write_plots(setup: &Setup, out: &Path, kappa_max: f64, grid: usize) -> Re
     crate::cli::plot::hopf_locus(&p, cl, (0.1, kappa_max), setup.load_max_nm, grid)?;
     files.push(p);
     Ok(files)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Fig. 2 frames its S: at κ = 4 the fold currents 0.29 and 0.85 span a third of the r
+    /// axis (not a twentieth, as the current at 10 N·m, r = 7.5, would give); without folds
+    /// the axis reaches the largest load's current.
+    #[test]
+    fn the_branch_diagram_frames_the_fold_region() {
+        let cl = |kappa| ifoc_theory::ClosedLoop {
+            motor: ifoc_plant::MotorParams::PAPER_1CV,
+            drive: ifoc_controller::DriveSettings {
+                u2_0: 4.0,
+                kp: 0.1,
+                ki: 2.0,
+                iq_limit: None,
+            },
+            w_ref: 100.0,
+            kappa,
+        };
+        for kappa in [3.2, 4.0, 10.0] {
+            let (r1, r2) = ifoc_theory::fold_currents(kappa).unwrap();
+            let top = branch_r_max(&cl(kappa), 10.0);
+            // The upper fold mid-height, the upper branch above it.
+            assert!((0.4..=0.6).contains(&(r2 / top)), "κ {kappa}: {r1} {r2} {top}");
+            if kappa == 4.0 {
+                assert!((r2 - r1) / top > 0.3, "κ 4: {r1} {r2} {top}");
+            }
+        }
+        let flat = cl(2.0);
+        let top = branch_r_max(&flat, 10.0);
+        let r = ifoc_theory::equilibrium_currents(2.0, flat.r_star_for_load(10.0));
+        assert_eq!(Some(&top), r.as_slice().last());
+    }
 }
