@@ -739,6 +739,13 @@ fn run(cli: Cli) -> Result<ExitCode> {
             staging.commit()?;
             ifoc_rig::out!("{}", r.digest)?;
             ifoc_rig::outln!("\nwritten to {}", dir.display())?;
+            if let Some(why) = &r.aborted {
+                eprintln!(
+                    "rig campaign: aborted: {} of {} cases did not run: {why}",
+                    r.not_run, r.cases
+                );
+                return Ok(exit::code(r.aborted_code));
+            }
             if r.interrupted {
                 eprintln!(
                     "rig campaign: interrupted: {} of {} cases did not run",

@@ -214,7 +214,10 @@ mod tests {
             let (r1, r2) = ifoc_theory::fold_currents(kappa).unwrap();
             let top = branch_r_max(&cl(kappa), 10.0);
             // The upper fold mid-height, the upper branch above it.
-            assert!((0.4..=0.6).contains(&(r2 / top)), "κ {kappa}: {r1} {r2} {top}");
+            assert!(
+                (0.4..=0.6).contains(&(r2 / top)),
+                "κ {kappa}: {r1} {r2} {top}"
+            );
             if kappa == 4.0 {
                 assert!((r2 - r1) / top > 0.3, "κ 4: {r1} {r2} {top}");
             }

@@ -668,8 +668,14 @@ pub struct CampaignReport {
     pub run: usize,
     /// Cases that are valid and whose expectations all held.
     pub passed: usize,
-    /// The campaign was stopped (Ctrl-C, SIGTERM) before every case ran.
+    /// The campaign was stopped (Ctrl-C, SIGTERM, or a case that could not run) before every
+    /// case ran.
     pub interrupted: bool,
+    /// Why a case could not run (the environment lacking the bus, bad input), which stopped
+    /// the campaign there: the cases before it are reported, it and those after it are not run.
+    pub aborted: Option<String>,
+    /// The exit code of that case's error ([`crate::experiment::exit::of_error`]); 0 when none.
+    pub aborted_code: u8,
     /// Number of cases that did not run: those from `first_not_run` on, in campaign order.
     pub not_run: usize,
     /// Index of the first case that did not run (`cases` if every case ran).
@@ -858,15 +864,80 @@ fn run_with(
         },
         |_, summary| sink.push(&summary?),
     );
-    if let Some(e) = error {
-        return Err(e);
+    // A case that could not run stops the campaign there; what ran before it is written, with
+    // the reason, and the caller exits with the error's code.
+    match error {
+        Some(e) => {
+            // Reported: the cases handed on before the one that failed; that one and every
+            // later one (some of which may have run beside it, their results dropped) not run.
+            let why = format!("{e:#}");
+            let pushed = sink.pushed();
+            let mut r = sink.finish(c, pushed, t.elapsed().as_secs_f64(), Some(&why))?;
+            r.aborted_code = crate::experiment::exit::of_error(&e);
+            Ok(r)
+        }
+        None => sink.finish(c, ran, t.elapsed().as_secs_f64(), None),
     }
-    sink.finish(c, ran, t.elapsed().as_secs_f64())
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A case that cannot run (here the bus another run is using) stops the campaign, and what
+    /// ran before it is written all the same, with the reason: campaign.json, summary.md and
+    /// junit.xml, the rest listed as not run; the exit code is the error's (3: the
+    /// environment).
+    #[test]
+    fn a_case_that_cannot_run_aborts_the_campaign_and_keeps_what_ran() {
+        let p = write_tmp(
+            "abort",
+            "name = \"ab\"\nbase = \"base.toml\"\n\n[[case]]\nname = \"first\"\nkappa = 4.0\n\n[[case]]\nname = \"second\"\nkappa = 4.0\n\n[[case]]\nname = \"third\"\nkappa = 4.0\n",
+        );
+        let c = Campaign::from_file(&p).unwrap();
+        let out = p.parent().unwrap().join("out");
+        let _ = std::fs::remove_dir_all(&out);
+        std::fs::create_dir_all(&out).unwrap();
+        let stop = AtomicBool::new(false);
+        let r = run_with(
+            &c,
+            1,
+            &out,
+            &stop,
+            || {},
+            |case| {
+                if case.name == "second" {
+                    return Err(anyhow::Error::new(crate::experiment::bus::BusBusy {
+                        bus: "vcan0".into(),
+                        total: 3,
+                        seen: "CurrentCommand 3".into(),
+                        window_ms: 300,
+                    }));
+                }
+                let s = apply(&c.base, case);
+                Ok(crate::experiment::checks::evaluate(
+                    &s,
+                    crate::experiment::checks::RunMode::Sim,
+                    &[],
+                    serde_json::Value::Null,
+                ))
+            },
+        )
+        .unwrap();
+        assert_eq!((r.run, r.not_run, r.interrupted), (1, 2, true));
+        assert_eq!(r.aborted_code, crate::experiment::exit::ENVIRONMENT);
+        let why = r.aborted.as_deref().unwrap();
+        assert!(why.contains("vcan0"), "{why}");
+        let json: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(out.join("campaign.json")).unwrap())
+                .unwrap();
+        assert!(json["aborted"].as_str().unwrap().contains("vcan0"));
+        assert_eq!(json["not_run"], serde_json::json!(["second", "third"]));
+        let md = std::fs::read_to_string(out.join("summary.md")).unwrap();
+        assert!(md.contains("**ABORTED**") && md.contains("second"), "{md}");
+        let junit = std::fs::read_to_string(out.join("junit.xml")).unwrap();
+        assert!(junit.contains("type=\"aborted\""), "{junit}");
+    }
 
     fn write_tmp(name: &str, text: &str) -> PathBuf {
         let d = std::env::temp_dir().join(format!("ifoc-campaign-{}-{name}", std::process::id()));
@@ -1053,7 +1124,7 @@ mod tests {
             started: Some("2026-12-17T10:00:00Z".into()),
         })
         .unwrap();
-        let r = sink.finish(&c, 1, 1.0).unwrap();
+        let r = sink.finish(&c, 1, 1.0, None).unwrap();
         assert!(!r.all_passed() && r.run == 1 && r.passed == 0);
         let xml = std::fs::read_to_string(dir.join("junit.xml")).unwrap();
         assert!(

@@ -262,11 +262,18 @@ impl Sink {
 
     /// Writes `campaign.json`, `summary.md` and `junit.xml` for a campaign of which the cases
     /// `0..ran` ran (the rest did not), and removes the hidden body files.
+    /// Cases handed to [`Sink::push`] so far.
+    pub(super) fn pushed(&self) -> usize {
+        self.run
+    }
+
+    /// `aborted`: why a case could not run (the cases from it on did not), when one could not.
     pub(super) fn finish(
         mut self,
         c: &Campaign,
         ran: usize,
         wall_s: f64,
+        aborted: Option<&str>,
     ) -> anyhow::Result<CampaignReport> {
         self.jsonl.flush()?;
         self.rows.flush()?;
@@ -286,6 +293,7 @@ impl Sink {
         writeln!(w, "  \"run\": {},", self.run)?;
         writeln!(w, "  \"passed\": {},", self.passed)?;
         writeln!(w, "  \"interrupted\": {},", not_run > 0)?;
+        writeln!(w, "  \"aborted\": {},", j(&aborted))?;
         write!(w, "  \"not_run\": [")?;
         for (k, name) in not_run_names().enumerate() {
             write!(w, "{}\n    {}", if k == 0 { "" } else { "," }, j(&name))?;
@@ -311,7 +319,16 @@ impl Sink {
         // summary.md: the head, the table's rows, the names not run.
         let mut head = String::new();
         let _ = writeln!(head, "# campaign {}\n", c.name);
-        if not_run > 0 {
+        if let Some(why) = aborted {
+            let _ = writeln!(
+                head,
+                "**ABORTED**: {} of {} cases ran; case {} could not: {}; the {not_run} not run are listed below.\n",
+                self.run,
+                c.len(),
+                cell(&c.case(ran.min(c.len().saturating_sub(1))).name),
+                cell(why)
+            );
+        } else if not_run > 0 {
             let _ = writeln!(
                 head,
                 "**INTERRUPTED**: {} of {} cases ran; the {not_run} not run are listed below.\n",
@@ -357,11 +374,22 @@ impl Sink {
                 "    <testsuite name=\"not run\" tests=\"{not_run}\" failures=\"0\" errors=\"{not_run}\" skipped=\"0\" time=\"0\" hostname=\"{}\">",
                 xml(&self.hostname)
             )?;
+            let (kind, message) = match aborted {
+                Some(why) => (
+                    "aborted",
+                    format!("not run: the campaign was aborted: {why}"),
+                ),
+                None => (
+                    "interrupted",
+                    "not run: the campaign was interrupted".to_string(),
+                ),
+            };
             for name in not_run_names() {
                 writeln!(
                     w,
-                    "        <testcase name=\"not_run\" classname=\"{}\" time=\"0\">\n            <error type=\"interrupted\" message=\"not run: the campaign was interrupted\"/>\n        </testcase>",
-                    xml(&format!("{}.{}", self.package, class_part(&name)))
+                    "        <testcase name=\"not_run\" classname=\"{}\" time=\"0\">\n            <error type=\"{kind}\" message=\"{}\"/>\n        </testcase>",
+                    xml(&format!("{}.{}", self.package, class_part(&name))),
+                    xml(&message)
                 )?;
             }
             writeln!(w, "    </testsuite>")?;
@@ -412,6 +440,8 @@ impl Sink {
             run: self.run,
             passed: self.passed,
             interrupted: not_run > 0,
+            aborted: aborted.map(str::to_string),
+            aborted_code: 0,
             not_run,
             first_not_run: ran,
             wall_s,
