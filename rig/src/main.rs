@@ -134,6 +134,15 @@ struct RunArgs {
     arm: bool,
 }
 
+/// MCAP chunk compression, as the command line names it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+enum McapCompressionArg {
+    /// Stored as written.
+    None,
+    /// zstd.
+    Zstd,
+}
+
 /// Which side of the loop a real device plays.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 enum ExternalSide {
@@ -207,6 +216,9 @@ enum BenchAction {
         /// Output folder (telemetry.mcap, trace.csv, report.json).
         #[arg(long, default_value = "out/bench-telemetry")]
         out: PathBuf,
+        /// The MCAP file's chunk compression: zstd (as `rig run` writes) or none.
+        #[arg(long, value_enum, default_value = "zstd")]
+        compression: McapCompressionArg,
     },
     /// Checks a device profile against the device's live traffic, without transmitting: each
     /// message present at its period, its length, alive counter and checksum valid, its values
@@ -959,6 +971,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
                 controller_hz,
                 seconds,
                 out,
+                compression,
             } => {
                 use ifoc_rig::realtime::bench::telemetry::{run, TelemetryBenchOptions};
                 let exe = std::env::current_exe().context("cannot find the rig executable")?;
@@ -967,17 +980,28 @@ fn run(cli: Cli) -> Result<ExitCode> {
                     controller_hz,
                     seconds,
                     out_dir: out.clone(),
+                    compression: match compression {
+                        McapCompressionArg::None => {
+                            ifoc_rig::realtime::telemetry::McapCompression::None
+                        }
+                        McapCompressionArg::Zstd => {
+                            ifoc_rig::realtime::telemetry::McapCompression::Zstd
+                        }
+                    },
                 };
                 let r = run(&opts, &exe, &[])?;
                 let json = serde_json::to_string_pretty(&r)?;
                 std::fs::write(out.join("report.json"), &json)?;
                 ifoc_rig::outln!("{json}")?;
                 ifoc_rig::outln!(
-                    "\n{} plant + {} controller samples recorded, {} lost; recorder thread {:.2} % of one core",
+                    "\n{} plant + {} controller samples recorded, {} lost; recorder thread {:.2} % of one core; MCAP ({:?}) {} bytes, {:.0} bytes per second of samples",
                     r.plant.received,
                     r.controller.received,
                     r.lost,
-                    100.0 * r.recorder_cpu_share
+                    100.0 * r.recorder_cpu_share,
+                    opts.compression,
+                    r.mcap_bytes,
+                    r.mcap_bytes as f64 / seconds
                 )?;
                 Ok(exit::code(exit::of_check(r.lost == 0)))
             }
@@ -993,6 +1017,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
                     controller_hz,
                     seconds,
                     out_dir: PathBuf::new(),
+                    compression: Default::default(),
                 };
                 ifoc_rig::realtime::bench::telemetry::run_publisher_process(
                     &dir, &run_name, &opts,

@@ -67,6 +67,8 @@ pub struct TelemetryBenchOptions {
     pub seconds: f64,
     /// Folder for the MCAP file, the trace CSV and the run's iceoryx2 files.
     pub out_dir: PathBuf,
+    /// The MCAP file's chunk compression.
+    pub compression: crate::realtime::telemetry::McapCompression,
 }
 
 impl Default for TelemetryBenchOptions {
@@ -78,6 +80,7 @@ impl Default for TelemetryBenchOptions {
             seconds: 10.0,
             out_dir: std::env::temp_dir()
                 .join(format!("ifoc-bench-telemetry-{}", std::process::id())),
+            compression: Default::default(),
         }
     }
 }
@@ -507,6 +510,7 @@ pub fn run_recorder(
             u2_0: U2_0,
             c1: MotorParams::PAPER_1CV.c1,
         }),
+        mcap_compression: opts.compression,
         ..Default::default()
     };
     let stop = Arc::new(AtomicBool::new(false));
@@ -707,6 +711,7 @@ mod tests {
             controller_hz: 1_000.0,
             seconds: 1.0,
             out_dir: out_dir.clone(),
+            compression: Default::default(),
         };
         // The publishers run in threads of this process, each opening its own ports.
         let r = run_recorder(&cfg_dir, "bench-test", &opts, || {

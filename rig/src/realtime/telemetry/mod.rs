@@ -59,7 +59,7 @@ pub use self::cleanup::{
     cleanup, cleanup_stale_runs, parse_proc_stat, proc_stat, runs_root, CleanupReport, ProcStat,
     RunOwner, StaleRun,
 };
-pub use self::mcap::{read_mcap_tolerant, McapContents, McapWriteError};
+pub use self::mcap::{read_mcap_tolerant, McapCompression, McapContents, McapWriteError};
 pub use self::pairing::{to_trace_rows, TraceOptions};
 pub use self::publisher::{ControllerPublisher, PlantPublisher, PublishError, TelemetryPublisher};
 pub use self::recorder::{

@@ -34,18 +34,21 @@ pub struct RecorderOptions {
     /// chunk is closed and everything written so far is flushed to the file, so a crash loses
     /// at most this much of the recording.
     pub mcap_flush: Duration,
+    /// How the MCAP file's chunks are compressed (zstd by default).
+    pub mcap_compression: super::mcap::McapCompression,
 }
 
 impl Default for RecorderOptions {
     /// No MCAP, no trace, 5 ms polls: the queue holds 0.4 s of a 10 kHz stream, and each idle
     /// wake-up of the recorder is a timer interrupt the real-time loops on the same CPU feel.
-    /// MCAP chunks closed and flushed every 0.5 s.
+    /// MCAP chunks closed and flushed every 0.5 s, zstd-compressed.
     fn default() -> Self {
         RecorderOptions {
             mcap: None,
             trace: None,
             poll_interval: Duration::from_millis(5),
             mcap_flush: Duration::from_millis(500),
+            mcap_compression: super::mcap::McapCompression::Zstd,
         }
     }
 }
@@ -176,9 +179,10 @@ impl Recorder {
             .create()
             .map_err(OpenError::Subscriber)?;
         let mcap = match &opts.mcap {
-            Some(p) => {
-                Some(McapSink::create(p, cfg.run_id(), opts.mcap_flush).map_err(OpenError::Mcap)?)
-            }
+            Some(p) => Some(
+                McapSink::create(p, cfg.run_id(), opts.mcap_flush, opts.mcap_compression)
+                    .map_err(OpenError::Mcap)?,
+            ),
             None => None,
         };
         Ok(Recorder {
