@@ -132,6 +132,10 @@ struct RunArgs {
     /// every frame it would send, sends none, and the run is not judged.
     #[arg(long, requires = "external")]
     arm: bool,
+    /// Print the run's report (report.json, docs/report-schema.md) on standard output instead
+    /// of its summary.
+    #[arg(long)]
+    json: bool,
 }
 
 /// MCAP chunk compression, as the command line names it.
@@ -426,6 +430,9 @@ struct CampaignArgs {
     /// beside report.json and summary.md.
     #[arg(long, value_enum, default_value_t = KeepArg::Failed)]
     keep: KeepArg,
+    /// Print campaign.json (docs/report-schema.md) on standard output instead of the summary.
+    #[arg(long)]
+    json: bool,
 }
 
 /// `--keep`: which campaign cases keep their artefacts.
@@ -492,6 +499,10 @@ struct SimArgs {
     /// Trace one row every N plant steps.
     #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u32).range(1..))]
     decimation: u32,
+    /// Print the run's report (report.json, docs/report-schema.md) on standard output instead
+    /// of its summary.
+    #[arg(long)]
+    json: bool,
 }
 
 #[derive(Args)]
@@ -669,7 +680,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
                 .out
                 .unwrap_or_else(|| PathBuf::from("out").join(&scenario.name));
             let report = ifoc_rig::cli::run_folder::run_sim(&scenario, args.decimation, &dir)?;
-            report_outcome(&report, &dir)
+            report_outcome(&report, &dir, args.json)
         }
         Command::Campaign(args) => {
             let c = ifoc_rig::cli::campaign::Campaign::from_file_limited(
@@ -749,8 +760,17 @@ fn run(cli: Cli) -> Result<ExitCode> {
             };
             bar.finish_and_clear();
             staging.commit()?;
-            ifoc_rig::out!("{}", r.digest)?;
-            ifoc_rig::outln!("\nwritten to {}", dir.display())?;
+            if args.json {
+                // The file itself: what is printed is what was written.
+                let p = dir.join("campaign.json");
+                let text = std::fs::read_to_string(&p)
+                    .with_context(|| format!("cannot read {}", p.display()))?;
+                ifoc_rig::out!("{text}")?;
+                eprintln!("written to {}", dir.display());
+            } else {
+                ifoc_rig::out!("{}", r.digest)?;
+                ifoc_rig::outln!("\nwritten to {}", dir.display())?;
+            }
             if let Some(why) = &r.aborted {
                 eprintln!(
                     "rig campaign: aborted: {} of {} cases did not run: {why}",
@@ -785,7 +805,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
                     "rig run: --allow-sim: running the scenario in-process (mode sim in the report)"
                 );
                 let report = ifoc_rig::cli::run_folder::run_sim(&scenario, 10, &dir)?;
-                return report_outcome(&report, &dir);
+                return report_outcome(&report, &dir, args.json);
             }
             let opts = ifoc_rig::realtime::supervise::RunOptions {
                 bus: args.bus.clone(),
@@ -812,7 +832,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
                     }),
             };
             let report = ifoc_rig::cli::run_folder::run_bus(&scenario, &opts)?;
-            report_outcome(&report, &dir)
+            report_outcome(&report, &dir, args.json)
         }
         Command::Bench { action } => match action {
             BenchAction::Hold {
@@ -1112,9 +1132,19 @@ fn run(cli: Cli) -> Result<ExitCode> {
 fn report_outcome(
     report: &ifoc_rig::experiment::checks::RunReport,
     dir: &std::path::Path,
+    json: bool,
 ) -> Result<ExitCode> {
-    ifoc_rig::out!("{}", ifoc_rig::cli::run_folder::summary_markdown(report))?;
-    ifoc_rig::outln!("\nwritten to {}", dir.display())?;
+    if json {
+        // The file itself: what is printed is what was written.
+        let p = dir.join("report.json");
+        let text =
+            std::fs::read_to_string(&p).with_context(|| format!("cannot read {}", p.display()))?;
+        ifoc_rig::outln!("{}", text.trim_end())?;
+        eprintln!("written to {}", dir.display());
+    } else {
+        ifoc_rig::out!("{}", ifoc_rig::cli::run_folder::summary_markdown(report))?;
+        ifoc_rig::outln!("\nwritten to {}", dir.display())?;
+    }
     if let Some(why) = report.invalid_reason() {
         eprintln!("rig: the run is not valid: {why}");
     }

@@ -473,3 +473,77 @@ fn verbose_quiet_and_rust_log_set_what_rig_logs() {
     let env = sim(&[], Some("ifoc_rig=info"));
     assert!(env.contains("run folder written"), "{env}");
 }
+
+/// `--json` prints exactly the file the command wrote, and nothing else on standard output:
+/// `rig sim` and `rig run --allow-sim` their report.json, `rig campaign` its campaign.json.
+#[test]
+fn json_prints_the_report_the_command_wrote() {
+    let dir = temp_dir("json-outputs");
+    let scenario = ifoc_tests::repo_root().join("scenarios/kappa2_no_jump.toml");
+    let sim = dir.join("sim");
+    let out = rig(&[
+        "sim",
+        scenario.to_str().unwrap(),
+        "--out",
+        sim.to_str().unwrap(),
+        "--json",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let printed: Value = serde_json::from_slice(&out.stdout).expect("stdout is JSON");
+    let written: Value =
+        serde_json::from_str(&std::fs::read_to_string(sim.join("report.json")).unwrap()).unwrap();
+    assert_eq!(printed, written);
+    assert_eq!(printed["mode"], "sim");
+    assert!(String::from_utf8_lossy(&out.stderr).contains("written to"));
+
+    // rig run: on this kernel without CAN, in-process as asked (on one with a bus, over it).
+    let run = dir.join("run");
+    let out = rig(&[
+        "run",
+        scenario.to_str().unwrap(),
+        "--allow-sim",
+        "--out",
+        run.to_str().unwrap(),
+        "--json",
+    ]);
+    let printed: Value = serde_json::from_slice(&out.stdout).unwrap_or_else(|e| {
+        panic!("stdout is not JSON ({e}): {}", String::from_utf8_lossy(&out.stderr))
+    });
+    let written: Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("report.json")).unwrap()).unwrap();
+    assert_eq!(printed, written);
+
+    let c = dir.join("c.toml");
+    std::fs::write(
+        &c,
+        format!(
+            "name = \"j\"\nbase = {:?}\n\n[[case]]\nname = \"k2\"\nkappa = 2.0\n",
+            scenario.to_str().unwrap()
+        ),
+    )
+    .unwrap();
+    let camp = dir.join("camp");
+    let out = rig(&[
+        "campaign",
+        c.to_str().unwrap(),
+        "--out",
+        camp.to_str().unwrap(),
+        "--json",
+        "--quiet",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let printed: Value = serde_json::from_slice(&out.stdout).expect("stdout is JSON");
+    let written: Value =
+        serde_json::from_str(&std::fs::read_to_string(camp.join("campaign.json")).unwrap())
+            .unwrap();
+    assert_eq!(printed, written);
+    assert_eq!(printed["cases"], 1);
+}
