@@ -987,6 +987,7 @@ impl ControllerNode {
             self.saturated_frames += 1;
         }
         let mut frame = encoded.frame;
+        // The encoder builds the command frame, so its id and length are the sender's.
         let _ = self.command_tx.stamp(&mut frame);
         frame
     }
@@ -1052,15 +1053,7 @@ impl ControllerNode {
                 i_q: 0.0,
             }
         };
-        self.last_command = cmd;
-        let encoded = self.codec.encode(&Message::CurrentCommand(cmd));
-        if encoded.saturated.any() {
-            self.saturated_frames += 1;
-        }
-        let mut frame = encoded.frame;
-        // The encoder builds the command frame, so its id and length are the sender's.
-        let _ = self.command_tx.stamp(&mut frame);
-        (frame, event)
+        (self.command_frame(cmd), event)
     }
 
     /// The PI controller (integral state, estimate).

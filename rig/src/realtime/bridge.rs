@@ -461,7 +461,8 @@ fn run_link<L: Link>(
             match o {
                 Out::Device(f) => {
                     if first_frames.len() < 8 {
-                        first_frames.push(candump_line(&args.device_bus, &f));
+                        first_frames
+                            .push(crate::realtime::device::candump_line(&args.device_bus, &f));
                     }
                     if let Some(s) = &armed {
                         s.send(&f)?;
@@ -619,8 +620,4 @@ fn run_link<L: Link>(
             last_speed,
         }),
     })
-}
-
-fn candump_line(iface: &str, f: &DeviceFrame) -> String {
-    crate::realtime::device::candump_line(iface, f)
 }

@@ -347,13 +347,7 @@ pub fn watchdog_silence(profile: &DeviceProfile) -> f64 {
 
 /// The shortest receive timeout of the device's messages (s); infinite when none has one.
 pub fn shortest_feedback_timeout(profile: &DeviceProfile) -> f64 {
-    use crate::experiment::device::Direction;
-    profile
-        .messages
-        .iter()
-        .filter(|m| m.direction == Direction::FromDevice)
-        .filter_map(|m| m.timeout)
-        .fold(f64::INFINITY, f64::min)
+    profile.shortest_timeout()
 }
 
 /// A frame as candump logs it (`iface ID#DATA`).

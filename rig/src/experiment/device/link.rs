@@ -139,12 +139,7 @@ impl<'p> PlantLink<'p> {
             .message_of(profile.i_q.at.message)
             .map(|m| m.period)
             .unwrap_or(0.0);
-        let timeout = profile
-            .messages
-            .iter()
-            .filter(|m| m.direction == super::Direction::FromDevice)
-            .filter_map(|m| m.timeout)
-            .fold(f64::INFINITY, f64::min);
+        let timeout = profile.shortest_timeout();
         Ok(PlantLink {
             node: PlantNode::new(setup.config.clone(), 0.0),
             enc,
@@ -218,13 +213,8 @@ impl<'p> PlantLink<'p> {
         if self.phase != Phase::Waiting {
             return;
         }
-        self.node = PlantNode::new(self.node_config(), 0.0);
         self.sequence = self.enc.enable_sequence();
         self.enable_step(0, now, out);
-    }
-
-    fn node_config(&self) -> crate::experiment::nodes::PlantConfig {
-        self.node.config().clone()
     }
 
     fn enable_step(&mut self, i: usize, now: f64, out: &mut impl FnMut(Out)) {
@@ -448,12 +438,7 @@ impl<'p> ControllerLink<'p> {
         every: u64,
     ) -> Result<Self, String> {
         let enc = SpeedEncoder::new(profile)?;
-        let timeout = profile
-            .messages
-            .iter()
-            .filter(|m| m.direction == super::Direction::FromDevice)
-            .filter_map(|m| m.timeout)
-            .fold(f64::INFINITY, f64::min);
+        let timeout = profile.shortest_timeout();
         Ok(ControllerLink {
             node: ControllerNode::new(setup.config.clone(), 0.0),
             profile,
@@ -508,8 +493,9 @@ impl<'p> ControllerLink<'p> {
 
     /// The rig's Start: the node's clock starts, and frames pass both ways.
     pub fn start(&mut self) {
+        // The node has seen nothing yet (frames before Start are not given to it): its clock
+        // starts at 0 as it is.
         if self.phase == Phase::Waiting {
-            self.node = ControllerNode::new(self.node.config().clone(), 0.0);
             self.phase = Phase::Running;
         }
     }

@@ -397,6 +397,14 @@ impl DeviceProfile {
     pub fn signal(&self, at: SignalAt) -> &DbcSignal {
         &self.dbc.messages[at.message].signals[at.signal]
     }
+    /// The shortest receive timeout of the device's messages (s); infinite when none has one.
+    pub fn shortest_timeout(&self) -> f64 {
+        self.messages
+            .iter()
+            .filter(|m| m.direction == Direction::FromDevice)
+            .filter_map(|m| m.timeout)
+            .fold(f64::INFINITY, f64::min)
+    }
 
     /// The profile message that is DBC message `message`.
     pub fn message_of(&self, message: usize) -> Option<&DeviceMessage> {
