@@ -846,6 +846,21 @@ impl Evaluator<'_> {
 mod tests {
     use super::*;
 
+    /// An unmeasured column is not checked for finite values; every other one still is.
+    #[test]
+    fn only_the_declared_unmeasured_columns_may_be_missing() {
+        let (mask, _) = crate::experiment::trace::column_mask(&["x1_wb", "t_e_nm"]);
+        let mut r = TraceRow {
+            x1: f64::NAN,
+            t_e: f64::NAN,
+            ..Default::default()
+        };
+        assert!(first_non_finite_of(&r, mask).is_none());
+        assert_eq!(first_non_finite(&r).unwrap().quantity, "x1_wb");
+        r.w = f64::INFINITY;
+        assert_eq!(first_non_finite_of(&r, mask).unwrap().quantity, "w_rad_s");
+    }
+
     /// A detection up to two control periods before its fault's start (the receiver's clock
     /// behind the sender's) counts as at the start; one earlier is not the fault's.
     #[test]
