@@ -827,11 +827,13 @@ fn a_run_against_an_external_plant_without_arm_transmits_nothing() {
 fn a_run_against_an_external_plant_trips_when_the_device_falls_silent() {
     let dir = temp_dir("vcan-external-plant-silent");
     let profile = profile_20ms(&dir);
-    let scenario = short_scenario(&dir, 1.0);
+    // The emulator falls silent 9 s after it starts: the rig, which takes seconds to start
+    // on the emulated CPU, has heard it by then, and its 20 s run is still going.
+    let scenario = short_scenario(&dir, 2.0);
     let log = dir.join("device.log");
     let dump = candump(&log);
     std::thread::sleep(Duration::from_millis(300));
-    let device = emulator_playing(0.02, 60.0, &scenario, &["--silent-after", "4.0"]);
+    let device = emulator_playing(0.02, 60.0, &scenario, &["--silent-after", "9.0"]);
     let out = dir.join("run");
     let (o, report) = run_external(&scenario, &profile, &out, true);
     ended(device);
