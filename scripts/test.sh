@@ -24,6 +24,10 @@ export IFOC_PYTHON="$py"
 step "AUTO-07p for the continuation witness (apt, if missing)"
 bash scripts/crosscheck/auto07p_setup.sh
 
+step "xmllint and the JUnit XSDs for the JUnit schema check (apt and PyPI, if missing)"
+IFOC_JUNIT_XSD_DIR="$(bash scripts/crosscheck/junit_xsd_setup.sh | tail -n 1)"
+export IFOC_JUNIT_XSD_DIR
+
 step "cargo fmt --check"
 cargo fmt --all -- --check
 

@@ -79,3 +79,43 @@ pub fn python() -> PathBuf {
     );
     venv
 }
+
+/// Checks a JUnit XML file with `xmllint` against every JUnit XSD that
+/// `scripts/crosscheck/junit_xsd_setup.sh` unpacked (Jenkins' xUnit plugin's `junit-10.xsd`, two
+/// revisions), panicking with xmllint's messages when one rejects it. A missing xmllint or
+/// schema fails the test: the check is not optional (`scripts/test.sh` runs the set-up first).
+pub fn assert_junit_valid(xml: &std::path::Path) {
+    let dir = std::env::var_os("IFOC_JUNIT_XSD_DIR")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| repo_root().join(".ci-cache/junit-xsd"));
+    let mut schemas: Vec<PathBuf> = std::fs::read_dir(&dir)
+        .unwrap_or_else(|e| {
+            panic!(
+                "no JUnit schemas in {} ({e}): run `bash scripts/crosscheck/junit_xsd_setup.sh`",
+                dir.display()
+            )
+        })
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|x| x == "xsd"))
+        .collect();
+    schemas.sort();
+    assert!(!schemas.is_empty(), "no .xsd in {}", dir.display());
+    for xsd in &schemas {
+        let out = Command::new("xmllint")
+            .arg("--noout")
+            .arg("--schema")
+            .arg(xsd)
+            .arg(xml)
+            .output()
+            .unwrap_or_else(|e| {
+                panic!("cannot run xmllint ({e}): run `bash scripts/crosscheck/junit_xsd_setup.sh`")
+            });
+        assert!(
+            out.status.success(),
+            "{} does not validate against {}:\n{}",
+            xml.display(),
+            xsd.display(),
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+}

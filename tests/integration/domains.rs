@@ -432,6 +432,7 @@ fn an_interrupted_campaign_keeps_its_finished_cases_and_lists_the_rest() {
         "every finished case, and only those, has its folder"
     );
     let junit = std::fs::read_to_string(out.join("junit.xml")).unwrap();
+    ifoc_tests::assert_junit_valid(&out.join("junit.xml"));
     assert!(
         junit.contains(&format!("errors=\"{}\"", not_run.len())),
         "{junit}"

@@ -224,6 +224,8 @@ fn campaign_cli_writes_junit_and_fails_when_a_case_fails() {
         junit.contains("tests=\"4\"") && junit.contains("failures=\"1\""),
         "{junit}"
     );
+    // Valid against the JUnit XSDs of Jenkins' xUnit plugin, by xmllint.
+    ifoc_tests::assert_junit_valid(&dir.join("out/junit.xml"));
     // junitparser, as CI servers' readers, sees a suite per case with its parameters, start and
     // host, and the failure typed, with the measured and accepted values in its text.
     let w = std::process::Command::new(ifoc_tests::python())
@@ -261,10 +263,16 @@ fn campaign_cli_writes_junit_and_fails_when_a_case_fails() {
         for c in s["cases"].as_array().unwrap() {
             let cls = c["classname"].as_str().unwrap();
             assert_eq!(cls, format!("t.{}", s["name"].as_str().unwrap()), "{c}");
-            assert!(
-                c["system_out"].as_str().unwrap().contains("[[ATTACHMENT|"),
-                "{c}"
-            );
+            let out = c["system_out"].as_str().unwrap();
+            assert!(out.contains("[[ATTACHMENT|"), "{c}");
+            // The failing case's kept trace and plot are attached too; the passing one has none.
+            for f in ["trace.csv", "timeseries.svg"] {
+                assert_eq!(
+                    out.contains(&format!("/cases/{}/{f}]]", s["name"].as_str().unwrap())),
+                    s["name"] == "k2",
+                    "{f}: {c}"
+                );
+            }
         }
     }
     let summary: Value =
@@ -292,6 +300,7 @@ fn campaign_cli_writes_junit_and_fails_when_a_case_fails() {
             keep,
         ]);
         assert_eq!(o.status.code(), Some(1), "{o:?}");
+        ifoc_tests::assert_junit_valid(&dir.join(root).join("junit.xml"));
         for case in ["k2", "k4"] {
             assert!(has(root, case, "report.json"));
             assert_eq!(has(root, case, "trace.csv"), keep == "all", "{keep} {case}");
@@ -549,4 +558,19 @@ fn json_prints_the_report_the_command_wrote() {
             .unwrap();
     assert_eq!(printed, written);
     assert_eq!(printed["cases"], 1);
+}
+
+/// The schema check can fail: what Jenkins' xUnit plugin rejects (`skipped` on `<testsuites>`, a
+/// suite without its counts, a time with four decimals) xmllint rejects here too.
+#[test]
+#[should_panic(expected = "does not validate")]
+fn the_junit_schema_check_rejects_what_jenkins_rejects() {
+    let dir = temp_dir("junit-invalid");
+    let bad = dir.join("bad.xml");
+    std::fs::write(
+        &bad,
+        "<?xml version=\"1.0\" encoding=\"UTF-8\"?>\n<testsuites tests=\"1\" skipped=\"0\">\n    <testsuite name=\"s\" tests=\"1\" time=\"0.1234\">\n        <testcase name=\"c\"/>\n    </testsuite>\n</testsuites>\n",
+    )
+    .unwrap();
+    ifoc_tests::assert_junit_valid(&bad);
 }

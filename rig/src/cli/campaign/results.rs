@@ -87,6 +87,32 @@ fn junit_time(rfc3339: &str) -> String {
     rfc3339.trim_end_matches('Z').to_string()
 }
 
+/// The case folder's files (what `--keep` kept: report and summary always, a failing case's trace,
+/// plot and recording by default), one `[[ATTACHMENT|path]]` line each, as the JUnit attachments
+/// plugin of Jenkins and GitLab's JUnit reader take them from a test's `system-out`.
+fn attachments(case_dir: &Path) -> String {
+    let mut files: Vec<std::path::PathBuf> = std::fs::read_dir(case_dir)
+        .map(|d| {
+            d.filter_map(|e| e.ok())
+                .filter(|e| e.file_type().is_ok_and(|t| t.is_file()))
+                .map(|e| e.path())
+                .collect()
+        })
+        .unwrap_or_default();
+    if files.is_empty() {
+        files = ["report.json", "summary.md"]
+            .iter()
+            .map(|f| case_dir.join(f))
+            .collect();
+    }
+    files.sort();
+    files
+        .iter()
+        .map(|f| format!("[[ATTACHMENT|{}]]", f.display()))
+        .collect::<Vec<_>>()
+        .join("\n")
+}
+
 fn secs(s: f64) -> String {
     format!("{:.3}", if s.is_finite() && s > 0.0 { s } else { 0.0 })
 }
@@ -163,11 +189,7 @@ impl Sink {
         // for its validity (carrying the case's time) and one per expectation.
         let classname = xml(&format!("{}.{}", self.package, class_part(&cr.case.name)));
         let case_dir = self.dir.join("cases").join(&cr.case.folder);
-        let attachments: String = ["report.json", "summary.md"]
-            .iter()
-            .map(|f| format!("[[ATTACHMENT|{}]]", case_dir.join(f).display()))
-            .collect::<Vec<_>>()
-            .join("\n");
+        let attachments = attachments(&case_dir);
         let failures =
             usize::from(cr.invalid.is_some()) + cr.expectations.iter().filter(|e| !e.pass).count();
         let tests = 1 + cr.expectations.len();
