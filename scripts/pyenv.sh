@@ -6,7 +6,7 @@
 set -euo pipefail
 repo="$(cd "$(dirname "$0")/.." && pwd)"
 venv="${IFOC_VENV:-$repo/.ci-cache/venv}"
-want="numpy==2.2.6 scipy==1.15.3 cantools==40.2.3 mcap==1.6.0 mcap-ros2-support==0.6.0 junitparser==5.0.3"
+want="numpy==2.2.6 scipy==1.15.3 cantools==40.2.3 mcap==1.6.0 mcap-ros2-support==0.6.0 junitparser==5.0.3 jsonschema==4.26.0"
 stamp="$venv/.requirements"
 if [ ! -x "$venv/bin/python" ] || [ "$(cat "$stamp" 2>/dev/null)" != "$want" ]; then
   echo "creating Python venv in $venv ($want)" >&2

@@ -24,6 +24,7 @@ use serde::{Deserialize, Serialize};
 
 /// Drive settings of (4)–(6) apart from the rotor time-constant estimate.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 #[serde(deny_unknown_fields)]
 pub struct DriveSettings {
     /// Flux-producing d-axis current `u2⁰` (A), > 0.
@@ -96,6 +97,7 @@ impl std::error::Error for InvalidSetting {}
 /// The control input `u = (u1, u2, u3)` of equations (4)–(6), in the controller's own units:
 /// what goes out as the `CurrentCommand` frame (whose fields are named by the DBC's signals).
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub struct ControlInput {
     /// Slip frequency `u1` (rad/s).
     pub u1: f64,

@@ -21,6 +21,7 @@ use serde::{Deserialize, Serialize};
 
 /// Motor parameters `c1 … c5` of (1)–(3). All are strictly positive for a physical motor.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 #[serde(deny_unknown_fields)]
 pub struct MotorParams {
     /// Inverse rotor time constant `c1 = R_r / L_r` (1/s).
@@ -96,6 +97,7 @@ impl std::error::Error for InvalidParam {}
 
 /// Motor state in the synchronous frame.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub struct MotorState {
     /// Quadrature-axis rotor flux `x1` (Wb).
     pub x1: f64,
@@ -107,6 +109,7 @@ pub struct MotorState {
 
 /// Inputs applied to the motor by a current-controlled inverter.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub struct MotorInputs {
     /// Slip frequency `u1` (rad/s).
     pub u1: f64,

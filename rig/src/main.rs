@@ -61,6 +61,16 @@ enum Command {
     /// rates, timeouts; `controller.json`: drive settings and its estimate ĉ1(t), never the
     /// motor), as `rig run` does; for starting a node by hand (`plant --setup plant.json`).
     Resolve(ResolveArgs),
+    /// The JSON Schemas (draft 2020-12) of every JSON document the rig writes, generated from
+    /// its types: one by name on standard output, the list without a name, or all of them as
+    /// `<name>.schema.json` files into `--out` (as `docs/schemas/` ships them).
+    Schema {
+        /// The document (`rig schema` lists them).
+        name: Option<String>,
+        /// Write every schema into this folder instead.
+        #[arg(long, conflicts_with = "name")]
+        out: Option<PathBuf>,
+    },
     /// Run a campaign (a grid or list of variations of a base scenario) in parallel; write
     /// campaign.json, summary.md and junit.xml. Exit code 1 if any expectation fails.
     Campaign(CampaignArgs),
@@ -654,6 +664,35 @@ fn run(cli: Cli) -> Result<ExitCode> {
                     ifoc_rig::realtime::node_process::finish_process("controller", run)
                 }
             })
+        }
+        Command::Schema { name, out } => {
+            let docs = ifoc_rig::cli::schema::all();
+            if let Some(dir) = out {
+                std::fs::create_dir_all(&dir)
+                    .with_context(|| format!("cannot create {}", dir.display()))?;
+                for d in &docs {
+                    let path = dir.join(format!("{}.schema.json", d.name));
+                    std::fs::write(&path, ifoc_rig::cli::schema::text(d))
+                        .with_context(|| format!("cannot write {}", path.display()))?;
+                    tracing::info!(path = %path.display(), "schema written");
+                }
+                return Ok(ExitCode::SUCCESS);
+            }
+            match name {
+                None => {
+                    for d in &docs {
+                        ifoc_rig::outln!("{:<18} {}", d.name, d.written_by)?;
+                    }
+                }
+                Some(n) => {
+                    let Some(d) = docs.iter().find(|d| d.name == n) else {
+                        let names: Vec<&str> = docs.iter().map(|d| d.name).collect();
+                        anyhow::bail!("no schema named {n:?}; there are: {}", names.join(", "));
+                    };
+                    ifoc_rig::out!("{}", ifoc_rig::cli::schema::text(d))?;
+                }
+            }
+            Ok(ExitCode::SUCCESS)
         }
         Command::Resolve(args) => {
             let scenario = ifoc_rig::experiment::scenario::Scenario::from_file(&args.scenario)?;

@@ -134,3 +134,94 @@ fn the_mcap_recording_decodes_with_the_mcap_libraries_and_matches_the_trace() {
     );
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// `rig sim` writes the recording a bus run writes — `telemetry.mcap` (same schemas and topics,
+/// zstd chunks) and a candump `bus.log` — on one clock: the MCAP library and python-can with
+/// cantools read them independently (`mcap_witness.py`: publish and log times against the run's
+/// time base, the trace against the samples, each feedback frame's stamp against the plant time
+/// it carries); `rig can decode` reads the bus log under the run's identity without an E2E
+/// complaint; and the same scenario gives the same files, byte for byte.
+#[test]
+fn a_sim_writes_the_recording_of_a_bus_run_on_one_clock() {
+    let root = repo_root();
+    let scenario = root.join("scenarios/fault_base.toml");
+    let dir = temp_dir("sim-recording");
+    for run in ["a", "b"] {
+        let out = rig(&[
+            "sim",
+            scenario.to_str().unwrap(),
+            "--out",
+            dir.join(run).to_str().unwrap(),
+            "--quiet",
+        ]);
+        assert!(
+            out.status.success(),
+            "rig sim: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+    let a = dir.join("a");
+    for f in ["telemetry.mcap", "bus.log"] {
+        let x = std::fs::read(a.join(f)).unwrap();
+        assert!(!x.is_empty(), "{f} is empty");
+        assert!(
+            x == std::fs::read(dir.join("b").join(f)).unwrap(),
+            "{f} differs between runs"
+        );
+    }
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(a.join("report.json")).unwrap()).unwrap();
+    let extra = &report["extra"];
+    assert_eq!(extra["time_base"]["epoch_unix_ns"], 0, "{extra}");
+    assert_eq!(extra["time_base"]["wall_per_sim_s"], 1.0, "{extra}");
+    let py = Command::new(python())
+        .arg(root.join("scripts/crosscheck/mcap_witness.py"))
+        .arg(&a)
+        .output()
+        .expect("run the MCAP witness");
+    let stdout = String::from_utf8_lossy(&py.stdout);
+    assert!(
+        py.status.success(),
+        "mcap_witness.py: {stdout}{}",
+        String::from_utf8_lossy(&py.stderr)
+    );
+    let w: serde_json::Value = serde_json::from_str(stdout.trim()).expect("the witness's JSON");
+    // 2 s at 10 kHz and 1 kHz, every step recorded, each counted by the rig and the witness.
+    assert_eq!(w["messages"]["/plant"], extra["recording"]["plant"], "{w}");
+    assert_eq!(w["messages"]["/plant"], 20_001, "{w}");
+    assert_eq!(
+        w["messages"]["/controller"], extra["recording"]["controller"],
+        "{w}"
+    );
+    assert_eq!(w["messages"]["/controller"], 2_001, "{w}");
+    assert!(
+        w["bus_log"]["feedback_checked"].as_u64().unwrap() >= 1_900,
+        "{w}"
+    );
+    let frames = extra["recording"]["frames"].as_u64().unwrap();
+    let log = std::fs::read_to_string(a.join("bus.log")).unwrap();
+    assert_eq!(log.lines().count() as u64, frames);
+    let run_id = extra["run_id"].as_u64().unwrap().to_string();
+    let d = rig(&[
+        "can",
+        "decode",
+        a.join("bus.log").to_str().unwrap(),
+        "--run-id",
+        &run_id,
+        "--json",
+    ]);
+    assert!(
+        d.status.success(),
+        "rig can decode: {}",
+        String::from_utf8_lossy(&d.stderr)
+    );
+    let decoded: Vec<serde_json::Value> = String::from_utf8_lossy(&d.stdout)
+        .lines()
+        .filter(|l| l.starts_with('{'))
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(decoded.len() as u64, frames);
+    for f in &decoded {
+        assert_eq!(f["e2e"], "Ok", "{f}");
+    }
+}

@@ -9,4 +9,5 @@ mod fuzz_corpus;
 mod layering;
 mod predict_cli;
 mod scenarios;
+mod schemas;
 mod validity;

@@ -275,6 +275,11 @@ fn an_interrupted_rig_stops_in_order_and_leaves_nothing() {
         let witness = Command::new(python())
             .arg(repo_root().join("scripts/crosscheck/mcap_witness.py"))
             .arg(&out)
+            // The bus log on the MCAP's clock: a feedback frame stamped after the plant time it
+            // carries, and by less than 1 s of run time. Under emulation the plant's first steps
+            // run up to ~0.1 s of run time late (made up back to back); a bus log or a recording
+            // on another clock would be off by decades.
+            .args(["--max-lag", "1.0"])
             .output()
             .unwrap();
         let w = String::from_utf8_lossy(&witness.stdout);
@@ -282,6 +287,19 @@ fn an_interrupted_rig_stops_in_order_and_leaves_nothing() {
         let w: serde_json::Value = serde_json::from_str(w.trim()).unwrap();
         assert_eq!(w["messages"]["/plant"], t["plant_received"], "{w}");
         assert!(w["rows_checked"].as_u64().unwrap() > 0, "{w}");
+        // A bus run's time base: the wall clock of its Start, at 1 / time scale.
+        let tb = &r["extra"]["time_base"];
+        assert!(
+            tb["epoch_unix_ns"].as_u64().unwrap() > 1_600_000_000_000_000_000,
+            "{tb}"
+        );
+        let k = tb["wall_per_sim_s"].as_f64().unwrap();
+        let scale = r["extra"]["time_scale"].as_f64().unwrap();
+        assert!((k * scale - 1.0).abs() < 1e-12, "{tb}");
+        assert!(
+            w["bus_log"]["feedback_checked"].as_u64().unwrap() > 0,
+            "{w}"
+        );
     }
 }
 

@@ -86,6 +86,7 @@ pub fn corrected_42(kappa: f64) -> f64 {
 /// branch below it. For κ ≤ 3, f is monotonic and the branch is a **single** piece. The branch is
 /// odd in r, so a negative current is classified by |r|.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 #[serde(rename_all = "snake_case")]
 pub enum Branch {
     /// κ > 3, |r| ≤ r1: below the upper fold.

@@ -28,6 +28,7 @@ use serde::{Deserialize, Serialize};
 /// A motor, a drive setting, a speed reference and a degree of tuning κ: everything that fixes
 /// the closed loop (8)–(11) except the load.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub struct ClosedLoop {
     /// The motor's true parameters.
     pub motor: MotorParams,

@@ -86,6 +86,7 @@ pub fn eigenvalues(j: &Matrix4<f64>) -> Result<[Complex<f64>; 4], TheoryError> {
 
 /// Local stability of an equilibrium from its linearisation.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 #[serde(rename_all = "snake_case")]
 pub enum Stability {
     /// All eigenvalues in the open left half-plane: locally exponentially stable.
@@ -114,6 +115,7 @@ pub fn classify(j: &Matrix4<f64>) -> Result<Stability, TheoryError> {
 
 /// A Hopf point on the branch: a complex pair of eigenvalues of (49) on the imaginary axis.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub struct HopfPoint {
     /// κ of the branch.
     pub kappa: f64,

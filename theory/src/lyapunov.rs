@@ -29,6 +29,7 @@ use serde::Serialize;
 
 /// The constants of Section III at one equilibrium.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub struct LyapunovTerms {
     /// α = κ c1 / (u2⁰ c4 c5).
     pub alpha: f64,
@@ -208,6 +209,7 @@ pub fn min_eigenvalue(q: &Matrix4<f64>) -> Option<f64> {
 
 /// Outcome of Theorem 1 at one equilibrium.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub struct Certificate {
     /// m0 of (25).
     pub m0: f64,

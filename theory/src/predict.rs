@@ -15,6 +15,7 @@ pub const SCHEMA_VERSION: u32 = 2;
 
 /// One equilibrium of (8)–(11).
 #[derive(Debug, Clone, Serialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub struct Equilibrium {
     /// r = x4/u2⁰, a real root of (38).
     pub r: f64,
@@ -36,6 +37,7 @@ pub struct Equilibrium {
 
 /// Saddle-node folds for κ > 3.
 #[derive(Debug, Clone, Serialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub struct Folds {
     /// Fold currents `[r1, r2]` of (48).
     pub r: [f64; 2],
@@ -53,6 +55,7 @@ pub struct Folds {
 
 /// The κ interval around 1 on which Theorem 1 certifies the operating point at a fixed load.
 #[derive(Debug, Clone, Serialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub struct Margin {
     /// Lowest certified κ (the search stops at `kappa_search[0]`).
     pub kappa_low: f64,
@@ -64,6 +67,7 @@ pub struct Margin {
 
 /// Everything `rig predict` reports.
 #[derive(Debug, Clone, Serialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub struct Prediction {
     /// [`SCHEMA_VERSION`].
     pub schema_version: u32,

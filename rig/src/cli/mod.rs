@@ -14,4 +14,5 @@ pub mod cantool;
 pub mod plot;
 pub mod report;
 pub mod run_folder;
+pub mod schema;
 pub mod stdout;

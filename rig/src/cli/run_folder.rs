@@ -515,6 +515,26 @@ pub fn peak_rss_bytes() -> Option<u64> {
         .map(|kib| kib * 1024)
 }
 
+/// What only an in-process run has, beside the checks every run gets: the report's `extra`.
+#[derive(Debug, Clone, serde::Serialize, schemars::JsonSchema)]
+pub struct SimFigures {
+    /// The engine's counts, events and bus figures.
+    pub sim: crate::experiment::sim::SimOutcome,
+    /// Wall time of the simulation (s).
+    pub wall_s: f64,
+    /// Simulated seconds per wall second.
+    pub realtime_factor: f64,
+    /// The process's peak resident memory (bytes), if the kernel says.
+    pub peak_rss_bytes: Option<u64>,
+    /// The run identity every frame of the run is protected under (for `rig can … --run-id`).
+    pub run_id: u32,
+    /// The clock of the run's files (simulated time: epoch 0, one second per second).
+    pub time_base: crate::experiment::trace::TimeBase,
+    /// What `telemetry.mcap` and `bus.log` hold; none when the run wrote no recording (a
+    /// campaign case that keeps only its report).
+    pub recording: Option<crate::realtime::telemetry::SimRecorded>,
+}
+
 /// Simulates `s` in-process, streaming its trace to `trace.csv` and through the evaluator (memory
 /// flat with the run's length), and writes its run folder `dir` (aside, then moved into place
 /// whole); returns the report.
@@ -527,8 +547,12 @@ pub fn run_sim(
     let mut trace = TraceFile::create(&staging.path().join("trace.csv"))?;
     let mut eval = crate::experiment::checks::Evaluator::new(s);
     let mut envelope = PlotEnvelope::new(0.0, s.duration);
+    let run_id = crate::experiment::nodes::resolve(s).plant.config.run;
+    let mut recording =
+        crate::realtime::telemetry::SimRecording::create(staging.path(), &run_id.to_string())?;
+    let time_base = recording.time_base();
     let wall = std::time::Instant::now();
-    let outcome = crate::experiment::sim::simulate(
+    let outcome = crate::experiment::sim::simulate_observed(
         s,
         &crate::experiment::sim::SimOptions { decimation },
         |r| {
@@ -536,15 +560,21 @@ pub fn run_sim(
             eval.push(r);
             envelope.push(r);
         },
+        &mut recording,
     );
     let wall_s = wall.elapsed().as_secs_f64();
     trace.finish()?;
-    let extra = serde_json::json!({
-        "sim": outcome,
-        "wall_s": wall_s,
-        "realtime_factor": outcome.t_end / wall_s,
-        "peak_rss_bytes": peak_rss_bytes(),
-    });
+    let recorded = recording.finish()?;
+    let realtime_factor = outcome.t_end / wall_s;
+    let extra = serde_json::to_value(SimFigures {
+        sim: outcome.clone(),
+        wall_s,
+        realtime_factor,
+        peak_rss_bytes: peak_rss_bytes(),
+        run_id,
+        time_base,
+        recording: Some(recorded),
+    })?;
     for ev in &outcome.events {
         if ev.what.contains("safe") || ev.what.contains("timeout") || ev.what.contains("babbling") {
             tracing::warn!(t = ev.t, "{}", ev.what);

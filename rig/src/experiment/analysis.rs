@@ -18,7 +18,7 @@ use crate::experiment::trace::TraceRow;
 use serde::Serialize;
 
 /// Tuning of the jump detector.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct JumpConfig {
     /// Moving-average window for r (s).
     pub smooth_s: f64,
@@ -48,7 +48,7 @@ impl Default for JumpConfig {
 }
 
 /// Direction of a jump.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, schemars::JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum Direction {
     /// To a higher current level.
@@ -58,7 +58,7 @@ pub enum Direction {
 }
 
 /// A detected jump.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct Jump {
     /// Up or down.
     pub direction: Direction,

@@ -18,7 +18,7 @@ pub const REPORT_SCHEMA_VERSION: u32 = 1;
 pub const DEFAULT_JUMP_TOLERANCE: f64 = 0.02;
 
 /// The predicted folds at one κ and speed reference.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct PredictedFolds {
     /// κ.
     pub kappa: f64,
@@ -63,7 +63,7 @@ pub fn predicted_folds(s: &Scenario, kappa: f64, w_ref: f64) -> Option<Predicted
 }
 
 /// One checked expectation.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, schemars::JsonSchema)]
 pub struct ExpectOutcome {
     /// The expectation's kind.
     pub kind: ExpectKind,
@@ -80,7 +80,7 @@ pub struct ExpectOutcome {
 }
 
 /// Measurements taken from the trace alone.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, schemars::JsonSchema)]
 pub struct Measurements {
     /// Jumps found, in time order.
     pub jumps: Vec<Jump>,
@@ -99,7 +99,7 @@ pub struct Measurements {
 /// A run that stopped early (interrupted, a node that died without a fault scheduling it, a
 /// trace that ends before the scenario does) is *incomplete*; a trace with a NaN or an infinite
 /// value has *diverged*. Either fails the run, whatever its expectations say.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct Validity {
     /// The run covered its whole duration (no reason below).
     pub complete: bool,
@@ -116,7 +116,7 @@ pub struct Validity {
 }
 
 /// The first non-finite value of a trace.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct Divergence {
     /// When (s), the row's time.
     pub t: f64,
@@ -134,7 +134,7 @@ impl Validity {
 }
 
 /// Which mode produced a run's trace.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum RunMode {
     /// The in-process simulation (`rig sim`, campaigns in-process).
@@ -153,7 +153,7 @@ impl std::fmt::Display for RunMode {
 }
 
 /// A run's report: `report.json`.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, schemars::JsonSchema)]
 pub struct RunReport {
     /// [`REPORT_SCHEMA_VERSION`].
     pub schema_version: u32,

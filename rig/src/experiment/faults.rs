@@ -36,7 +36,9 @@ use ifoc_protocol::{Codec, Frame};
 use serde::{Deserialize, Serialize};
 
 /// What the faults did to the traffic.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, schemars::JsonSchema,
+)]
 pub struct BusCounters {
     /// Frames offered to the bus by the nodes.
     pub sent: u64,

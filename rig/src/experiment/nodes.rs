@@ -31,7 +31,7 @@ use serde::{Deserialize, Serialize};
 
 /// What the controller process is allowed to know: its drive settings, its own estimate ĉ1 over
 /// time, the speed reference and its rates. No motor parameter.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct ControllerConfig {
     /// Flux current, PI gains, current limit.
@@ -51,7 +51,7 @@ pub struct ControllerConfig {
 }
 
 /// What the plant emulator knows: the true motor, the load it plays, its rates.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct PlantConfig {
     /// True motor parameters.
@@ -161,7 +161,7 @@ impl PlantConfig {
 
 /// When the plant does what, in plant steps: the one schedule of the simulation engine and
 /// the plant process.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct PlantSchedule {
     /// Steps to integrate: the run ends at `steps × step`.
@@ -175,7 +175,7 @@ pub struct PlantSchedule {
 }
 
 /// When the controller does what, in control periods.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct ControllerSchedule {
     /// Control periods: the run ends at `steps × period`.
@@ -185,7 +185,7 @@ pub struct ControllerSchedule {
 }
 
 /// Everything the plant process is given: its configuration and its schedule.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct PlantSetup {
     /// What it knows.
@@ -195,7 +195,7 @@ pub struct PlantSetup {
 }
 
 /// Everything the controller process is given: no motor parameter, its own estimate ĉ1(t).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct ControllerSetup {
     /// What it knows.
@@ -206,7 +206,7 @@ pub struct ControllerSetup {
 
 /// A scenario resolved once into what each node may know — the same for the simulation
 /// engine, the node processes of `rig run`, a campaign case and a sweep point.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct Resolved {
     /// The plant's.
     pub plant: PlantSetup,
@@ -392,7 +392,16 @@ pub const RATE_BURST: f64 = 100.0;
 pub const FAILURE_BURST: f64 = 6.0;
 
 /// What the plant's guard on the command id has counted.
-#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize, serde::Deserialize)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Default,
+    serde::Serialize,
+    serde::Deserialize,
+    schemars::JsonSchema,
+)]
 #[serde(deny_unknown_fields)]
 pub struct GuardStats {
     /// Commands applied.

@@ -10,7 +10,9 @@
 //! unseeded random source.
 
 use crate::experiment::bus::inproc::{BusCounters, InProcessBus};
+use crate::experiment::bus::BusEvent;
 use crate::experiment::node_loop::{ControllerLoop, Every, PlantLoop};
+use crate::experiment::nodes::{ControllerNode, PlantNode};
 use crate::experiment::scenario::{FaultKind, FaultTarget, NodeName, Scenario};
 use crate::experiment::trace::TraceRow;
 use ifoc_plant::electrical_torque;
@@ -30,7 +32,7 @@ impl Default for SimOptions {
 }
 
 /// A timestamped event of a run.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct Event {
     /// When (s).
     pub t: f64,
@@ -39,7 +41,7 @@ pub struct Event {
 }
 
 /// What a simulation returns besides its trace.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, schemars::JsonSchema)]
 pub struct SimOutcome {
     /// Plant steps integrated.
     pub steps: u64,
@@ -78,13 +80,48 @@ impl crate::experiment::node_loop::EventLog for Vec<Event> {
     }
 }
 
+/// What watches a simulation besides its trace: the nodes at every step, as the node processes
+/// publish them as telemetry, and the bus, as a monitor on a real bus logs it. Every method does
+/// nothing by default; [`simulate`] watches with [`Unobserved`], at no cost.
+pub trait Observer {
+    /// Whether it reads the bus ([`Observer::frame`]): only then is a monitor endpoint put on
+    /// the in-process bus.
+    fn wants_frames(&self) -> bool {
+        false
+    }
+    /// The plant at `t`, before its step from `t` (what the plant process publishes then).
+    fn plant_step(&mut self, _t: f64, _node: &PlantNode) {}
+    /// The controller at `t`, right after its period at `t` (what the controller process
+    /// publishes then).
+    fn controller_period(&mut self, _t: f64, _node: &ControllerNode) {}
+    /// A frame or error frame on the bus, as it reached the monitor at `t` (after the fault and
+    /// wire models: what every receiver gets).
+    fn frame(&mut self, _t: f64, _event: &BusEvent) {}
+}
+
+/// An [`Observer`] that watches nothing.
+pub struct Unobserved;
+
+impl Observer for Unobserved {}
+
 /// Runs a scenario to its end (or until the plant process is killed by a fault), calling `sink`
 /// with a trace row every `opts.decimation` plant steps, starting at t = 0.
 ///
 /// Both nodes run the loops the node processes run ([`crate::experiment::node_loop`]), on the in-process
 /// bus: the plant's step is split around the controller's period, which runs between the
 /// plant's sends and its reads.
-pub fn simulate(s: &Scenario, opts: &SimOptions, mut sink: impl FnMut(&TraceRow)) -> SimOutcome {
+pub fn simulate(s: &Scenario, opts: &SimOptions, sink: impl FnMut(&TraceRow)) -> SimOutcome {
+    simulate_observed(s, opts, sink, &mut Unobserved)
+}
+
+/// [`simulate`], with `observer` told of every node step and, if it wants them, every frame on
+/// the bus.
+pub fn simulate_observed(
+    s: &Scenario,
+    opts: &SimOptions,
+    mut sink: impl FnMut(&TraceRow),
+    observer: &mut impl Observer,
+) -> SimOutcome {
     let resolved = crate::experiment::nodes::resolve(s);
     let run = resolved.plant.config.run;
     let n_steps = resolved.plant.schedule.steps;
@@ -105,6 +142,7 @@ pub fn simulate(s: &Scenario, opts: &SimOptions, mut sink: impl FnMut(&TraceRow)
     let bus = InProcessBus::new(&s.faults, run, s.bus.bitrate);
     let mut plant = PlantLoop::new(&resolved.plant, bus.endpoint());
     let mut ctrl = ControllerLoop::new(&resolved.controller, bus.endpoint());
+    let mut monitor = observer.wants_frames().then(|| bus.endpoint());
     let mut events: Vec<Event> = Vec::new();
     let mut controller_alive = true;
     let mut control = Every::new(resolved.plant.schedule.control_every);
@@ -134,10 +172,17 @@ pub fn simulate(s: &Scenario, opts: &SimOptions, mut sink: impl FnMut(&TraceRow)
         let control_now = control.due();
         if controller_alive && control_now {
             let _ = ctrl.period(0, &mut events);
+            observer.controller_period(t, &ctrl.node);
         } else if !controller_alive {
             while ctrl.bus.poll().is_some() {}
         }
         let _ = plant.receive();
+        if let Some(m) = monitor.as_mut() {
+            while let Some((at, ev)) = m.poll_timed() {
+                observer.frame(at, &ev);
+            }
+        }
+        observer.plant_step(t, &plant.node);
         if trace.due() {
             let node = &plant.node;
             let x = node.motor().state;

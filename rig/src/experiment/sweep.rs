@@ -39,7 +39,7 @@ use serde::Serialize;
 pub const EXTRAPOLATION_TOLERANCE: f64 = 0.005;
 
 /// One run of the sweep.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct SweepPoint {
     /// Load ramp rate (N·m/s).
     pub rate_nm_s: f64,
@@ -53,7 +53,7 @@ pub struct SweepPoint {
 }
 
 /// The fit of `T_jump = T0 + a rate^p` with `a = s b` (module doc).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct DelayFit {
     /// Extrapolated jump load at zero rate (N·m).
     pub t0_nm: f64,
@@ -75,7 +75,7 @@ pub struct DelayFit {
 }
 
 /// What `rig sweep` reports.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, schemars::JsonSchema)]
 pub struct SweepReport {
     /// Scenario name.
     pub scenario: String,

@@ -7,7 +7,7 @@ use std::io::{self, Write};
 
 /// One recorded instant of a run. SI units. The fields are in the order of the CSV columns
 /// ([`CSV_HEADER`]): the CSV is written and read by position.
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct TraceRow {
     /// Simulated time (s).
     pub t: f64,
@@ -67,6 +67,43 @@ impl TraceRow {
 
 /// The number of columns of a trace.
 const COLUMNS: usize = 14;
+
+/// The one clock of a run's files, in every mode. The trace's `t_s`, every telemetry sample's
+/// `t` and the MCAP messages' publish time are run time t: simulated seconds from the rig's
+/// `Start`. The bus logs' stamps and the MCAP messages' log time are the same instants on the
+/// bus's clock, `epoch + t · wall_per_sim_s`: for a run on a bus, the UNIX time (CLOCK_REALTIME,
+/// which the kernel stamps received frames with) of the rig's `Start` and the wall seconds per
+/// simulated second (1 / `--time-scale`); for an in-process run, simulated time itself (epoch 0,
+/// one second per second), so that its files are the same for the same scenario. Foxglove,
+/// PlotJuggler and `rig can decode` line the MCAP and the bus log up by these stamps; the report
+/// says which base a run used (`extra.time_base`).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
+pub struct TimeBase {
+    /// UNIX time of t = 0 (ns); 0 for simulated time.
+    pub epoch_unix_ns: u64,
+    /// Wall seconds per simulated second.
+    pub wall_per_sim_s: f64,
+}
+
+impl TimeBase {
+    /// The in-process engine's: simulated time as the stamps.
+    pub const SIMULATED: TimeBase = TimeBase {
+        epoch_unix_ns: 0,
+        wall_per_sim_s: 1.0,
+    };
+
+    /// The stamp (ns on the bus's clock) of run time `t` (s); negative and non-finite times as
+    /// the epoch.
+    pub fn stamp_ns(&self, t: f64) -> u64 {
+        let d = t * self.wall_per_sim_s * 1e9;
+        let d = if d.is_finite() && d > 0.0 {
+            d.round() as u64
+        } else {
+            0
+        };
+        self.epoch_unix_ns.saturating_add(d)
+    }
+}
 
 /// The position of the column named `name` (its CSV name) in a row's [`TraceRow::values`].
 pub fn column(name: &str) -> Option<usize> {

@@ -701,7 +701,7 @@ impl Wire {
 /// What a [`Wire`] has delivered: counts, bus time and the offer-to-delivery delays of its
 /// data frames. Serialises with the delay histogram as `[µs, count]` pairs of its nonempty
 /// 1 µs buckets (the last bucket, [`DELAY_HISTOGRAM_US`], holds every longer delay).
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Serialize, schemars::JsonSchema)]
 pub struct WireStats {
     /// The bus's bitrate, bit/s.
     pub bitrate: u32,
@@ -852,7 +852,7 @@ impl WireStats {
 }
 
 /// The headline numbers of a [`WireStats`] ([`WireStats::summary`]).
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct WireSummary {
     /// Data frames delivered.
     pub frames: u64,

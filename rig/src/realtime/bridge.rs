@@ -58,7 +58,7 @@ pub struct BridgeArgs {
 }
 
 /// What the bridge adds to the plant's summary: the device's side.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct DeviceSide {
     /// The profile's name.
@@ -86,7 +86,7 @@ pub struct DeviceSide {
 }
 
 /// [`WatchdogInfo`] in a summary that reads back.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct WatchdogInfoSerde {
     /// Its pid.

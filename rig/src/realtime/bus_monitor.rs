@@ -229,7 +229,7 @@ pub fn monitor(
 
 /// Bus load figures of a run: frames per simulated second and the share of a 500 kbit/s and a
 /// 1 Mbit/s bus at full rate (time scale 1), without and with worst-case bit stuffing.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, schemars::JsonSchema)]
 pub struct BusLoad {
     /// Data frames the monitor saw.
     pub frames: u64,

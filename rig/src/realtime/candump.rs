@@ -57,7 +57,7 @@ pub struct Log {
 
 /// Frames of a log that cannot be the rig's (extended ids, remote frames, CAN FD): what other
 /// nodes on a shared bus send. Skipped and counted.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, schemars::JsonSchema)]
 pub struct OtherFrames {
     /// Data frames with a 29-bit id.
     pub extended: u64,

@@ -139,7 +139,7 @@ pub fn log_bus(
 }
 
 /// What `rig bench check` found.
-#[derive(Debug, Clone, serde::Serialize)]
+#[derive(Debug, Clone, serde::Serialize, schemars::JsonSchema)]
 pub struct CheckReport {
     /// The profile's name.
     pub profile: String,
@@ -271,7 +271,7 @@ pub struct HoldOptions {
 }
 
 /// Why a hold ended.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, schemars::JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum TripCause {
     /// It ran its time.
@@ -287,7 +287,7 @@ pub enum TripCause {
 }
 
 /// What `rig bench hold` did.
-#[derive(Debug, Clone, serde::Serialize)]
+#[derive(Debug, Clone, serde::Serialize, schemars::JsonSchema)]
 pub struct HoldReport {
     /// The profile's name.
     pub profile: String,
@@ -324,7 +324,7 @@ pub struct HoldReport {
 }
 
 /// The watchdog of an armed hold.
-#[derive(Debug, Clone, serde::Serialize)]
+#[derive(Debug, Clone, serde::Serialize, schemars::JsonSchema)]
 pub struct WatchdogInfo {
     /// Its process id.
     pub pid: u32,
@@ -561,7 +561,7 @@ pub struct WatchdogOptions {
 }
 
 /// What the watchdog did.
-#[derive(Debug, Clone, serde::Serialize)]
+#[derive(Debug, Clone, serde::Serialize, schemars::JsonSchema)]
 pub struct WatchdogReport {
     /// The profile's name.
     pub profile: String,

@@ -42,7 +42,7 @@ use std::sync::Arc;
 use std::time::Duration;
 
 /// What the gateway is given: the scenario's bus faults and its bus.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct GatewaySetup {
     /// The bus faults (`kill_process` is not one and is not given).
@@ -93,7 +93,7 @@ const FROM_CONTROLLER: usize = 1;
 const FROM_FAULT: usize = 2;
 
 /// What the gateway did, printed as JSON at its end: the same type on both sides of the pipe.
-#[derive(Debug, Clone, Serialize, Deserialize)]
+#[derive(Debug, Clone, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct GatewaySummary {
     /// Whether the rig's `Start` was seen.

@@ -192,7 +192,7 @@ struct RoundTrips {
 }
 
 /// Percentiles of a latency histogram (µs), as a node reports them.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct Latency {
     /// Samples.
@@ -218,7 +218,7 @@ impl Latency {
 }
 
 /// A node's receive counters by E2E class.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct RxCounts {
     /// Accepted in sequence.
@@ -259,7 +259,7 @@ impl From<&RxStats> for RxCounts {
 }
 
 /// One event a node reports, on the plant's clock.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct NodeEventEntry {
     /// When (s, simulated).
@@ -270,7 +270,7 @@ pub struct NodeEventEntry {
 
 /// What a node process prints as its last line and the rig reads back: the same type on both
 /// sides of the pipe.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct NodeSummary {
     /// "plant" or "controller".
@@ -403,57 +403,6 @@ fn finish(
     }
 }
 
-/// The plant's telemetry sample at `t`, before the step from `t` (the publisher sets `seq`):
-/// state, inputs and status copied; load and electrical torque left for [`complete_sample`].
-fn plant_snapshot(node: &PlantNode, t: f64, overruns: u64) -> PlantSample {
-    let x = node.motor().state;
-    let u = *node.applied();
-    let (state, fault) = node.status();
-    PlantSample {
-        seq: 0,
-        t,
-        x1: x.x1,
-        x2: x.x2,
-        w: x.w,
-        t_m: 0.0,
-        t_e: 0.0,
-        u1: u.u1,
-        u2: u.u2,
-        u3: u.u3,
-        overruns,
-        state: state as u8,
-        fault: fault as u8,
-    }
-}
-
-/// Fills in a snapshot's load (from the profile at its time) and electrical torque.
-fn complete_sample(sample: &mut PlantSample, node: &PlantNode, cursor: &mut ProfileCursor) {
-    let x = ifoc_plant::MotorState {
-        x1: sample.x1,
-        x2: sample.x2,
-        w: sample.w,
-    };
-    let u = ifoc_plant::MotorInputs {
-        u1: sample.u1,
-        u2: sample.u2,
-        u3: sample.u3,
-    };
-    sample.t_m = node.load_at(sample.t, cursor);
-    sample.t_e = ifoc_plant::electrical_torque(&node.motor().params, &x, &u);
-}
-
-/// The plant's complete telemetry sample at `t`.
-fn plant_sample(
-    node: &PlantNode,
-    t: f64,
-    overruns: u64,
-    cursor: &mut ProfileCursor,
-) -> PlantSample {
-    let mut s = plant_snapshot(node, t, overruns);
-    complete_sample(&mut s, node, cursor);
-    s
-}
-
 /// One step of [`periodic`], as its body sees it.
 #[derive(Debug, Clone, Copy)]
 struct Tick {
@@ -544,7 +493,7 @@ pub fn run_plant(
         let mut pending = false;
         let mut flush = |batch: &mut Vec<PlantSample>, node: &PlantNode| {
             for sample in batch.iter_mut() {
-                complete_sample(sample, node, &mut cursor);
+                sample.complete(node, &mut cursor);
                 publish(sample);
             }
             batch.clear();
@@ -591,7 +540,7 @@ pub fn run_plant(
                 if lp.done() {
                     break;
                 }
-                batch.push(plant_snapshot(&lp.node, lp.t(), 0));
+                batch.push(PlantSample::snapshot(&lp.node, lp.t(), 0));
                 status_due |= lp.k().is_multiple_of(status_every);
                 status_due |= lp.integrate(&mut out);
             }
@@ -614,7 +563,7 @@ pub fn run_plant(
             lp.bus.deliver_arrived_by(tick.arrived_by_ns);
             let overruns = out.overruns;
             let flow = lp.step(overruns, out, |node, t| {
-                publish(&mut plant_sample(node, t, overruns, &mut cursor));
+                publish(&mut PlantSample::of(node, t, overruns, &mut cursor));
             })?;
             Ok(flow == Flow::Go)
         })?;
@@ -822,22 +771,7 @@ pub fn controller_publisher(args: &NodeArgs) -> Result<impl FnMut(&ControllerNod
     let mut seq = 0u64;
     Ok(move |node: &ControllerNode, t: f64, overruns: u64| {
         let Some(p) = publisher.as_mut() else { return };
-        let c = node.last_command();
-        let (state, fault) = node.status();
-        let sample = ControllerSample {
-            seq,
-            t,
-            w_meas: node.speed(),
-            w_ref: node.w_ref(),
-            integral: node.ifoc().integral(),
-            u1: c.slip,
-            u2: c.i_d,
-            u3: c.i_q,
-            c1_hat: node.c1_hat(),
-            overruns,
-            state: state as u8,
-            fault: fault as u8,
-        };
+        let sample = ControllerSample::of(node, t, seq, overruns);
         let _ = p.publish(&sample);
         seq += 1;
     })

@@ -424,6 +424,9 @@ pub struct ProcessRun {
     pub wall_s: f64,
     /// The run identity.
     pub run_id: u32,
+    /// The clock of the run's files: the UNIX time of the rig's `Start`, and wall seconds per
+    /// simulated second.
+    pub time_base: crate::experiment::trace::TimeBase,
     /// The signal that interrupted the run (`SIGINT`, `SIGTERM`, `SIGHUP`), if one did.
     pub interrupted: Option<&'static str>,
     /// Why the run did not complete, one line each: a node that died without a `kill_process`
@@ -564,8 +567,10 @@ pub fn run_processes(
         )?),
         None => None,
     };
+    let clock = crate::realtime::telemetry::McapClock::on_bus(1.0 / opts.time_scale);
     let ropts = crate::realtime::telemetry::RecorderOptions {
         mcap: Some(dir.join("telemetry.mcap")),
+        mcap_clock: clock.clone(),
         trace: Some(crate::realtime::telemetry::TraceOptions {
             // A real plant's samples are its speed reports, each one kept.
             decimation: if external
@@ -749,6 +754,9 @@ pub fn run_processes(
     let start = Instant::now();
     let sim_now = |start: Instant| start.elapsed().as_secs_f64() * opts.time_scale;
     if started {
+        // t = 0 of every file of the run: the MCAP's log times from here, on the clock the
+        // kernel stamps the bus logs' frames with.
+        clock.start();
         rig_control(&mut port, &mut control, RigCommand::Start, opts.time_scale)?;
         tracing::info!(
             run_id = format_args!("{run_id:08x}"),
@@ -943,6 +951,7 @@ pub fn run_processes(
     });
     Ok(ProcessRun {
         run_id,
+        time_base: clock.time_base(),
         plant,
         controller,
         gateway: gateway.then(|| GatewayFigures {
@@ -1014,7 +1023,7 @@ fn judge_plant_kill(
 }
 
 /// What only a bus run has, beside the checks every run gets: the report's `extra`.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, schemars::JsonSchema)]
 pub struct BusRunFigures {
     /// The telemetry recorded and the clean-up of its shared memory.
     pub telemetry: TelemetryFigures,
@@ -1044,6 +1053,9 @@ pub struct BusRunFigures {
     pub lockstep: bool,
     /// The run identity every frame of the run is protected under (for `rig can … --run-id`).
     pub run_id: u32,
+    /// The clock of the run's files: `bus.log` stamps and MCAP log times are
+    /// `epoch_unix_ns + t · wall_per_sim_s` for run time t.
+    pub time_base: crate::experiment::trace::TimeBase,
     /// The scheduling policy of the rig's own threads.
     pub rig_policy: String,
     /// The real-time policy the rig was started with and left, if any.
@@ -1059,7 +1071,7 @@ pub struct BusRunFigures {
 }
 
 /// The gateway of a bus run.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, schemars::JsonSchema)]
 pub struct GatewayFigures {
     /// The plant's interface.
     pub plant_side: String,
@@ -1070,7 +1082,7 @@ pub struct GatewayFigures {
 }
 
 /// What the bus monitor on the controller's interface saw.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, schemars::JsonSchema)]
 pub struct ControllerSide {
     /// The interface.
     pub interface: String,
@@ -1081,7 +1093,7 @@ pub struct ControllerSide {
 }
 
 /// The telemetry of a bus run.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, schemars::JsonSchema)]
 pub struct TelemetryFigures {
     /// Plant samples recorded.
     pub plant_received: u64,
@@ -1104,7 +1116,7 @@ pub struct TelemetryFigures {
 }
 
 /// A dead run's state removed at the start.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, schemars::JsonSchema)]
 pub struct StaleRunRemoved {
     /// The rig process that owned it.
     pub rig_pid: u32,
@@ -1117,7 +1129,7 @@ pub struct StaleRunRemoved {
 }
 
 /// The jumps of a bus run against the in-process engine's on the same scenario.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, schemars::JsonSchema)]
 pub struct HilVsSim {
     /// Jumps in the bus run's trace.
     pub hil_jumps: usize,
@@ -1128,7 +1140,7 @@ pub struct HilVsSim {
 }
 
 /// One jump over the bus and in simulation.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, schemars::JsonSchema)]
 pub struct JumpComparison {
     /// Up or down (the bus run's).
     pub direction: crate::experiment::analysis::Direction,
@@ -1222,6 +1234,7 @@ pub fn run_and_evaluate(
         can_round_trip_us: crate::realtime::node_process::Latency::of(&pr.round_trip.hist),
         lockstep: opts.lockstep,
         run_id: pr.run_id,
+        time_base: pr.time_base,
         rig_policy: pr.rig_policy.0.clone(),
         rig_started_under: pr.rig_policy.1.clone(),
         wall_s: pr.wall_s,

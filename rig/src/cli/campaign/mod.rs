@@ -91,7 +91,7 @@ struct RawCase {
 }
 
 /// One variation of the base scenario.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct Case {
     /// Position in the campaign (grid points first, then the explicit cases).
     pub index: usize,
@@ -583,7 +583,7 @@ pub fn apply(base: &Scenario, case: &Case) -> Scenario {
 }
 
 /// One expectation's outcome, as a campaign keeps it.
-#[derive(Debug, Clone, Serialize, Deserialize)]
+#[derive(Debug, Clone, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct ExpectSummary {
     /// The check.
     pub kind: ExpectKind,
@@ -603,7 +603,7 @@ pub struct ExpectSummary {
 }
 
 /// One case's outcome, a line of `results.jsonl`: its full report is in its folder.
-#[derive(Debug, Clone, Serialize, Deserialize)]
+#[derive(Debug, Clone, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct CaseSummary {
     /// The case.
     pub case: Case,
@@ -654,6 +654,36 @@ impl CaseSummary {
     }
 }
 
+/// `campaign.json` as written (streamed by `results::Sink::finish`): the totals, the names of
+/// the cases not run, then every case's summary. Described here for its JSON Schema.
+#[derive(Debug, Clone, Deserialize, schemars::JsonSchema)]
+pub struct CampaignFile {
+    /// Campaign name.
+    pub name: String,
+    /// Base scenario file.
+    pub base: PathBuf,
+    /// Number of cases in the campaign.
+    pub cases: usize,
+    /// Cases that ran to the end.
+    pub run: usize,
+    /// Cases that are valid and whose expectations all held.
+    pub passed: usize,
+    /// The campaign stopped before every case ran.
+    pub interrupted: bool,
+    /// Why a case could not run, which stopped the campaign there.
+    pub aborted: Option<String>,
+    /// The cases that did not run, in campaign order.
+    pub not_run: Vec<String>,
+    /// Wall time of the whole campaign (s).
+    pub wall_s: f64,
+    /// Cases run per wall second.
+    pub cases_per_s: f64,
+    /// The process's peak resident memory (bytes), if the kernel says.
+    pub peak_rss_bytes: Option<u64>,
+    /// Every case that ran, in campaign order (the lines of `results.jsonl`).
+    pub results: Vec<CaseSummary>,
+}
+
 /// The whole campaign's totals, as `campaign.json` begins with them (its per-case results are
 /// on disk: `results.jsonl`, [`read_results`]).
 #[derive(Debug, Clone)]
@@ -701,17 +731,28 @@ pub fn run_case(base: &Scenario, case: &Case, decimation: u32) -> RunReport {
     let s = apply(base, case);
     // Streamed through the evaluator: a case holds no trace in memory.
     let mut eval = crate::experiment::checks::Evaluator::new(&s);
+    let wall = std::time::Instant::now();
     let outcome = simulate(&s, &SimOptions { decimation }, |r| eval.push(r));
+    let wall_s = wall.elapsed().as_secs_f64();
     eval.sim_events(&outcome.events);
+    let extra = crate::cli::run_folder::SimFigures {
+        realtime_factor: outcome.t_end / wall_s,
+        sim: outcome,
+        wall_s,
+        peak_rss_bytes: None,
+        run_id: crate::experiment::nodes::resolve(&s).plant.config.run,
+        time_base: crate::experiment::trace::TimeBase::SIMULATED,
+        recording: None,
+    };
     eval.finish(
         crate::experiment::checks::RunMode::Sim,
-        serde_json::json!({ "sim": outcome }),
+        serde_json::to_value(extra).expect("the figures serialize"),
     )
 }
 
 /// Which cases keep their trace and time-series plot (and, over the bus, their telemetry
 /// recording and bus logs) beside `report.json` and `summary.md`, which every case keeps.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, schemars::JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum Keep {
     /// The cases that failed or are not valid: what is needed to see why.

@@ -199,6 +199,12 @@ impl Core {
 impl Endpoint {
     /// Takes the next frame or error frame already due at the bus clock, if any.
     pub fn poll(&mut self) -> Option<BusEvent> {
+        self.poll_timed().map(|(_, ev)| ev)
+    }
+
+    /// The same, with the time it reached this endpoint (s): what a monitor on a real bus reads
+    /// as the kernel's receive stamp.
+    pub fn poll_timed(&mut self) -> Option<(f64, BusEvent)> {
         if self.pending.get() == 0 {
             return None;
         }
@@ -206,7 +212,7 @@ impl Endpoint {
         let now = c.now;
         let q = &mut c.queues[self.index];
         let f = match q.front() {
-            Some((t, _)) if *t <= now + 1e-12 => q.pop_front().map(|(_, f)| f),
+            Some((t, _)) if *t <= now + 1e-12 => q.pop_front(),
             _ => None,
         };
         self.pending.set(q.len());

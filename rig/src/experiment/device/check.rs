@@ -10,7 +10,7 @@ use super::profile::{DeviceProfile, Direction};
 use serde::Serialize;
 
 /// One check and its outcome.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct Verdict {
     /// The message it is about.
     pub message: String,

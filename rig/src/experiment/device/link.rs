@@ -35,7 +35,9 @@ pub enum Out {
 }
 
 /// Why the device was put in its safe state.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize, schemars::JsonSchema,
+)]
 #[serde(rename_all = "snake_case")]
 pub enum TripCause {
     /// The run reached its end.
@@ -61,7 +63,7 @@ impl TripCause {
 }
 
 /// A trip: why, when (s, wall time since the link started) and what exactly.
-#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize, schemars::JsonSchema)]
 pub struct Trip {
     /// The cause.
     pub cause: TripCause,
@@ -85,7 +87,16 @@ enum Phase {
 }
 
 /// Counts of what crossed the link.
-#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    Default,
+    PartialEq,
+    serde::Serialize,
+    serde::Deserialize,
+    schemars::JsonSchema,
+)]
 pub struct LinkCounts {
     /// Frames built for the device (commands, enable steps, trip frames).
     pub device_frames: u64,

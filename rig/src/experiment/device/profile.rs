@@ -66,7 +66,7 @@ pub struct ProfileError {
 }
 
 /// What the device plays in the loop.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum DeviceRole {
     /// A current-fed inverter and its motor: it takes the rig's current commands and answers
@@ -78,7 +78,7 @@ pub enum DeviceRole {
 }
 
 /// Which way a message goes.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum Direction {
     /// The rig sends it to the device.
@@ -88,7 +88,7 @@ pub enum Direction {
 }
 
 /// A checksum algorithm over a frame's bytes other than the checksum's own byte, in order.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum ChecksumKind {
     /// CRC-8 SAE J1850 (0x1D, init 0xFF, final XOR 0xFF) over `data_id` then the other bytes.
@@ -116,7 +116,7 @@ impl ChecksumKind {
 }
 
 /// A signal of a message, as a profile names it.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct SignalRef {
     /// The message's name in the DBC.
@@ -126,7 +126,7 @@ pub struct SignalRef {
 }
 
 /// A rig quantity in a device signal.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct QuantityRaw {
     /// The message's name in the DBC.
@@ -137,7 +137,7 @@ pub struct QuantityRaw {
     pub unit: String,
 }
 
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 struct QuantitiesRaw {
     slip: QuantityRaw,
@@ -146,7 +146,7 @@ struct QuantitiesRaw {
     speed: QuantityRaw,
 }
 
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 struct ChecksumRaw {
     signal: String,
@@ -155,7 +155,7 @@ struct ChecksumRaw {
     data_id: Vec<u8>,
 }
 
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 struct MessageRaw {
     name: String,
@@ -170,7 +170,7 @@ struct MessageRaw {
 }
 
 /// A value of an enable or status signal: a value-table label or a raw number.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(untagged)]
 pub enum Level {
     /// A label of the signal's value table.
@@ -179,7 +179,7 @@ pub enum Level {
     Raw(i64),
 }
 
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 struct StepRaw {
     set: Level,
@@ -187,7 +187,7 @@ struct StepRaw {
     hold: Option<f64>,
 }
 
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 struct EnableRaw {
     command: SignalRef,
@@ -204,7 +204,7 @@ struct EnableRaw {
 }
 
 /// `[limits]`: hard limits on what the rig sends, and on the speed it accepts.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct Limits {
     /// |i_d| at most (A).
@@ -222,7 +222,7 @@ pub struct Limits {
     pub i_d_rate: Option<f64>,
 }
 
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 struct ProfileRaw {
     name: String,

@@ -12,7 +12,7 @@ use super::profile::{DeviceMessage, DeviceProfile};
 use ifoc_protocol::dbc::DbcMessage;
 
 /// Why the watchdog acts, or stands down.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, schemars::JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum Verdict {
     /// The rig ended and its last command had the device disabled (or it never enabled it):

@@ -3,7 +3,7 @@
 use super::*;
 
 /// Kinds of check on a run.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum ExpectKind {
     /// A jump to the upper branch on a rising load near the predicted upper fold.
@@ -56,7 +56,7 @@ impl ExpectKind {
 }
 
 /// A node, as an expectation names it.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum NodeName {
     /// The plant emulator.
@@ -76,7 +76,7 @@ impl NodeName {
 }
 
 /// One `[[expect]]` entry.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct Expect {
     /// The check.

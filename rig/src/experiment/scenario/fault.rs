@@ -4,7 +4,7 @@
 use super::*;
 
 /// Kinds of fault the rig can inject, as scenario data (what each does: [`crate::experiment::faults`]).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum FaultKind {
     /// Frames of `target` are not delivered for `duration`.
@@ -88,7 +88,7 @@ enum TargetKind {
 ///
 /// Read through `RawFault`: its `target` is resolved then, against its kind, so that a
 /// name that means nothing is refused where the file is read (at the entry).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(try_from = "RawFault")]
 pub struct Fault {
     /// What happens.
@@ -135,7 +135,7 @@ pub struct Fault {
 }
 
 /// A `[[fault]]` entry as written, its `target` still a name: what [`Fault`] is read from.
-#[derive(Deserialize)]
+#[derive(Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 struct RawFault {
     kind: FaultKind,

@@ -289,7 +289,7 @@ impl<'de> de::DeserializeSeed<'de> for InRange<'_> {
 }
 
 /// `[rates]`: sampling of the plant integrator, the controller and the speed feedback.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct Rates {
     /// Plant integration rate (Hz).
@@ -314,7 +314,7 @@ impl Default for Rates {
 }
 
 /// `[safety]`: receive timeouts after which a node goes to its safe state.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct Safety {
     /// The plant zeroes its currents if no valid command arrived for this long (s).
@@ -335,7 +335,7 @@ impl Default for Safety {
 }
 
 /// `[initial]`: the state at t = 0.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct InitialState {
     /// q-axis rotor flux (Wb).
@@ -394,7 +394,9 @@ struct RawScenario {
 }
 
 /// The `[bus]` section: the wire between the nodes.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, schemars::JsonSchema,
+)]
 #[serde(deny_unknown_fields)]
 pub struct Bus {
     /// The bitrate (bit/s) of the wire model ([`crate::experiment::wire`]): each frame takes its stuffed
@@ -408,7 +410,7 @@ pub struct Bus {
 pub const BITRATES: std::ops::RangeInclusive<u32> = 10_000..=1_000_000;
 
 /// A validated scenario.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct Scenario {
     /// Short name (the file stem by default).
     pub name: String,

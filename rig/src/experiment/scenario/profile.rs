@@ -4,7 +4,7 @@
 use super::*;
 
 /// What a profile segment does.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum SegmentKind {
     /// Keep the value.
@@ -16,7 +16,7 @@ pub enum SegmentKind {
 }
 
 /// One piece of a profile.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct Segment {
     /// Start time (s).
@@ -35,7 +35,7 @@ pub struct Segment {
 /// A signal over time: a constant, or an initial value and segments tiling time. (A scenario
 /// reads it through [`RawProfile`], which also takes a bare number; the derived
 /// `Deserialize` reads the form `Serialize` writes, as in the nodes' setups.)
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct Profile {
     /// Value at t = 0.

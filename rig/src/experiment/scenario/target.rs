@@ -84,6 +84,19 @@ impl fmt::Display for FaultTarget {
     }
 }
 
+impl schemars::JsonSchema for FaultTarget {
+    fn schema_name() -> std::borrow::Cow<'static, str> {
+        "FaultTarget".into()
+    }
+
+    fn json_schema(_: &mut schemars::SchemaGenerator) -> schemars::Schema {
+        schemars::json_schema!({
+            "type": "string",
+            "description": "A process (\"plant\", \"controller\") or a message or signal by its DBC name."
+        })
+    }
+}
+
 impl Serialize for FaultTarget {
     fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
         s.serialize_str(self.name())
@@ -183,7 +196,7 @@ fn names() -> String {
 }
 
 /// The classes a node's E2E receiver counts, as a `detected` expectation names them.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum E2eClass {
     /// A frame whose CRC (over the run identity too) does not match.

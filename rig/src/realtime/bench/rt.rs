@@ -35,7 +35,7 @@ pub const RAW_REQUEST_ID: u32 = 0x100;
 pub const RAW_REPLY_ID: u32 = 0x101;
 
 /// p50, p99 and maximum of a latency distribution (µs).
-#[derive(Debug, Clone, Copy, Serialize, PartialEq)]
+#[derive(Debug, Clone, Copy, Serialize, PartialEq, schemars::JsonSchema)]
 pub struct Percentiles {
     /// Samples.
     pub count: u64,
@@ -256,7 +256,7 @@ pub fn raw_echo(
 }
 
 /// The rig's own figures, from the report of a `rig run --lockstep`.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, schemars::JsonSchema)]
 pub struct RigFigures {
     /// The controller loop's wake-up latency.
     pub wakeup: Percentiles,
@@ -302,7 +302,7 @@ pub fn rig_figures(report: &Value, run_dir: &Path) -> Result<RigFigures> {
 }
 
 /// One line of the comparison.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, schemars::JsonSchema)]
 pub struct Comparison {
     /// What is compared.
     pub what: String,
@@ -357,7 +357,7 @@ pub struct RtBenchOptions {
 }
 
 /// Everything `rig bench rt` measured.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, schemars::JsonSchema)]
 pub struct RtBenchReport {
     /// The loop period of all three (µs).
     pub period_us: f64,

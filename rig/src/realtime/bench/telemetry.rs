@@ -57,7 +57,7 @@ const U2_0: f64 = 4.0;
 const W_REF: f64 = 100.0;
 
 /// What the telemetry benchmark runs.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct TelemetryBenchOptions {
     /// Plant samples per second.
     pub plant_hz: f64,
@@ -86,7 +86,9 @@ impl Default for TelemetryBenchOptions {
 }
 
 /// What one publisher thread did.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, schemars::JsonSchema,
+)]
 pub struct PublishedCounts {
     /// Deadlines in the stream: rate × seconds.
     pub deadlines: u64,
@@ -103,7 +105,7 @@ pub struct PublishedCounts {
 }
 
 /// What the publisher side reports at its end (one JSON line on stdout of the publisher process).
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct PublisherReport {
     /// The plant stream.
     pub plant: PublishedCounts,
@@ -114,7 +116,7 @@ pub struct PublisherReport {
 }
 
 /// One stream as both sides saw it.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, schemars::JsonSchema)]
 pub struct StreamReport {
     /// What the publisher did.
     pub publisher: PublishedCounts,
@@ -127,7 +129,7 @@ pub struct StreamReport {
 }
 
 /// What the telemetry benchmark measured.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct TelemetryBenchReport {
     /// Plant samples per second asked for.
     pub plant_hz: f64,

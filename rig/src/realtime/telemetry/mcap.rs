@@ -7,7 +7,11 @@ use std::collections::BTreeMap;
 use std::fs::File;
 use std::io::BufWriter;
 use std::path::Path as StdPath;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Arc;
 use std::time::{Duration, Instant};
+
+use crate::experiment::trace::TimeBase;
 
 /// Why a sample could not be written to the MCAP file.
 #[derive(Debug, thiserror::Error)]
@@ -20,8 +24,65 @@ pub enum McapWriteError {
     Mcap(#[source] mcap::McapError),
 }
 
+/// How a recording stamps its messages' log times: the run's [`TimeBase`], whose epoch a run on
+/// a bus sets when the rig sends `Start` ([`McapClock::start`]); shared between the rig's
+/// supervision and the recorder's thread.
+#[derive(Debug, Clone)]
+pub struct McapClock {
+    epoch_unix_ns: Arc<AtomicU64>,
+    wall_per_sim_s: f64,
+}
+
+impl PartialEq for McapClock {
+    fn eq(&self, other: &Self) -> bool {
+        self.time_base() == other.time_base()
+    }
+}
+
+impl Default for McapClock {
+    fn default() -> Self {
+        Self::simulated()
+    }
+}
+
+impl McapClock {
+    /// Simulated time as the log time ([`TimeBase::SIMULATED`]).
+    pub fn simulated() -> Self {
+        McapClock {
+            epoch_unix_ns: Arc::new(AtomicU64::new(0)),
+            wall_per_sim_s: 1.0,
+        }
+    }
+
+    /// A run on a bus at `wall_per_sim_s` wall seconds per simulated second, its epoch set by
+    /// [`McapClock::start`].
+    pub fn on_bus(wall_per_sim_s: f64) -> Self {
+        McapClock {
+            epoch_unix_ns: Arc::new(AtomicU64::new(0)),
+            wall_per_sim_s,
+        }
+    }
+
+    /// t = 0 is now, on CLOCK_REALTIME: the instant the rig sends `Start`.
+    pub fn start(&self) {
+        let now = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX));
+        self.epoch_unix_ns.store(now, Ordering::Release);
+    }
+
+    /// The time base as it is now.
+    pub fn time_base(&self) -> TimeBase {
+        TimeBase {
+            epoch_unix_ns: self.epoch_unix_ns.load(Ordering::Acquire),
+            wall_per_sim_s: self.wall_per_sim_s,
+        }
+    }
+}
+
 pub(super) struct McapSink {
     pub(super) writer: mcap::Writer<BufWriter<File>>,
+    clock: McapClock,
     pub(super) plant: u16,
     pub(super) controller: u16,
     buf: Vec<u8>,
@@ -30,7 +91,17 @@ pub(super) struct McapSink {
 }
 
 /// How an MCAP file's chunks are compressed.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Eq,
+    Default,
+    serde::Serialize,
+    serde::Deserialize,
+    schemars::JsonSchema,
+)]
 #[serde(rename_all = "snake_case")]
 pub enum McapCompression {
     /// Stored as written.
@@ -46,6 +117,7 @@ impl McapSink {
         run_id: &str,
         flush_every: Duration,
         compression: McapCompression,
+        clock: McapClock,
     ) -> Result<Self, mcap::McapError> {
         let file = BufWriter::new(File::create(path)?);
         let mut writer = mcap::WriteOptions::new()
@@ -54,6 +126,10 @@ impl McapSink {
                 McapCompression::None => None,
                 McapCompression::Zstd => Some(mcap::Compression::Zstd),
             })
+            // zstd's fastest level on the recorder's own thread: no compression threads
+            // beside the real-time loops, and a recording no slower than the simulation.
+            .compression_level(1)
+            .compression_threads(0)
             .create(file)?;
         let meta = BTreeMap::from([("run_id".to_string(), run_id.to_string())]);
         let mut channel = |name: &str, schema: &str, topic: &str| {
@@ -75,6 +151,7 @@ impl McapSink {
         writer.flush()?;
         Ok(McapSink {
             writer,
+            clock,
             plant,
             controller,
             buf: Vec::with_capacity(512),
@@ -101,13 +178,13 @@ impl McapSink {
         self.buf.clear();
         cdr::serialize_into::<_, _, _, cdr::CdrLe>(&mut self.buf, s, cdr::Infinite)
             .map_err(McapWriteError::Encode)?;
-        let log_time = sim_time_ns(s.t());
         let header = mcap::records::MessageHeader {
             channel_id,
             // MCAP sequences are 32 bits; the full seq is in the message.
             sequence: s.seq() as u32,
-            log_time,
-            publish_time: log_time,
+            // The bus log's clock; the run time itself as the publish time.
+            log_time: self.clock.time_base().stamp_ns(s.t()),
+            publish_time: sim_time_ns(s.t()),
         };
         self.writer
             .write_to_known_channel(&header, &self.buf)

@@ -52,6 +52,7 @@ mod publisher;
 mod recorder;
 mod sample;
 mod service;
+mod sim_recording;
 #[cfg(test)]
 mod test_support;
 
@@ -59,7 +60,9 @@ pub use self::cleanup::{
     cleanup, cleanup_stale_runs, parse_proc_stat, proc_stat, runs_root, CleanupReport, ProcStat,
     RunOwner, StaleRun,
 };
-pub use self::mcap::{read_mcap_tolerant, McapCompression, McapContents, McapWriteError};
+pub use self::mcap::{
+    read_mcap_tolerant, McapClock, McapCompression, McapContents, McapWriteError,
+};
 pub use self::pairing::{to_trace_rows, TraceOptions};
 pub use self::publisher::{ControllerPublisher, PlantPublisher, PublishError, TelemetryPublisher};
 pub use self::recorder::{
@@ -67,3 +70,4 @@ pub use self::recorder::{
 };
 pub use self::sample::{ControllerSample, PlantSample, TelemetrySample};
 pub use self::service::{Backpressure, OpenError, TelemetryConfig, DEFAULT_BUFFER_SIZE};
+pub use self::sim_recording::{SimRecorded, SimRecording, SIM_IFACE};

@@ -36,6 +36,8 @@ pub struct RecorderOptions {
     pub mcap_flush: Duration,
     /// How the MCAP file's chunks are compressed (zstd by default).
     pub mcap_compression: super::mcap::McapCompression,
+    /// How the MCAP file's log times are stamped (the run's time base).
+    pub mcap_clock: super::mcap::McapClock,
 }
 
 impl Default for RecorderOptions {
@@ -49,6 +51,7 @@ impl Default for RecorderOptions {
             poll_interval: Duration::from_millis(5),
             mcap_flush: Duration::from_millis(500),
             mcap_compression: super::mcap::McapCompression::Zstd,
+            mcap_clock: super::mcap::McapClock::simulated(),
         }
     }
 }
@@ -180,8 +183,14 @@ impl Recorder {
             .map_err(OpenError::Subscriber)?;
         let mcap = match &opts.mcap {
             Some(p) => Some(
-                McapSink::create(p, cfg.run_id(), opts.mcap_flush, opts.mcap_compression)
-                    .map_err(OpenError::Mcap)?,
+                McapSink::create(
+                    p,
+                    cfg.run_id(),
+                    opts.mcap_flush,
+                    opts.mcap_compression,
+                    opts.mcap_clock.clone(),
+                )
+                .map_err(OpenError::Mcap)?,
             ),
             None => None,
         };

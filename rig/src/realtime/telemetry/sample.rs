@@ -1,11 +1,23 @@
 //! The fixed-size samples the nodes publish, one stream per type.
 
+use crate::experiment::nodes::{ControllerNode, PlantNode};
+use crate::experiment::scenario::ProfileCursor;
 use iceoryx2::prelude::*;
 use serde::{Deserialize, Serialize};
 
 /// What the plant did in one step, as it publishes it. SI units.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, ZeroCopySend)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Default,
+    Serialize,
+    Deserialize,
+    ZeroCopySend,
+    schemars::JsonSchema,
+)]
 #[type_name("ifoc::PlantSample")]
 pub struct PlantSample {
     /// Step counter: 0 for the first sample of a run, then one more per step.
@@ -38,7 +50,17 @@ pub struct PlantSample {
 
 /// What the controller did in one step, as it publishes it. SI units.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, ZeroCopySend)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Default,
+    Serialize,
+    Deserialize,
+    ZeroCopySend,
+    schemars::JsonSchema,
+)]
 #[type_name("ifoc::ControllerSample")]
 pub struct ControllerSample {
     /// Step counter: 0 for the first sample of a run, then one more per step.
@@ -67,6 +89,77 @@ pub struct ControllerSample {
     pub state: u8,
     /// [`ifoc_protocol::FaultCode`] as `u8` (`FaultCode::try_from` reads it back).
     pub fault: u8,
+}
+
+impl PlantSample {
+    /// The plant's sample at `t`, before its step from `t` (`seq` 0: the publisher sets it):
+    /// state, inputs and status copied; load and electrical torque left for
+    /// [`PlantSample::complete`].
+    pub fn snapshot(node: &PlantNode, t: f64, overruns: u64) -> PlantSample {
+        let x = node.motor().state;
+        let u = *node.applied();
+        let (state, fault) = node.status();
+        PlantSample {
+            seq: 0,
+            t,
+            x1: x.x1,
+            x2: x.x2,
+            w: x.w,
+            t_m: 0.0,
+            t_e: 0.0,
+            u1: u.u1,
+            u2: u.u2,
+            u3: u.u3,
+            overruns,
+            state: state as u8,
+            fault: fault as u8,
+        }
+    }
+
+    /// Fills in a snapshot's load (from the profile at its time) and electrical torque.
+    pub fn complete(&mut self, node: &PlantNode, cursor: &mut ProfileCursor) {
+        let x = ifoc_plant::MotorState {
+            x1: self.x1,
+            x2: self.x2,
+            w: self.w,
+        };
+        let u = ifoc_plant::MotorInputs {
+            u1: self.u1,
+            u2: self.u2,
+            u3: self.u3,
+        };
+        self.t_m = node.load_at(self.t, cursor);
+        self.t_e = ifoc_plant::electrical_torque(&node.motor().params, &x, &u);
+    }
+
+    /// The plant's complete sample at `t`.
+    pub fn of(node: &PlantNode, t: f64, overruns: u64, cursor: &mut ProfileCursor) -> PlantSample {
+        let mut s = PlantSample::snapshot(node, t, overruns);
+        s.complete(node, cursor);
+        s
+    }
+}
+
+impl ControllerSample {
+    /// The controller's sample `seq` at `t`, after its period at `t`.
+    pub fn of(node: &ControllerNode, t: f64, seq: u64, overruns: u64) -> ControllerSample {
+        let c = node.last_command();
+        let (state, fault) = node.status();
+        ControllerSample {
+            seq,
+            t,
+            w_meas: node.speed(),
+            w_ref: node.w_ref(),
+            integral: node.ifoc().integral(),
+            u1: c.slip,
+            u2: c.i_d,
+            u3: c.i_q,
+            c1_hat: node.c1_hat(),
+            overruns,
+            state: state as u8,
+            fault: fault as u8,
+        }
+    }
 }
 
 /// A sample type that travels as telemetry: one stream per type.
