@@ -1,7 +1,7 @@
 //! The command line: what a person or a CI job types and reads.
 //!
 //! It owns the typed arguments ([`args`]), the run folder ([`run_folder`]), human-readable
-//! reports ([`report`]) and plots ([`plot`]), campaigns ([`campaign`]), the `rig can` tools
+//! reports ([`report`]), the HTML pages of run and campaign folders ([`html`]) and plots ([`plot`]), campaigns ([`campaign`]), the `rig can` tools
 //! ([`cantool`]) and standard output that never panics ([`stdout`]). Dispatch from a parsed
 //! command to the layers below is in `main.rs`.
 //!
@@ -11,6 +11,7 @@
 pub mod args;
 pub mod campaign;
 pub mod cantool;
+pub mod html;
 pub mod plot;
 pub mod report;
 pub mod run_folder;

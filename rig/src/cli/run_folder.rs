@@ -1,4 +1,4 @@
-//! A run's output folder: `report.json`, `summary.md`, `trace.csv` and plots. The same layout
+//! A run's output folder: `report.json`, `summary.md`, `report.html`, `trace.csv` and plots. The same layout
 //! for every mode, so a campaign can aggregate folders from any of them.
 
 use crate::experiment::checks::RunReport;
@@ -12,6 +12,7 @@ use std::path::{Path, PathBuf};
 const RIG_FILES: &[&str] = &[
     MARKER,
     "report.json",
+    "report.html",
     "summary.md",
     "trace.csv",
     "timeseries.svg",
@@ -446,8 +447,9 @@ impl PlotEnvelope {
     }
 }
 
-/// Writes `report.json`, `summary.md` and the time-series plot of `plot_rows` into `dir`; the
-/// trace is written already. A plot that cannot be drawn is reported and loses nothing else.
+/// Writes `report.json`, `summary.md`, the time-series plot of `plot_rows` and `report.html`
+/// (the page, with the plot inline) into `dir`; the trace is written already. A plot that
+/// cannot be drawn is reported and loses nothing else.
 pub fn write_report(dir: &Path, report: &RunReport, plot_rows: &[TraceRow]) -> Result<RunFiles> {
     let files = RunFiles {
         dir: dir.to_path_buf(),
@@ -475,6 +477,8 @@ pub fn write_report(dir: &Path, report: &RunReport, plot_rows: &[TraceRow]) -> R
         .with_context(|| format!("cannot write {}", files.report.display()))?;
     std::fs::write(&files.summary, summary)
         .with_context(|| format!("cannot write {}", files.summary.display()))?;
+    // Last: the page links to the folder's files that exist.
+    crate::cli::html::write_run_page(dir, report)?;
     tracing::info!(
         report = %files.report.display(),
         summary = %files.summary.display(),

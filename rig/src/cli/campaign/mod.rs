@@ -411,6 +411,18 @@ impl Campaign {
         Ok(self)
     }
 
+    /// The parameters its cases set (grid axes and the explicit cases' keys), in [`KEYS`]
+    /// order: the columns of its table.
+    pub fn parameters(&self) -> Vec<String> {
+        KEYS.iter()
+            .filter(|k| {
+                self.axes.iter().any(|(a, _)| a == *k)
+                    || self.explicit.iter().any(|c| c.values.contains_key(**k))
+            })
+            .map(|k| (*k).to_string())
+            .collect()
+    }
+
     /// Whether there is no case (never for a campaign read from a file).
     pub fn is_empty(&self) -> bool {
         self.len() == 0
@@ -709,7 +721,7 @@ pub fn run_case(base: &Scenario, case: &Case, decimation: u32) -> RunReport {
     )
 }
 
-/// Which cases keep their trace and time-series plot (and, over the bus, their telemetry
+/// Which cases keep their trace, time-series plot and `report.html` (and, over the bus, their telemetry
 /// recording and bus logs) beside `report.json` and `summary.md`, which every case keeps.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize)]
 #[serde(rename_all = "snake_case")]
@@ -735,7 +747,8 @@ impl Keep {
 }
 
 /// The files of a bus case's folder that only [`Keep`] keeps.
-pub const BULKY_FILES: [&str; 5] = [
+pub const BULKY_FILES: [&str; 6] = [
+    "report.html",
     "trace.csv",
     "timeseries.svg",
     "telemetry.mcap",

@@ -5,7 +5,9 @@
 //! row to the summary table and its test cases to the JUnit body, the last two in hidden
 //! files beside it. At the end, `campaign.json`, `summary.md` and `junit.xml` are each written
 //! as a head carrying the totals (known only then) followed by the streamed body, copied from
-//! disk, and the hidden files are removed. What stays in memory is the totals and a short
+//! disk, and the hidden files are removed. `report.html` is made the same way: its table's rows
+//! (JSON) and the embedded plots of failing cases streamed to hidden files
+//! ([`crate::cli::html`]). What stays in memory is the totals and a short
 //! digest for the terminal.
 
 use super::{Campaign, CampaignReport, CaseSummary};
@@ -40,6 +42,8 @@ pub(super) struct Sink {
     /// The digest's rows: every row while at most [`DIGEST_ROWS`] ran, then failed ones only.
     digest_rows: Vec<String>,
     digest_failed: usize,
+    /// `report.html`, streamed.
+    page: crate::cli::html::CampaignPage,
 }
 
 fn create(dir: &Path, name: &str) -> anyhow::Result<BufWriter<File>> {
@@ -110,6 +114,7 @@ impl Sink {
             failures: 0,
             digest_rows: Vec::new(),
             digest_failed: 0,
+            page: crate::cli::html::CampaignPage::create(dir)?,
         })
     }
 
@@ -117,6 +122,7 @@ impl Sink {
     pub(super) fn push(&mut self, cr: &CaseSummary) -> anyhow::Result<()> {
         serde_json::to_writer(&mut self.jsonl, cr)?;
         self.jsonl.write_all(b"\n")?;
+        self.page.push(cr)?;
         self.run += 1;
         self.passed += usize::from(cr.passed);
 
@@ -260,13 +266,13 @@ impl Sink {
         Ok(())
     }
 
-    /// Writes `campaign.json`, `summary.md` and `junit.xml` for a campaign of which the cases
-    /// `0..ran` ran (the rest did not), and removes the hidden body files.
     /// Cases handed to [`Sink::push`] so far.
     pub(super) fn pushed(&self) -> usize {
         self.run
     }
 
+    /// Writes `campaign.json`, `summary.md`, `junit.xml` and `report.html` for a campaign of
+    /// which the cases `0..ran` ran (the rest did not), and removes the hidden body files.
     /// `aborted`: why a case could not run (the cases from it on did not), when one could not.
     pub(super) fn finish(
         mut self,
@@ -396,6 +402,21 @@ impl Sink {
         }
         writeln!(w, "</testsuites>")?;
         w.flush()?;
+        // report.html: the head with the totals, the streamed rows, a row per case not run.
+        self.page.finish(
+            &crate::cli::html::CampaignTotals {
+                name: &c.name,
+                base: &c.base_path,
+                cases: c.len(),
+                run: self.run,
+                passed: self.passed,
+                not_run,
+                aborted,
+                wall_s,
+                parameters: c.parameters(),
+            },
+            (ran..c.len()).map(|i| c.case(i)),
+        )?;
         for name in [ROWS, JUNIT_BODY] {
             std::fs::remove_file(dir.join(name))
                 .with_context(|| format!("cannot remove {}", dir.join(name).display()))?;
