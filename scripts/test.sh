@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # The rig's whole test suite, as CI runs it: formatting, lints (warnings denied), every unit and
-# end-to-end test, the scipy and cantools cross-checks, and the SocketCAN suite on vcan.
+# end-to-end test, the scipy, cantools and headless-Chromium cross-checks, and the SocketCAN
+# suite on vcan.
 #
 # The SocketCAN suite runs natively where the kernel can create a vcan interface, otherwise
 # inside a small VM booting Debian's kernel (scripts/vm/run.sh). If neither works, this script
@@ -23,6 +24,9 @@ export IFOC_PYTHON="$py"
 
 step "AUTO-07p for the continuation witness (apt, if missing)"
 bash scripts/crosscheck/auto07p_setup.sh
+
+step "Chromium and chromedriver for the HTML report witness (apt, if missing)"
+bash scripts/crosscheck/chromium_setup.sh
 
 step "cargo fmt --check"
 cargo fmt --all -- --check

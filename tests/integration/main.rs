@@ -6,6 +6,7 @@ mod dbc_witness;
 mod domains;
 mod faults;
 mod fuzz_corpus;
+mod html_report;
 mod layering;
 mod predict_cli;
 mod scenarios;
