@@ -37,7 +37,7 @@ pub const PAGE_ROWS: usize = 500;
 pub const EMBEDDED_PLOTS: usize = 20;
 
 /// Files of a run folder the run page links to, where they exist.
-const RUN_ARTEFACTS: [&str; 10] = [
+const RUN_ARTEFACTS: [&str; 11] = [
     "report.json",
     "summary.md",
     "trace.csv",
@@ -45,6 +45,7 @@ const RUN_ARTEFACTS: [&str; 10] = [
     "telemetry.mcap",
     "bus.log",
     "bus-controller.log",
+    "bus-device.log",
     "plant.json",
     "controller.json",
     "gateway.json",
@@ -61,9 +62,21 @@ const CASE_ARTEFACTS: [&str; 7] = [
     "bus.log",
 ];
 
-/// Text escaped for HTML, in element content and in quoted attribute values alike.
+/// Text escaped for HTML, in element content and in quoted attribute values alike; control
+/// characters other than tab, line feed and carriage return (which HTML text may not hold)
+/// replaced by U+FFFD.
 pub fn esc(s: &str) -> String {
-    quick_xml::escape::escape(s).into_owned()
+    let clean: String = s
+        .chars()
+        .map(|c| {
+            if c.is_control() && !matches!(c, '\t' | '\n' | '\r') {
+                '\u{FFFD}'
+            } else {
+                c
+            }
+        })
+        .collect();
+    quick_xml::escape::escape(clean.as_str()).into_owned()
 }
 
 /// JSON for a `<script type="application/json">` block: `<`, `>` and `&` (which JSON has only
@@ -706,6 +719,54 @@ mod tests {
             esc("<a href=\"x\">'&'</a>"),
             "&lt;a href=&quot;x&quot;&gt;&apos;&amp;&apos;&lt;/a&gt;"
         );
+    }
+
+    fn report_named(name: &str) -> RunReport {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenarios/fig4_kappa4_ramp.toml");
+        let mut s = crate::experiment::scenario::Scenario::from_file(&path).unwrap();
+        s.name = name.into();
+        s.description = "a <b>bold</b> claim & more".into();
+        // No row at all: a run that covered nothing, not valid.
+        crate::experiment::checks::evaluate(
+            &s,
+            crate::experiment::checks::RunMode::Sim,
+            &[],
+            serde_json::Value::Null,
+        )
+    }
+
+    #[test]
+    fn a_run_page_says_not_valid_first_and_escapes_the_names() {
+        let r = report_named("</script><script>alert(1)</script>");
+        let dir = std::env::temp_dir().join(format!("ifoc-html-{}-run", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        std::fs::write(dir.join("report.json"), "{}").unwrap();
+        let page = run_page(
+            &r,
+            Some("<?xml version=\"1.0\"?><svg id=\"s\"></svg>"),
+            &dir,
+        );
+        assert!(!page.contains("<script") && !page.contains("<b>"), "{page}");
+        assert!(page.contains("&lt;/script&gt;&lt;script&gt;alert(1)&lt;/script&gt;"));
+        assert!(page.contains("a &lt;b&gt;bold&lt;/b&gt; claim &amp; more"));
+        let verdict = page.find("id=\"verdict\"").unwrap();
+        assert!(
+            page[verdict..].starts_with(
+                "id=\"verdict\" class=\"verdict invalid\" data-verdict=\"invalid\">NOT VALID: "
+            ),
+            "{page}"
+        );
+        assert!(
+            verdict < page.find("<h2>Validity").unwrap(),
+            "the verdict first"
+        );
+        assert!(page.contains("<div class=\"plot\" id=\"plot\">\n<svg id=\"s\"></svg>"));
+        assert!(!page.contains("<?xml"));
+        // Links only to the files there.
+        assert!(page.contains("<a href=\"report.json\">") && !page.contains("trace.csv\">"));
+        let no_plot = run_page(&r, None, &dir);
+        assert!(no_plot.contains("No time-series plot."));
     }
 
     #[test]

@@ -1095,6 +1095,15 @@ mod tests {
                 .unwrap();
         assert_eq!(v["not_run"][2], "kappa=4.5");
         assert_eq!(v["results"].as_array().map(Vec::len), Some(0));
+        // The page says so, and lists every case as not run, with its parameter.
+        let html = std::fs::read_to_string(out.join("report.html")).unwrap();
+        assert!(
+            html.contains("data-verdict=\"interrupted\">INTERRUPTED: 0 of 3 cases ran"),
+            "{html}"
+        );
+        assert_eq!(html.matches("\"s\":\"not_run\"").count(), 3, "{html}");
+        assert!(html.contains("\"v\":{\"kappa\":4.5}"), "{html}");
+        assert!(html.contains("\"parameters\":[\"kappa\"]"), "{html}");
     }
 
     #[test]
@@ -1196,6 +1205,20 @@ mod tests {
             serde_json::from_str(&std::fs::read_to_string(dir.join("campaign.json")).unwrap())
                 .unwrap();
         assert!(v["results"][0]["wall_s"].is_null(), "a NaN is null in JSON");
+        // report.html: the names only inside the JSON block, `<` and `>` escaped there; the
+        // campaign's name escaped in the head; the case shown as not valid.
+        let html = std::fs::read_to_string(dir.join("report.html")).unwrap();
+        assert!(!html.contains("<x>") && !html.contains("<&>"), "{html}");
+        assert!(
+            html.contains("campaign c &lt;&amp;&gt; &quot;q&quot;"),
+            "{html}"
+        );
+        assert!(
+            html.contains("\"n\":\"a|b \\u003cx\\u003e \\u0026 \\\"y\\\""),
+            "{html}"
+        );
+        assert!(html.contains("\"s\":\"invalid\""), "{html}");
+        assert!(html.contains("<td class=\"num\">1</td><td class=\"num\">1</td><td class=\"num\">0</td><td class=\"num\">1</td><td class=\"num\">1</td><td class=\"num\">0</td>"), "counts: cases, run, passed, failed, not valid, not run: {html}");
     }
 
     #[test]
