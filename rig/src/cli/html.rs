@@ -12,7 +12,7 @@
 //! through `textContent`, never as markup.
 //!
 //! A campaign's page is written like its other files: the rows of its table, one JSON object per
-//! case, are streamed to a hidden body file as the cases finish ([`CampaignPage`]), and the page
+//! case, are streamed to a hidden body file as the cases finish (`CampaignPage`), and the page
 //! is its head, that body and its tail at the end. The table renders in pages of
 //! [`PAGE_ROWS`] rows, failing cases first, sortable by any column and filtered by text and
 //! result. The plots of the first [`EMBEDDED_PLOTS`] failing cases that kept theirs are
