@@ -950,6 +950,14 @@ mod tests {
         assert!(md.contains("**ABORTED**") && md.contains("second"), "{md}");
         let junit = std::fs::read_to_string(out.join("junit.xml")).unwrap();
         assert!(junit.contains("type=\"aborted\""), "{junit}");
+        let html = std::fs::read_to_string(out.join("report.html")).unwrap();
+        assert!(
+            html.contains(
+                "data-verdict=\"aborted\">ABORTED: 1 of 3 cases ran; the 2 others did not: "
+            ) && html.contains("vcan0"),
+            "{html}"
+        );
+        assert_eq!(html.matches("\"s\":\"not_run\"").count(), 2, "{html}");
     }
 
     fn write_tmp(name: &str, text: &str) -> PathBuf {
