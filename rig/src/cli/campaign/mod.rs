@@ -411,6 +411,18 @@ impl Campaign {
         Ok(self)
     }
 
+    /// The parameters its cases set (grid axes and the explicit cases' keys), in [`KEYS`]
+    /// order: the columns of its table.
+    pub fn parameters(&self) -> Vec<String> {
+        KEYS.iter()
+            .filter(|k| {
+                self.axes.iter().any(|(a, _)| a == *k)
+                    || self.explicit.iter().any(|c| c.values.contains_key(**k))
+            })
+            .map(|k| (*k).to_string())
+            .collect()
+    }
+
     /// Whether there is no case (never for a campaign read from a file).
     pub fn is_empty(&self) -> bool {
         self.len() == 0
@@ -750,7 +762,7 @@ pub fn run_case(base: &Scenario, case: &Case, decimation: u32) -> RunReport {
     )
 }
 
-/// Which cases keep their trace and time-series plot (and, over the bus, their telemetry
+/// Which cases keep their trace, time-series plot and `report.html` (and, over the bus, their telemetry
 /// recording and bus logs) beside `report.json` and `summary.md`, which every case keeps.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, schemars::JsonSchema)]
 #[serde(rename_all = "snake_case")]
@@ -776,7 +788,8 @@ impl Keep {
 }
 
 /// The files of a bus case's folder that only [`Keep`] keeps.
-pub const BULKY_FILES: [&str; 5] = [
+pub const BULKY_FILES: [&str; 6] = [
+    "report.html",
     "trace.csv",
     "timeseries.svg",
     "telemetry.mcap",
@@ -978,6 +991,14 @@ mod tests {
         assert!(md.contains("**ABORTED**") && md.contains("second"), "{md}");
         let junit = std::fs::read_to_string(out.join("junit.xml")).unwrap();
         assert!(junit.contains("type=\"aborted\""), "{junit}");
+        let html = std::fs::read_to_string(out.join("report.html")).unwrap();
+        assert!(
+            html.contains(
+                "data-verdict=\"aborted\">ABORTED: 1 of 3 cases ran; the 2 others did not: "
+            ) && html.contains("vcan0"),
+            "{html}"
+        );
+        assert_eq!(html.matches("\"s\":\"not_run\"").count(), 2, "{html}");
     }
 
     fn write_tmp(name: &str, text: &str) -> PathBuf {
@@ -1123,6 +1144,15 @@ mod tests {
                 .unwrap();
         assert_eq!(v["not_run"][2], "kappa=4.5");
         assert_eq!(v["results"].as_array().map(Vec::len), Some(0));
+        // The page says so, and lists every case as not run, with its parameter.
+        let html = std::fs::read_to_string(out.join("report.html")).unwrap();
+        assert!(
+            html.contains("data-verdict=\"interrupted\">INTERRUPTED: 0 of 3 cases ran"),
+            "{html}"
+        );
+        assert_eq!(html.matches("\"s\":\"not_run\"").count(), 3, "{html}");
+        assert!(html.contains("\"v\":{\"kappa\":4.5}"), "{html}");
+        assert!(html.contains("\"parameters\":[\"kappa\"]"), "{html}");
     }
 
     #[test]
@@ -1224,6 +1254,20 @@ mod tests {
             serde_json::from_str(&std::fs::read_to_string(dir.join("campaign.json")).unwrap())
                 .unwrap();
         assert!(v["results"][0]["wall_s"].is_null(), "a NaN is null in JSON");
+        // report.html: the names only inside the JSON block, `<` and `>` escaped there; the
+        // campaign's name escaped in the head; the case shown as not valid.
+        let html = std::fs::read_to_string(dir.join("report.html")).unwrap();
+        assert!(!html.contains("<x>") && !html.contains("<&>"), "{html}");
+        assert!(
+            html.contains("campaign c &lt;&amp;&gt; &quot;q&quot;"),
+            "{html}"
+        );
+        assert!(
+            html.contains("\"n\":\"a|b \\u003cx\\u003e \\u0026 \\\"y\\\""),
+            "{html}"
+        );
+        assert!(html.contains("\"s\":\"invalid\""), "{html}");
+        assert!(html.contains("<td class=\"num\">1</td><td class=\"num\">1</td><td class=\"num\">0</td><td class=\"num\">1</td><td class=\"num\">1</td><td class=\"num\">0</td>"), "counts: cases, run, passed, failed, not valid, not run: {html}");
     }
 
     #[test]
