@@ -79,7 +79,7 @@ enum Command {
         #[command(subcommand)]
         action: VcanAction,
     },
-    /// Talk to a CAN bus with the rig's message set: listen and decode, send, decode a log.
+    /// Talk to a CAN bus with the rig's message set: listen and decode, send, decode a log, convert logs.
     Can {
         #[command(subcommand)]
         action: CanAction,
@@ -330,6 +330,27 @@ enum VcanAction {
     },
 }
 
+/// A CAN log format.
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum LogFormat {
+    /// can-utils' candump log.
+    Candump,
+    /// Vector ASC.
+    Asc,
+    /// Vector BLF.
+    Blf,
+}
+
+impl From<LogFormat> for ifoc_rig::realtime::canlog::Format {
+    fn from(f: LogFormat) -> Self {
+        match f {
+            LogFormat::Candump => Self::Candump,
+            LogFormat::Asc => Self::Asc,
+            LogFormat::Blf => Self::Blf,
+        }
+    }
+}
+
 #[derive(Subcommand)]
 enum CanAction {
     /// Receive frames, check their E2E protection and print the decoded physical values.
@@ -374,7 +395,8 @@ enum CanAction {
         #[arg(long, default_value_t = 0)]
         run_id: u32,
     },
-    /// Decode a candump log (`candump -l`) with the rig's codec and E2E checks.
+    /// Decode a log with the rig's codec and E2E checks: candump (`.log`, `candump -l`), Vector
+    /// ASC (`.asc`) or BLF (`.blf`), by the extension or else the content.
     Decode {
         /// The log file.
         log: PathBuf,
@@ -389,6 +411,22 @@ enum CanAction {
         /// timeouts are judged on the run's time, not the log's wall time.
         #[arg(long, default_value_t = 1.0, value_parser = domain::parser("time_scale"))]
         time_scale: f64,
+    },
+    /// Convert a CAN log between candump (`.log`), Vector ASC (`.asc`) and BLF (`.blf`):
+    /// absolute times, channels, standard and extended ids, remote, CAN FD (BRS, ESI), error
+    /// frames and directions kept where the target holds them; what it cannot hold is counted on
+    /// stderr, and exit code 1 says frames were lost. OUT is written whole or not at all.
+    Convert {
+        /// The input log.
+        input: PathBuf,
+        /// The output log (never the input).
+        output: PathBuf,
+        /// The input's format (default: by its extension, else its content).
+        #[arg(long, value_enum)]
+        from: Option<LogFormat>,
+        /// The output's format (default: by its extension).
+        #[arg(long, value_enum)]
+        to: Option<LogFormat>,
     },
 }
 
@@ -1093,6 +1131,20 @@ fn run(cli: Cli) -> Result<ExitCode> {
             } => {
                 let bad = ifoc_rig::cli::cantool::decode_log(&log, json, run_id, time_scale)?;
                 Ok(exit::code(exit::of_check(bad == 0)))
+            }
+            CanAction::Convert {
+                input,
+                output,
+                from,
+                to,
+            } => {
+                let code = ifoc_rig::cli::canconvert::convert(
+                    &input,
+                    &output,
+                    from.map(Into::into),
+                    to.map(Into::into),
+                )?;
+                Ok(exit::code(code))
             }
         },
         Command::Sweep(args) => {

@@ -1,6 +1,7 @@
 //! End-to-end tests of the rig: one test binary made of modules.
 
 mod auto07p;
+mod canlog;
 mod crosscheck;
 mod dbc_witness;
 mod domains;

@@ -1,4 +1,4 @@
-//! `rig can …`: the message set on a live bus or in a candump log, for people and for
+//! `rig can …`: the message set on a live bus or in a log (candump, ASC, BLF), for people and for
 //! third-party witnesses (candump, cansend, cantools).
 
 use crate::experiment::bus::{BusEvent, Transport};
@@ -363,14 +363,50 @@ pub fn send(
     Ok(())
 }
 
-/// Decodes a candump log, printing every frame; returns how many frames were not `Ok`. A last
-/// line cut off before its line end (the log of a writer that was killed) is not decoded: it is
-/// reported on stderr (and as a `{"cut_line": …}` object with `json`) and counts as not `Ok`.
+/// Decodes a log (candump, ASC or BLF, by its extension or else its content), printing every
+/// frame; returns how many frames were not `Ok`. A last line cut off before its line end (the
+/// log of a writer that was killed) is not decoded: it is reported on stderr (and as a
+/// `{"cut_line": …}` object with `json`) and counts as not `Ok`. A malformed log is an error
+/// naming the file and the line (or byte offset), after the frames before it are printed.
 pub fn decode_log(path: &Path, json: bool, run: u32, time_scale: f64) -> Result<u64> {
-    let f = std::fs::File::open(path).with_context(|| format!("cannot open {}", path.display()))?;
-    let log = read_log_tolerant(std::io::BufReader::new(f))
-        .with_context(|| path.display().to_string())?;
-    let frames = log.frames;
+    use crate::realtime::canlog::Format;
+    let head = {
+        use std::io::Read;
+        let mut h = Vec::new();
+        std::fs::File::open(path)
+            .with_context(|| format!("cannot open {}", path.display()))?
+            .take(4096)
+            .read_to_end(&mut h)
+            .with_context(|| format!("cannot read {}", path.display()))?;
+        h
+    };
+    let format = Format::of_file(path, &head).unwrap_or(Format::Candump);
+    let (frames, other, cut, skipped, failed) = if format == Format::Candump {
+        let f =
+            std::fs::File::open(path).with_context(|| format!("cannot open {}", path.display()))?;
+        match read_log_tolerant(std::io::BufReader::new(f)) {
+            Ok(log) => (log.frames, log.other, log.cut, None, None),
+            Err(e) => {
+                // The frames before the bad line, decoded before the error is reported.
+                let (_, partial) = super::canconvert::read_log(path, Some(Format::Candump))?;
+                let (frames, other) = super::canconvert::rig_frames(&partial);
+                let e = anyhow!(e).context(path.display().to_string());
+                (frames, other, None, None, Some(e))
+            }
+        }
+    } else {
+        let (_, log) = super::canconvert::read_log(path, Some(format))?;
+        let (frames, other) = super::canconvert::rig_frames(&log);
+        let failed = log.error.as_ref().map(|e| {
+            anyhow!(
+                "{}: {e} (read as {}; the {} frames before it are decoded above)",
+                path.display(),
+                format.name(),
+                frames.len()
+            )
+        });
+        (frames, other, None, Some(log), failed)
+    };
     let mut written = Ok(());
     let mut insp = Inspector::for_run_at(run, time_scale);
     let (mut bad, stats) = decode_with(&mut insp, &frames, json, |line| {
@@ -379,8 +415,11 @@ pub fn decode_log(path: &Path, json: bool, run: u32, time_scale: f64) -> Result<
         }
     });
     written?;
+    if let Some(log) = &skipped {
+        super::canconvert::report_skipped(path, log);
+    }
     // Frames of other nodes on a shared bus: not the rig's, skipped and counted, not errors.
-    let o = log.other;
+    let o = other;
     if o.total() > 0 {
         eprintln!(
             "{}: {} frames of other nodes skipped ({} with 29-bit ids, {} remote, {} CAN FD)",
@@ -394,7 +433,10 @@ pub fn decode_log(path: &Path, json: bool, run: u32, time_scale: f64) -> Result<
             crate::outln!("{}", serde_json::json!({ "other_frames": o }))?;
         }
     }
-    if let Some(c) = &log.cut {
+    if let Some(e) = failed {
+        return Err(e);
+    }
+    if let Some(c) = &cut {
         bad += 1;
         eprintln!(
             "{}:{}: the last line is cut off before its line end ({:?}); not decoded",
@@ -408,6 +450,10 @@ pub fn decode_log(path: &Path, json: bool, run: u32, time_scale: f64) -> Result<
                 serde_json::json!({"cut_line": c.line, "text": c.text})
             )?;
         }
+    }
+    if let Some(log) = &skipped {
+        // A BLF object cut off at the end: frames lost, as a cut line is.
+        bad += log.frames_skipped();
     }
     if !json {
         eprintln!("{} frames, {bad} not ok; {stats}", frames.len());

@@ -2,7 +2,7 @@
 //!
 //! It owns the typed arguments ([`args`]), the run folder ([`run_folder`]), human-readable
 //! reports ([`report`]) and plots ([`plot`]), campaigns ([`campaign`]), the `rig can` tools
-//! ([`cantool`]) and standard output that never panics ([`stdout`]). Dispatch from a parsed
+//! ([`cantool`], log conversion in [`canconvert`]) and standard output that never panics ([`stdout`]). Dispatch from a parsed
 //! command to the layers below is in `main.rs`.
 //!
 //! It may use the real-time side ([`crate::realtime`]) and the experiment core
@@ -10,6 +10,7 @@
 
 pub mod args;
 pub mod campaign;
+pub mod canconvert;
 pub mod cantool;
 pub mod plot;
 pub mod report;

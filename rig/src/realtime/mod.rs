@@ -16,6 +16,7 @@ pub mod bench;
 pub mod bridge;
 pub mod bus_monitor;
 pub mod candump;
+pub mod canlog;
 pub mod device;
 pub mod gateway;
 pub mod logging;
