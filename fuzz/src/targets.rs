@@ -17,16 +17,19 @@ use ifoc_rig::experiment::bus::BusEvent;
 use ifoc_rig::experiment::scenario::{Profile, Scenario, ScenarioError};
 use ifoc_rig::experiment::trace::{read_csv, write_csv};
 use ifoc_rig::realtime::candump::{read_log, write_frame};
+use ifoc_rig::realtime::canlog::{self, Format, Location};
 use std::path::Path;
 use std::sync::OnceLock;
 
 /// The names of the targets, as in `fuzz_targets/` and `fuzz/corpus/<name>/`.
-pub const TARGETS: [&str; 6] = [
+pub const TARGETS: [&str; 8] = [
     "frame",
     "scenario",
     "scenario_toml",
     "campaign",
     "candump",
+    "asc",
+    "blf",
     "trace_csv",
 ];
 
@@ -38,6 +41,8 @@ pub fn run(name: &str, data: &[u8]) -> bool {
         "scenario" | "scenario_toml" => scenario(data),
         "campaign" => campaign(data),
         "candump" => candump(data),
+        "asc" => vector_log(Format::Asc, data),
+        "blf" => vector_log(Format::Blf, data),
         "trace_csv" => trace_csv(data),
         _ => return false,
     }
@@ -220,6 +225,48 @@ pub fn candump(data: &[u8]) {
             assert_eq!(back[0].t_us, lf.t_us);
         }
     }
+}
+
+/// An ASC or BLF log through its reader: an error names a line or offset inside the input;
+/// the records read are written back in the same format and read again unchanged (times to
+/// the µs, the resolution the writers keep; an error frame's direction, which neither format
+/// writes, apart), and `rig can decode`'s selection of them decodes.
+pub fn vector_log(format: Format, data: &[u8]) {
+    let log = canlog::read(format, data);
+    if let Some(e) = &log.error {
+        match e.at {
+            Location::Line(l) => {
+                assert!(
+                    (1..=data.split(|b| *b == b'\n').count()).contains(&l),
+                    "{e}"
+                )
+            }
+            Location::Offset(o) => assert!(o <= data.len() as u64, "{e}"),
+        }
+    }
+    let mut buf = std::io::Cursor::new(Vec::new());
+    let written = canlog::write(format, &log.records, &mut buf).expect("writes to memory");
+    assert_eq!(written.frames, log.records.len() as u64);
+    let back = canlog::read(format, buf.get_ref());
+    assert_eq!(
+        back.error,
+        None,
+        "{}",
+        String::from_utf8_lossy(buf.get_ref())
+    );
+    assert_eq!(back.records.len(), log.records.len());
+    for (a, b) in log.records.iter().zip(&back.records) {
+        assert_eq!(a.frame, b.frame);
+        assert_eq!(a.channel, b.channel);
+        assert_eq!(a.t_ns / 1000, b.t_ns / 1000, "{a:?} {b:?}");
+        if !matches!(a.frame, canlog::Frame::Error { .. }) {
+            assert_eq!(a.dir, b.dir);
+        }
+    }
+    let (frames, _) = ifoc_rig::cli::canconvert::rig_frames(&log);
+    let mut lines = 0;
+    let _ = decode_frames(&frames, true, |_| lines += 1);
+    assert_eq!(lines, frames.len());
 }
 
 /// Trace CSV text through the trace reader; what it reads is written and read back unchanged.

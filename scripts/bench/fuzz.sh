@@ -7,7 +7,7 @@
 #                              [--max-len B] [target...]
 #
 # Targets (fuzz/fuzz_targets/, entry functions in fuzz/src/targets.rs): frame, scenario,
-# scenario_toml, campaign, candump, trace_csv; all of them by default, one after another.
+# scenario_toml, campaign, candump, asc, blf, trace_csv; all of them by default, one after another.
 # Each runs N executions (default 10 000 000, or IFOC_FUZZ_RUNS; --max-time stops it earlier
 # after S seconds, and the executions reached are what is printed) on its corpus
 # fuzz/corpus/<target>/, which grows while it runs and is then minimized in place with
@@ -29,7 +29,7 @@ timeout=2
 rss_mb=2048
 max_len=4096
 max_time=0
-all_targets=(frame scenario scenario_toml campaign candump trace_csv)
+all_targets=(frame scenario scenario_toml campaign candump asc blf trace_csv)
 targets=()
 usage() { sed -n '5,7p' "$0" | sed 's/^# *//' >&2; exit 2; }
 while [[ $# -gt 0 ]]; do

@@ -72,6 +72,16 @@ fn corpus_candump() {
 }
 
 #[test]
+fn corpus_asc() {
+    replay("asc");
+}
+
+#[test]
+fn corpus_blf() {
+    replay("blf");
+}
+
+#[test]
 fn corpus_trace_csv() {
     replay("trace_csv");
 }

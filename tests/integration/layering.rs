@@ -17,12 +17,19 @@ const BYTE_ACCESS: [&str; 5] = [
     "from_le_bytes(",
 ];
 
-/// The one place outside `protocol` allowed to read raw bytes, and why.
-const ALLOWED: [(&str, &str, &str); 1] = [(
-    "rig/src/experiment/wire.rs",
-    ".data[",
-    "the wire model serialises a frame bit by bit, as a CAN controller does",
-)];
+/// The places outside `protocol` allowed to read raw bytes, and why.
+const ALLOWED: [(&str, &str, &str); 2] = [
+    (
+        "rig/src/experiment/wire.rs",
+        ".data[",
+        "the wire model serialises a frame bit by bit, as a CAN controller does",
+    ),
+    (
+        "rig/src/realtime/canlog/blf.rs",
+        "from_le_bytes(",
+        "the BLF file's own little-endian header and object fields (sizes, types, time stamps, ids); a frame's data is copied whole, never read as signals",
+    ),
+];
 
 fn rust_files(dir: &Path, out: &mut Vec<PathBuf>) {
     for e in std::fs::read_dir(dir).unwrap() {

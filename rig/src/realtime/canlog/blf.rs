@@ -78,10 +78,10 @@ fn systemtime_ns(st: [u16; 8]) -> u64 {
         .unwrap_or(0)
 }
 
-/// The SYSTEMTIME of `t_ns` (UTC, truncated to the ms); all zeros before 1990, as python-can
-/// writes a time that is no calendar date.
+/// The SYSTEMTIME of `t_ns` (UTC, truncated to the ms); all zeros for 0, a log without a date
+/// (which reads back as 0).
 fn systemtime(t_ns: u64) -> [u16; 8] {
-    if t_ns < 631_152_000_000_000_000 {
+    if t_ns == 0 {
         return [0; 8];
     }
     let dt = DateTime::from_timestamp((t_ns / 1_000_000_000) as i64, 0).unwrap_or_default();
