@@ -1,8 +1,10 @@
 //! The command line: what a person or a CI job types and reads.
 //!
 //! It owns the typed arguments ([`args`]), the run folder ([`run_folder`]), human-readable
-//! reports ([`report`]), the HTML pages of run and campaign folders ([`html`]) and plots ([`plot`]), campaigns ([`campaign`]), the `rig can` tools
-//! ([`cantool`]) and standard output that never panics ([`stdout`]). Dispatch from a parsed
+//! reports ([`report`]), the HTML pages of run and campaign folders ([`html`]) and plots
+//! ([`plot`]), campaigns ([`campaign`]), the `rig can` tools ([`cantool`], log conversion in
+//! [`canconvert`]), the JSON Schemas ([`schema`]) and standard output that never panics
+//! ([`stdout`]). Dispatch from a parsed
 //! command to the layers below is in `main.rs`.
 //!
 //! It may use the real-time side ([`crate::realtime`]) and the experiment core
@@ -10,6 +12,7 @@
 
 pub mod args;
 pub mod campaign;
+pub mod canconvert;
 pub mod cantool;
 pub mod html;
 pub mod plot;
