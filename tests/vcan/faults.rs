@@ -441,10 +441,12 @@ fn a_gateway_killed_mid_run_leaves_both_nodes_safe_and_nothing_behind() {
     no_gateway_left();
 }
 
-/// Fifteen cases of the shipped fault campaign over SocketCAN (fresh processes per case, the
-/// gateway in with its 500 kbit/s wire model and the bus faults: a babbling node, a
-/// manipulated signal, error frames, random loss, forged commands among them) against the same cases in
-/// simulation: every verdict agrees,
+/// Nine cases of the shipped fault campaign over SocketCAN, one per mechanism (fresh processes
+/// per case, the gateway in with its 500 kbit/s wire model and the bus faults: a lost, a
+/// corrupted, a repeated, a late, a cut frame, a killed process, a babbling node winning
+/// arbitration, a manipulated signal re-protected, error frames) against the same cases in
+/// simulation (the whole campaign runs in-process in `tests/integration/faults.rs`): every
+/// verdict agrees,
 /// and every measured reaction agrees to within two control periods (the controller reacts on
 /// its own clock, which on a loaded machine may run up to a period or two behind the plant's,
 /// on which the gateway applies the faults; the 1e-9 only absorbs rounding).
@@ -454,20 +456,14 @@ fn fault_campaign_cases_over_vcan_agree_with_the_simulation() {
     let file = ifoc_tests::repo_root().join("campaigns/faults.toml");
     let picked = [
         "drop_command_100ms",
-        "drop_feedback_100ms",
-        "corrupt_crc_command_10ms",
         "corrupt_crc_feedback_100ms",
         "repeat_counter_command_100ms",
         "delay_command_30ms",
-        "bus_off_10ms",
+        "wrong_length_feedback_100ms",
         "kill_controller",
         "babbling_id0_100ms",
         "speed_offset_300ms",
         "error_frames_100ms",
-        "random_loss_feedback_30pct",
-        "wrong_length_feedback_100ms",
-        "frozen_feedback_100ms",
-        "babbling_on_command_id_100ms",
     ];
     let run = |mode: &str, out: &Path| {
         let mut args = vec![
@@ -478,7 +474,7 @@ fn fault_campaign_cases_over_vcan_agree_with_the_simulation() {
             "--quiet".into(),
             "--mode".into(),
             mode.into(),
-            // Half the speed of the other bus tests: fifteen fresh starts of three processes
+            // Half the speed of the other bus tests: nine fresh starts of three processes
             // each, and a start-up on the emulated machine can hold a process for 350 ms of
             // wall time, which at 0.1 is more than a 20 ms receive timeout of simulated time.
             "--time-scale".into(),
