@@ -152,26 +152,28 @@ pub fn branch_diagram(path: &Path, cl: &ClosedLoop, r_max: f64) -> Result<(), Pl
         chart
             .configure_secondary_axes()
             .x_desc(LOAD_DESC)
-            .axis_desc_style((FONT, DESC_SIZE))
-            .label_style((FONT, LABEL_SIZE))
+            .axis_desc_style(font(DESC_SIZE))
+            .label_style(font(LABEL_SIZE))
+            .axis_style(pen(BLACK, 1))
+            .set_all_tick_mark_size(px(TICK))
             .x_label_formatter(&|v| num(*v))
             .draw()?;
 
         for run in runs {
             let pts = &run.points;
             if run.stable {
-                chart.draw_series(LineSeries::new(pts.iter().copied(), STABLE.stroke_width(3)))?;
+                chart.draw_series(LineSeries::new(pts.iter().copied(), pen(STABLE, 3)))?;
             } else {
                 chart.draw_series(DashedLineSeries::new(
                     pts.iter().copied(),
-                    9,
-                    6,
-                    UNSTABLE.stroke_width(3),
+                    upx(9),
+                    upx(6),
+                    pen(UNSTABLE, 3),
                 ))?;
             }
         }
 
-        let note = (FONT, NOTE_SIZE).into_font().color(&BLACK);
+        let note = font(NOTE_SIZE).color(&BLACK);
         for (at, lines) in &fold_text {
             let right = lines[0] == "upper fold";
             // The upper fold's text sits above its right (the lower branch arrives from the
@@ -183,24 +185,24 @@ pub fn branch_diagram(path: &Path, cl: &ClosedLoop, r_max: f64) -> Result<(), Pl
             };
             let style = note.clone().pos(Pos::new(anchor, VPos::Center));
             let marker = EmptyElement::at(*at)
-                + Circle::new((0, 0), 6, BLACK.filled())
-                + Text::new(lines[0].clone(), (dx, dy - 9), style.clone())
-                + Text::new(lines[1].clone(), (dx, dy + 9), style);
+                + Circle::new((0, 0), upx(6), BLACK.filled())
+                + Text::new(lines[0].clone(), (px(dx), px(dy - 9)), style.clone())
+                + Text::new(lines[1].clone(), (px(dx), px(dy + 9)), style);
             chart.draw_series(std::iter::once(marker))?;
         }
         let style = note.clone().pos(Pos::new(HPos::Right, VPos::Center));
         for (i, (h, lines)) in hopf.iter().zip(&hopf_text).enumerate() {
             let dy = -44 - 40 * i as i32;
             let marker = EmptyElement::at((h.r_star, h.r))
-                + TriangleMarker::new((0, 0), 9, HOPF_LOSE.filled())
-                + Text::new(lines[0].clone(), (-14, dy), style.clone())
-                + Text::new(lines[1].clone(), (-14, dy + 18), style.clone());
+                + TriangleMarker::new((0, 0), upx(9), HOPF_LOSE.filled())
+                + Text::new(lines[0].clone(), (px(-14), px(dy)), style.clone())
+                + Text::new(lines[1].clone(), (px(-14), px(dy + 18)), style.clone());
             chart.draw_series(std::iter::once(marker))?;
         }
         chart.draw_series(
             unlocated
                 .iter()
-                .map(|&p| Cross::new(p, 7, BLACK.stroke_width(3))),
+                .map(|&p| Cross::new(p, upx(7), pen(BLACK, 3))),
         )?;
         if data.folds.is_empty() && hopf.is_empty() {
             let msg = if kappa <= 3.0 {
@@ -325,12 +327,11 @@ mod tests {
             let data = figures::branch_diagram(&cl, 3.0, BRANCH_SAMPLES).unwrap();
             assert_eq!(svg.contains(marker), !data.unlocated.is_empty());
             // A cross is two lines; the legend's is one more cross.
+            let width = format!("stroke-width=\"{}\"", upx(3));
             let crosses = svg
                 .split('<')
                 .filter(|e| {
-                    e.starts_with("line")
-                        && e.contains("stroke=\"#000000\"")
-                        && e.contains("stroke-width=\"3\"")
+                    e.starts_with("line") && e.contains("stroke=\"#000000\"") && e.contains(&width)
                 })
                 .count();
             let legend = usize::from(!data.unlocated.is_empty());

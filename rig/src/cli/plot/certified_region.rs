@@ -89,9 +89,9 @@ pub fn certified_region(
         if tuned {
             chart.draw_series(DashedLineSeries::new(
                 [(1.0, t0), (1.0, t1)],
-                8,
-                6,
-                BLACK.stroke_width(2),
+                upx(8),
+                upx(6),
+                pen(BLACK, 2),
             ))?;
         }
         Ok(())

@@ -234,15 +234,14 @@ fn draw_locus(
                 .iter()
                 .map(|&k| (k, to_y(k.max(3.0), r_star)))
                 .collect();
-            chart.draw_series(DashedLineSeries::new(line, 8, 6, GREY.stroke_width(2)))?;
+            chart.draw_series(DashedLineSeries::new(line, upx(8), upx(6), pen(GREY, 2)))?;
         }
-        chart.draw_series(LineSeries::new(up.iter().copied(), UPPER.stroke_width(3)))?;
-        chart.draw_series(LineSeries::new(down.iter().copied(), LOWER.stroke_width(3)))?;
+        chart.draw_series(LineSeries::new(up.iter().copied(), pen(UPPER, 3)))?;
+        chart.draw_series(LineSeries::new(down.iter().copied(), pen(LOWER, 3)))?;
         let cusp = (3.0, to_y(3.0, cusp_r));
-        chart.draw_series(std::iter::once(Circle::new(cusp, 6, BLACK.filled())))?;
+        chart.draw_series(std::iter::once(Circle::new(cusp, upx(6), BLACK.filled())))?;
 
-        let centred = (FONT, note_size)
-            .into_font()
+        let centred = font(note_size)
             .color(&BLACK)
             .pos(Pos::new(HPos::Center, VPos::Center));
         for (label, (k, r_star)) in labels {
@@ -304,6 +303,38 @@ mod tests {
             ],
         );
         assert!(!nm.contains(R_STAR_DESC), "the N·m plot has a torque axis");
+        std::fs::remove_dir_all(dir).unwrap();
+    }
+
+    /// The flat tail of the upper fold curve (κ from 6.5 to 10, where it falls by about 0.01
+    /// in r*, some 6 px) is drawn smooth: on-screen heights that are not whole pixels and second
+    /// differences far below the ±1 px of a curve rounded to whole pixels.
+    #[test]
+    fn the_fold_curves_are_drawn_with_sub_pixel_coordinates() {
+        let dir = tmp_dir("fold-smooth");
+        let path = dir.join("fig1.svg");
+        fold_locus(&path, 10.0, None).unwrap();
+        let svg = read_svg(&path);
+        let curve = longest_polyline(&svg, UPPER);
+        assert_eq!(curve.len(), LOCUS_SAMPLES + 1);
+        let tail = &curve[curve.len() / 2..];
+        let fractional = tail
+            .iter()
+            .filter(|(_, y)| (y - y.round()).abs() > 1e-6)
+            .count();
+        assert!(
+            fractional > tail.len() / 2,
+            "{fractional} of {}",
+            tail.len()
+        );
+        let bend = tail
+            .windows(3)
+            .map(|w| (w[2].1 - 2.0 * w[1].1 + w[0].1).abs())
+            .fold(0.0, f64::max);
+        assert!(bend < 0.35, "second difference {bend} px");
+        for w in tail.windows(2) {
+            assert!((w[1].1 - w[0].1).abs() < 1.0, "{w:?}");
+        }
         std::fs::remove_dir_all(dir).unwrap();
     }
 

@@ -112,16 +112,15 @@ pub fn hopf_locus(
         )?;
         draw_fold_pieces(&mut chart, &up, &down)?;
         for (colour, _, pts) in &groups {
-            chart.draw_series(pts.iter().map(|&p| Circle::new(p, 4, colour.filled())))?;
+            chart.draw_series(pts.iter().map(|&p| Circle::new(p, upx(4), colour.filled())))?;
         }
         if let Some(gap) = fold_gap {
             chart.draw_series(std::iter::once(
                 EmptyElement::at((k0, y1))
                     + Text::new(
                         format!("Hopf loads within {gap:.1e} N·m of the lower fold"),
-                        (8, 6),
-                        (FONT, NOTE_SIZE)
-                            .into_font()
+                        (px(8), px(6)),
+                        font(NOTE_SIZE)
                             .color(&BLACK)
                             .pos(Pos::new(HPos::Left, VPos::Top)),
                     ),
@@ -131,8 +130,7 @@ pub fn hopf_locus(
             chart.draw_series(std::iter::once(Text::new(
                 format!("no Hopf point for T_m ≤ {} N·m", num(load_max_nm)),
                 ((k0 * k1).sqrt(), y0 + 0.5 * (y1 - y0)),
-                (FONT, NOTE_SIZE + 3)
-                    .into_font()
+                font(NOTE_SIZE + 3)
                     .color(&BLACK)
                     .pos(Pos::new(HPos::Center, VPos::Center)),
             )))?;
@@ -147,10 +145,11 @@ mod tests {
     use super::super::test_support::*;
     use super::*;
 
-    /// Hopf points drawn: filled circles of radius 4 (the legend's dots have radius 5).
+    /// Hopf points drawn: filled circles of radius 4 px (the legend's dots have radius 5 px).
     fn dots(svg: &str) -> usize {
+        let r = format!("r=\"{}\"", upx(4));
         svg.split('<')
-            .filter(|e| e.starts_with("circle") && e.contains("r=\"4\""))
+            .filter(|e| e.starts_with("circle") && e.contains(&r))
             .count()
     }
 

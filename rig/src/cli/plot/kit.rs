@@ -3,6 +3,14 @@
 //! positions, number labels, clipping, the fold curves drawn over a (κ, T_m) chart, and the
 //! checks of the inputs every plot shares. Drawing is done by `plotters` into an in-memory SVG,
 //! written to disk in one go.
+//!
+//! `plotters`' SVG backend takes whole-pixel coordinates, which would draw a slowly varying curve
+//! as stair steps. So every plot is drawn on a canvas [`SCALE`] times its display size, with every
+//! length (font sizes, stroke widths, margins, label areas, tick marks, marker sizes, dashes,
+//! offsets) scaled by [`SCALE`] here ([`px`], [`upx`], [`font`], [`pen`]), and the SVG root keeps
+//! the display size as `width`/`height` with a `viewBox` of the canvas: coordinates then have a
+//! resolution of 1/[`SCALE`] pixel on screen while fonts, line weights and layout stay those of
+//! the display size. Layout constants and [`Frame`] fields are in display pixels.
 
 use ifoc_theory::closed_loop::ClosedLoop;
 use ifoc_theory::figures::FoldLocus;
@@ -18,6 +26,28 @@ use std::path::{Path, PathBuf};
 pub const WIDTH: u32 = 800;
 /// Height of every theory plot (pixels).
 pub const HEIGHT: u32 = 600;
+/// Canvas pixels per display pixel: the resolution of the drawn coordinates is 1/`SCALE` px.
+pub const SCALE: u32 = 10;
+
+/// A length in display pixels as canvas pixels.
+pub(super) const fn px(v: i32) -> i32 {
+    v * SCALE as i32
+}
+
+/// A length in display pixels as canvas pixels (unsigned).
+pub(super) const fn upx(v: u32) -> u32 {
+    v * SCALE
+}
+
+/// The plots' font at `size` display pixels.
+pub(super) fn font(size: u32) -> FontDesc<'static> {
+    (FONT, f64::from(upx(size))).into_font()
+}
+
+/// A line of `colour` `width` display pixels wide.
+pub(super) fn pen<C: Color>(colour: C, width: u32) -> ShapeStyle {
+    colour.stroke_width(upx(width))
+}
 
 /// Why a plot could not be written. Every variant names the file concerned.
 #[derive(Debug, thiserror::Error)]
@@ -61,29 +91,31 @@ impl<E: std::error::Error + Send + Sync> From<DrawingAreaErrorKind<E>> for Fail 
 pub(super) type Area<'a> = DrawingArea<SVGBackend<'a>, Shift>;
 
 /// Renders the chart with `draw` above the legend strip into an in-memory SVG of
-/// [`WIDTH`] × [`HEIGHT`] and writes it to `path`.
+/// [`WIDTH`] × [`HEIGHT`] display pixels and writes it to `path`.
 pub(super) fn render(
     path: &Path,
     legend: &Legend,
     draw: impl FnOnce(&Area<'_>) -> Result<(), Fail>,
 ) -> Result<(), PlotError> {
     write_svg(path, (WIDTH, HEIGHT), |root| {
-        let (chart, strip) = root.split_vertically(HEIGHT - legend.height(WIDTH));
+        let (chart, strip) = root.split_vertically(upx(HEIGHT - legend.height(WIDTH)));
         draw(&chart)?;
         legend.draw(&strip, WIDTH)
     })
 }
 
-/// Renders `draw` on a white canvas of `size` pixels into an in-memory SVG and writes it to
-/// `path`.
+/// Renders `draw` on a white canvas of `size` display pixels (the area `draw` gets is
+/// [`SCALE`] times larger) into an in-memory SVG and writes it to `path`, the root's
+/// `width`/`height` the display size and its `viewBox` the canvas.
 pub(super) fn write_svg(
     path: &Path,
     size: (u32, u32),
     draw: impl FnOnce(&Area<'_>) -> Result<(), Fail>,
 ) -> Result<(), PlotError> {
     let mut svg = String::new();
+    let canvas = (upx(size.0), upx(size.1));
     {
-        let root = SVGBackend::with_string(&mut svg, size).into_drawing_area();
+        let root = SVGBackend::with_string(&mut svg, canvas).into_drawing_area();
         let drawn = (|| {
             root.fill(&WHITE)?;
             draw(&root)?;
@@ -95,6 +127,15 @@ pub(super) fn write_svg(
             reason,
         })?;
     }
+    let drawn = format!("<svg width=\"{}\" height=\"{}\" ", canvas.0, canvas.1);
+    let shown = format!("<svg width=\"{}\" height=\"{}\" ", size.0, size.1);
+    if !svg.starts_with(&drawn) {
+        return Err(PlotError::Draw {
+            path: path.to_owned(),
+            reason: format!("unexpected SVG root: {}", &svg[..svg.len().min(80)]),
+        });
+    }
+    let svg = svg.replacen(&drawn, &shown, 1);
     std::fs::write(path, svg).map_err(|source| PlotError::Io {
         path: path.to_owned(),
         source,
@@ -121,8 +162,10 @@ pub(super) const DESC_SIZE: u32 = 18;
 pub(super) const LABEL_SIZE: u32 = 15;
 pub(super) const NOTE_SIZE: u32 = 15;
 
-/// Chart layout shared by all plots (pixels).
+/// Chart layout shared by all plots (display pixels).
 pub(super) const MARGIN: u32 = 15;
+/// Length of the tick marks (display pixels; `plotters`' default at display size).
+pub(super) const TICK: i32 = 5;
 pub(super) const X_AREA: u32 = 50;
 pub(super) const Y_AREA: u32 = 65;
 /// Approximate width of the plotting area, for label placement and tick spacing.
@@ -197,9 +240,9 @@ impl Legend {
         }
     }
 
-    /// Draws the strip, centred, into `area` of width `strip_w` pixels.
+    /// Draws the strip, centred, into `area` of width `strip_w` display pixels.
     pub(super) fn draw(&self, area: &Area<'_>, strip_w: u32) -> Result<(), Fail> {
-        let font = (FONT, LABEL_SIZE).into_font().color(&BLACK);
+        let font = font(LABEL_SIZE).color(&BLACK);
         for (k, row) in self.rows(strip_w).iter().enumerate() {
             let width: i32 = row
                 .iter()
@@ -210,29 +253,27 @@ impl Legend {
             let y = 6 + LEGEND_ROW / 2 + LEGEND_ROW * k as i32;
             for &i in row {
                 let (swatch, label) = &self.0[i];
-                let mid = (x + SWATCH_W / 2, y);
+                let at = |dx: i32, dy: i32| (px(x + dx), px(y + dy));
+                let line = vec![at(0, 0), at(SWATCH_W, 0)];
+                let mid = at(SWATCH_W / 2, 0);
                 match *swatch {
-                    Swatch::Line(c, w) => area.draw(&PathElement::new(
-                        vec![(x, y), (x + SWATCH_W, y)],
-                        c.stroke_width(w),
-                    ))?,
-                    Swatch::Dashed(c, w) => area.draw(&DashedPathElement::new(
-                        vec![(x, y), (x + SWATCH_W, y)],
-                        6,
-                        4,
-                        c.stroke_width(w),
-                    ))?,
+                    Swatch::Line(c, w) => area.draw(&PathElement::new(line, pen(c, w)))?,
+                    Swatch::Dashed(c, w) => {
+                        area.draw(&DashedPathElement::new(line, upx(6), upx(4), pen(c, w)))?
+                    }
                     Swatch::Fill(c, a) => area.draw(&Rectangle::new(
-                        [(x, y - 7), (x + SWATCH_W, y + 7)],
+                        [at(0, -7), at(SWATCH_W, 7)],
                         c.mix(a).filled(),
                     ))?,
-                    Swatch::Dot(c) => area.draw(&Circle::new(mid, 5, c.filled()))?,
-                    Swatch::Triangle(c) => area.draw(&TriangleMarker::new(mid, 8, c.filled()))?,
-                    Swatch::Cross(c) => area.draw(&Cross::new(mid, 6, c.stroke_width(3)))?,
+                    Swatch::Dot(c) => area.draw(&Circle::new(mid, upx(5), c.filled()))?,
+                    Swatch::Triangle(c) => {
+                        area.draw(&TriangleMarker::new(mid, upx(8), c.filled()))?
+                    }
+                    Swatch::Cross(c) => area.draw(&Cross::new(mid, upx(6), pen(c, 3)))?,
                 }
                 area.draw(&Text::new(
                     label.as_str(),
-                    (x + SWATCH_W + 8, y),
+                    at(SWATCH_W + 8, 0),
                     font.clone().pos(Pos::new(HPos::Left, VPos::Center)),
                 ))?;
                 x += Self::entry_px(label) + ENTRY_GAP;
@@ -420,8 +461,9 @@ pub(super) fn check_kappa_range(
     Ok(())
 }
 
-/// The frame of a chart: its caption, margins, label areas, axis descriptions and tick labels.
-/// [`Frame::new`] is the frame of the 800 × 600 theory plots; the time series changes fields.
+/// The frame of a chart: its caption, margins, label areas, axis descriptions and tick labels,
+/// all sizes in display pixels. [`Frame::new`] is the frame of the 800 × 600 theory plots; the
+/// time series changes fields.
 pub(super) struct Frame<'t> {
     /// The caption above the chart, if any.
     pub caption: Option<&'t str>,
@@ -505,20 +547,34 @@ impl<'t> Frame<'t> {
         X: AsRangedCoord<Value = f64>,
         Y: AsRangedCoord<Value = f64>,
     {
-        let mut builder = ChartBuilder::on(area);
+        let [top, bottom, left, right] = self.margin.map(upx);
+        let mut top = top;
         if let Some(caption) = self.caption {
-            builder.caption(caption, (FONT, CAPTION_SIZE));
+            // Drawn as `ChartBuilder::caption` would at display size: centred inside the
+            // margins, `min(h/2, 5 px)` below the top margin and as far above the chart
+            // (`plotters` caps that padding at 5 canvas pixels, which would squeeze the title
+            // band on the larger canvas).
+            let style: TextStyle = font(CAPTION_SIZE).into();
+            let (_, h) = area.estimate_text_size(caption, &style)?;
+            let pad = (h / 2).min(upx(5));
+            let (w, _) = area.dim_in_pixel();
+            area.draw(&Text::new(
+                caption,
+                ((left + (w - left - right) / 2) as i32, (top + pad) as i32),
+                style.pos(Pos::new(HPos::Center, VPos::Top)),
+            ))?;
+            top += 2 * pad + h;
         }
-        let [top, bottom, left, right] = self.margin;
+        let mut builder = ChartBuilder::on(area);
         builder
             .margin_top(top)
             .margin_bottom(bottom)
             .margin_left(left)
             .margin_right(right)
-            .x_label_area_size(self.x_area)
-            .y_label_area_size(self.y_area);
+            .x_label_area_size(upx(self.x_area))
+            .y_label_area_size(upx(self.y_area));
         if self.top_x_area > 0 {
-            builder.top_x_label_area_size(self.top_x_area);
+            builder.top_x_label_area_size(upx(self.top_x_area));
         }
         Ok(builder.build_cartesian_2d(x, y)?)
     }
@@ -535,9 +591,12 @@ impl<'t> Frame<'t> {
     {
         let mut mesh = chart.configure_mesh();
         mesh.y_desc(self.y_desc)
-            .axis_desc_style((FONT, DESC_SIZE))
-            .label_style((FONT, LABEL_SIZE))
+            .axis_desc_style(font(DESC_SIZE))
+            .label_style(font(LABEL_SIZE))
             .y_label_formatter(&tick_label)
+            .axis_style(pen(BLACK, 1))
+            .bold_line_style(pen(BLACK.mix(0.2), 1))
+            .set_all_tick_mark_size(px(TICK))
             .light_line_style(WHITE.mix(0.0));
         if let Some(desc) = self.x_desc {
             mesh.x_desc(desc);
@@ -598,10 +657,7 @@ where
 {
     for (pieces, colour) in [(up, UPPER), (down, LOWER)] {
         for piece in pieces {
-            chart.draw_series(LineSeries::new(
-                piece.iter().copied(),
-                colour.stroke_width(3),
-            ))?;
+            chart.draw_series(LineSeries::new(piece.iter().copied(), pen(colour, 3)))?;
         }
     }
     Ok(())

@@ -96,3 +96,56 @@ pub(super) fn filled(svg: &str, tag: &str, colour: RGBColor) -> usize {
         .filter(|e| e.starts_with(tag) && e.contains(&hex))
         .count()
 }
+
+/// Display pixels per unit of the SVG's drawn coordinates: the root's `width` over the width of
+/// its `viewBox` (1/`SCALE` for the plots here).
+pub(super) fn display_scale(svg: &str) -> f64 {
+    let root = &svg[..svg.find('>').unwrap()];
+    let attr = |name: &str| -> String {
+        let at = root.find(&format!(" {name}=\"")).unwrap() + name.len() + 3;
+        root[at..at + root[at..].find('"').unwrap()].to_owned()
+    };
+    let width: f64 = attr("width").parse().unwrap();
+    let view: Vec<f64> = attr("viewBox")
+        .split_whitespace()
+        .map(|v| v.parse().unwrap())
+        .collect();
+    width / view[2]
+}
+
+/// The points of a `<polyline>` element of `svg` in display pixels (see [`display_scale`]).
+pub(super) fn polyline_xy(svg: &str, element: &str) -> Vec<(f64, f64)> {
+    let k = display_scale(svg);
+    element.split("points=\"").nth(1).map_or(Vec::new(), |p| {
+        p[..p.find('"').unwrap_or(0)]
+            .split_whitespace()
+            .map(|xy| {
+                let (x, y) = xy.split_once(',').unwrap();
+                (k * x.parse::<f64>().unwrap(), k * y.parse::<f64>().unwrap())
+            })
+            .collect()
+    })
+}
+
+/// The longest `<polyline>` stroked in `colour`, in display pixels.
+pub(super) fn longest_polyline(svg: &str, colour: RGBColor) -> Vec<(f64, f64)> {
+    stroked_elements(svg, colour)
+        .map(|e| polyline_xy(svg, e))
+        .max_by_key(Vec::len)
+        .unwrap_or_default()
+}
+
+/// The largest distance (display pixels) of `pts` from their least-squares line y = a + b x.
+pub(super) fn max_off_line(pts: &[(f64, f64)]) -> f64 {
+    let n = pts.len() as f64;
+    let (mx, my) = pts
+        .iter()
+        .fold((0.0, 0.0), |(sx, sy), (x, y)| (sx + x / n, sy + y / n));
+    let (sxy, sxx) = pts.iter().fold((0.0, 0.0), |(a, b), (x, y)| {
+        (a + (x - mx) * (y - my), b + (x - mx).powi(2))
+    });
+    let slope = sxy / sxx;
+    pts.iter()
+        .map(|(x, y)| (y - my - slope * (x - mx)).abs())
+        .fold(0.0, f64::max)
+}

@@ -325,12 +325,11 @@ pub fn run_timeseries(
     let plot_w = f64::from(TS_WIDTH - 2 * MARGIN - TS_Y_AREA);
 
     write_svg(path, (TS_WIDTH, TS_HEIGHT), |root| {
-        let (head, mut rest) = root.split_vertically(TS_CAPTION);
+        let (head, mut rest) = root.split_vertically(upx(TS_CAPTION));
         head.draw(&Text::new(
             title,
-            (TS_WIDTH as i32 / 2, TS_CAPTION as i32 / 2 + 2),
-            (FONT, CAPTION_SIZE)
-                .into_font()
+            (px(TS_WIDTH as i32 / 2), px(TS_CAPTION as i32 / 2 + 2)),
+            font(CAPTION_SIZE)
                 .color(&BLACK)
                 .pos(Pos::new(HPos::Center, VPos::Center)),
         ))?;
@@ -338,9 +337,9 @@ pub fn run_timeseries(
             let bottom = k + 1 == panels.len();
             let x_area = if bottom { X_AREA } else { TS_GAP };
             let strip = panel.legend.height(TS_WIDTH);
-            let (area, below) = rest.split_vertically(TS_GAP + plot_h + x_area + strip);
+            let (area, below) = rest.split_vertically(upx(TS_GAP + plot_h + x_area + strip));
             rest = below;
-            let (chart_area, legend_area) = area.split_vertically(TS_GAP + plot_h + x_area);
+            let (chart_area, legend_area) = area.split_vertically(upx(TS_GAP + plot_h + x_area));
             let (ya, yb) = panel.y_range;
             let frame = Frame {
                 caption: None,
@@ -357,34 +356,34 @@ pub fn run_timeseries(
             for &(level, colour) in &panel.levels {
                 chart.draw_series(DashedLineSeries::new(
                     [(t0, level), (t1, level)],
-                    10,
-                    6,
-                    colour.stroke_width(2),
+                    upx(10),
+                    upx(6),
+                    pen(colour, 2),
                 ))?;
             }
             for c in &panel.curves {
                 if c.dashed {
                     chart.draw_series(DashedLineSeries::new(
                         c.points.iter().copied(),
-                        8,
-                        6,
-                        c.colour.stroke_width(c.width),
+                        upx(8),
+                        upx(6),
+                        pen(c.colour, c.width),
                     ))?;
                 } else {
                     chart.draw_series(LineSeries::new(
                         c.points.iter().copied(),
-                        c.colour.stroke_width(c.width),
+                        pen(c.colour, c.width),
                     ))?;
                 }
             }
             for j in &shown {
                 chart.draw_series(LineSeries::new(
                     [(j.t_jump, ya), (j.t_jump, yb)],
-                    JUMP.stroke_width(2),
+                    pen(JUMP, 2),
                 ))?;
             }
             if panel.jump_labels {
-                let font = (FONT, NOTE_SIZE).into_font().color(&BLACK);
+                let font = font(NOTE_SIZE).color(&BLACK);
                 for (i, (t, note)) in notes.iter().enumerate() {
                     let dy = 4 + (JUMP_LABEL_ROW * i as u32) as i32;
                     let w = text_px(note, NOTE_SIZE);
@@ -405,12 +404,15 @@ pub fn run_timeseries(
                     };
                     let label = EmptyElement::at((at, yb))
                         + Rectangle::new(
-                            [(x0, dy), (x1, dy + JUMP_LABEL_ROW as i32 - 2)],
+                            [
+                                (px(x0), px(dy)),
+                                (px(x1), px(dy + JUMP_LABEL_ROW as i32 - 2)),
+                            ],
                             WHITE.mix(0.85).filled(),
                         )
                         + Text::new(
                             note.clone(),
-                            (dx, dy + (JUMP_LABEL_ROW as i32 - 2) / 2),
+                            (px(dx), px(dy + (JUMP_LABEL_ROW as i32 - 2) / 2)),
                             font.clone().pos(Pos::new(anchor, VPos::Center)),
                         );
                     chart.draw_series(std::iter::once(label))?;
@@ -532,6 +534,37 @@ mod tests {
             points >= 5 * (MAX_SERIES_POINTS / 2),
             "{points} points drawn"
         );
+        std::fs::remove_dir_all(dir).unwrap();
+    }
+
+    /// The slow load ramp (0.1 N·m/s, about 5 px per second on screen) is drawn as a straight
+    /// line, not as stair steps of whole pixels: its on-screen points take fractional values,
+    /// successive points differ by less than a pixel, and none is further than 0.2 px from the
+    /// line through them (rounding to whole pixels puts points up to 0.5 px off it).
+    #[test]
+    fn a_slow_ramp_is_drawn_with_sub_pixel_coordinates() {
+        let dir = tmp_dir("ts-smooth");
+        let path = dir.join("ramp.svg");
+        run_timeseries(&path, &ramp_rows(0.02), None, &[], "ramp").unwrap();
+        let svg = read_svg(&path);
+        // The load T_m, the longest black polyline (w_ref is drawn as dashes).
+        let ramp = longest_polyline(&svg, BLACK);
+        assert!(ramp.len() > 1000, "{} points", ramp.len());
+        let fractional = ramp
+            .iter()
+            .filter(|(_, y)| (y - y.round()).abs() > 1e-6)
+            .count();
+        assert!(
+            fractional > ramp.len() / 2,
+            "{fractional} of {} on-screen heights are not whole pixels",
+            ramp.len()
+        );
+        for w in ramp.windows(2) {
+            let (dx, dy) = (w[1].0 - w[0].0, w[1].1 - w[0].1);
+            assert!(dx > 0.0 && dx < 1.0 && dy.abs() < 1.0, "{w:?}");
+        }
+        let off = max_off_line(&ramp);
+        assert!(off < 0.2, "a point {off} px off the ramp's line");
         std::fs::remove_dir_all(dir).unwrap();
     }
 
