@@ -25,6 +25,29 @@ const MAX_SERIES_POINTS: usize = 4000;
 const MAX_JUMP_LABELS: usize = 4;
 /// Height of one jump annotation line (pixels).
 const JUMP_LABEL_ROW: u32 = 21;
+/// Jumps shown again in a zoom column right of the panels, each over [`zoom_window`].
+const MAX_ZOOMS: usize = 2;
+/// Width of one zoom column (pixels) and of its value-label area.
+const ZOOM_W: u32 = 300;
+const ZOOM_Y_AREA: u32 = 60;
+
+/// The time window of a jump's zoom: its transition `t_start … t_end` (from the analysis) with
+/// as much again on each side, so the transition fills the middle third; at least 0.2 s wide
+/// around `t_jump`, and inside the trace's `(t0, t1)`.
+fn zoom_window(j: &crate::experiment::analysis::Jump, (t0, t1): (f64, f64)) -> (f64, f64) {
+    let (a, b) = if j.t_start.is_finite() && j.t_end.is_finite() && j.t_end > j.t_start {
+        (j.t_start, j.t_end)
+    } else {
+        (j.t_jump, j.t_jump)
+    };
+    let d = (b - a).max(0.1);
+    let (lo, hi) = ((a - d).max(t0), (b + d).min(t1));
+    if hi > lo {
+        (lo, hi)
+    } else {
+        (t0, t1)
+    }
+}
 
 const SPEED: RGBColor = RGBColor(31, 119, 180);
 const IQ: RGBColor = RGBColor(214, 39, 40);
@@ -100,6 +123,11 @@ fn padded_range(values: impl IntoIterator<Item = f64>) -> (f64, f64) {
     (lo - 0.06 * span, hi + 0.06 * span)
 }
 
+/// A column of a trace row drawn as a curve.
+type Field = fn(&crate::experiment::trace::TraceRow) -> f64;
+/// A series of a panel: its column, colour, line width (px) and whether it is dashed.
+type Series = (Field, RGBColor, u32, bool);
+
 /// One drawn curve of a panel.
 struct Curve {
     points: Vec<(f64, f64)>,
@@ -112,6 +140,8 @@ struct Curve {
 struct Panel {
     y_desc: &'static str,
     y_range: (f64, f64),
+    /// Per zoom column, the value range and curves over its window.
+    zooms: Vec<((f64, f64), Vec<Curve>)>,
     curves: Vec<Curve>,
     /// Horizontal dashed lines: value and colour.
     levels: Vec<(f64, RGBColor)>,
@@ -132,7 +162,11 @@ struct Panel {
 /// Every jump of `jumps` inside the trace's time span is marked by a vertical line at its
 /// instant `t_jump` through all three panels and annotated in the torque panel with its
 /// direction and load ("jump up at T_m = 2.781 N·m"; at most four annotations, then a count).
-/// Each panel has its own legend under it; `title` is the figure's title.
+/// Each panel has its own legend under it; `title` is the figure's title. The first two jumps
+/// are shown again in zoom columns (300 px each, the figure widening to 1200 or 1500 px) right
+/// of the panels, over their transition `t_start … t_end` with as much again on each side, each
+/// panel's value range refitted to the window; the time series of a run without a jump stays
+/// 900 px wide.
 ///
 /// Long traces are decimated: each series is drawn with at most about 4000 points, keeping the
 /// smallest and largest sample of every run of consecutive samples (only one where they are less
@@ -212,8 +246,6 @@ pub fn run_timeseries(
         ));
     }
 
-    type Field = fn(&crate::experiment::trace::TraceRow) -> f64;
-
     let mut speed_legend = Legend::default();
     speed_legend.add(Swatch::Line(SPEED, 3), "rotor speed w");
     speed_legend.add(Swatch::Dashed(BLACK, 2), "speed reference w_ref");
@@ -260,59 +292,33 @@ pub fn run_timeseries(
 
     // A panel's value range holds all its samples (and levels); its curves are decimated with a
     // tolerance of about a pixel of that range.
-    let panel =
-        |y_desc, legend, fields: &[(Field, RGBColor, u32, bool)], levels: Vec<(f64, RGBColor)>| {
-            let y_range = padded_range(
-                rows.iter()
-                    .flat_map(|r| fields.iter().map(move |f| (f.0)(r)))
-                    .chain(levels.iter().map(|l| l.0)),
-            );
-            let tol = 0.8 * (y_range.1 - y_range.0) / f64::from(plot_h.max(1));
-            let curves = fields
-                .iter()
-                .map(|&(y, colour, width, dashed)| {
-                    let ys: Vec<f64> = rows.iter().map(y).collect();
-                    Curve {
-                        points: min_max_indices(&ys, MAX_SERIES_POINTS, tol)
-                            .into_iter()
-                            .map(|i| (rows[i].t, ys[i]))
-                            .collect(),
-                        colour,
-                        width,
-                        dashed,
-                    }
-                })
-                .collect();
-            Panel {
-                y_desc,
-                y_range,
-                curves,
-                levels,
-                legend,
-                jump_labels: false,
-            }
-        };
-    let speed = panel(
-        SPEED_DESC,
-        speed_legend,
-        &[(|r| r.w, SPEED, 3, false), (|r| r.w_ref, BLACK, 2, true)],
-        Vec::new(),
-    );
-    let currents = panel(
-        CURRENT_DESC,
-        current_legend,
-        &[(|r| r.u2, ID, 2, false), (|r| r.u3, IQ, 2, false)],
-        Vec::new(),
-    );
-    let mut torque = panel(
-        TORQUE_DESC,
-        torque_legend,
-        &[
-            (|r| r.t_e, TORQUE_E, 3, false),
-            (|r| r.t_m, BLACK, 2, false),
-        ],
-        levels,
-    );
+    let panel = |y_desc, legend, fields: &[Series], levels: Vec<(f64, RGBColor)>| {
+        let y_range = padded_range(
+            rows.iter()
+                .flat_map(|r| fields.iter().map(move |f| (f.0)(r)))
+                .chain(levels.iter().map(|l| l.0)),
+        );
+        let tol = 0.8 * (y_range.1 - y_range.0) / f64::from(plot_h.max(1));
+        let curves = curves_of(rows, fields, tol);
+        Panel {
+            y_desc,
+            y_range,
+            zooms: Vec::new(),
+            curves,
+            levels,
+            legend,
+            jump_labels: false,
+        }
+    };
+    let speed_fields: [Series; 2] = [(|r| r.w, SPEED, 3, false), (|r| r.w_ref, BLACK, 2, true)];
+    let current_fields: [Series; 2] = [(|r| r.u2, ID, 2, false), (|r| r.u3, IQ, 2, false)];
+    let torque_fields: [Series; 2] = [
+        (|r| r.t_e, TORQUE_E, 3, false),
+        (|r| r.t_m, BLACK, 2, false),
+    ];
+    let speed = panel(SPEED_DESC, speed_legend, &speed_fields, Vec::new());
+    let currents = panel(CURRENT_DESC, current_legend, &current_fields, Vec::new());
+    let mut torque = panel(TORQUE_DESC, torque_legend, &torque_fields, levels);
     // Headroom in the torque panel for the jump annotations, so they never cover a curve.
     if !notes.is_empty() {
         torque.jump_labels = true;
@@ -321,11 +327,61 @@ pub fn run_timeseries(
         let frac = f64::from(band) / f64::from(plot_h.max(band + 40) - band);
         torque.y_range = (lo, hi + (hi - lo) * frac);
     }
-    let panels = [speed, currents, torque];
+    let mut panels = [speed, currents, torque];
+    let windows: Vec<(f64, f64)> = shown
+        .iter()
+        .take(MAX_ZOOMS)
+        .map(|j| zoom_window(j, (t0, t1)))
+        .collect();
+    for (panel, fields) in
+        panels
+            .iter_mut()
+            .zip([&speed_fields[..], &current_fields, &torque_fields])
+    {
+        panel.zooms = windows
+            .iter()
+            .map(|&(za, zb)| {
+                let (lo, hi) = (
+                    rows.partition_point(|r| r.t < za),
+                    rows.partition_point(|r| r.t <= zb),
+                );
+                let window = &rows[lo..hi];
+                let y_range = padded_range(
+                    window
+                        .iter()
+                        .flat_map(|r| fields.iter().map(move |f| (f.0)(r))),
+                );
+                let tol = 0.8 * (y_range.1 - y_range.0) / f64::from(plot_h.max(1));
+                (y_range, curves_of(window, fields, tol))
+            })
+            .collect();
+    }
+    let zoom_w = ZOOM_W * windows.len() as u32;
+    let zoom_titles: Vec<String> = shown
+        .iter()
+        .zip(&windows)
+        .map(|(j, _)| {
+            let dir = match j.direction {
+                Direction::Up => "up",
+                Direction::Down => "down",
+            };
+            format!("zoom: jump {dir} at t = {:.2} s", j.t_jump)
+        })
+        .collect();
     let plot_w = f64::from(TS_WIDTH - 2 * MARGIN - TS_Y_AREA);
 
-    write_svg(path, (TS_WIDTH, TS_HEIGHT), |root| {
+    write_svg(path, (TS_WIDTH + zoom_w, TS_HEIGHT), |root| {
         let (head, mut rest) = root.split_vertically(upx(TS_CAPTION));
+        for (i, t) in zoom_titles.iter().enumerate() {
+            let x = TS_WIDTH + ZOOM_W * i as u32 + ZOOM_W / 2;
+            head.draw(&Text::new(
+                t.as_str(),
+                (px(x as i32), px(TS_CAPTION as i32 / 2 + 2)),
+                font(NOTE_SIZE)
+                    .color(&BLACK)
+                    .pos(Pos::new(HPos::Center, VPos::Center)),
+            ))?;
+        }
         head.draw(&Text::new(
             title,
             (px(TS_WIDTH as i32 / 2), px(TS_CAPTION as i32 / 2 + 2)),
@@ -340,6 +396,42 @@ pub fn run_timeseries(
             let (area, below) = rest.split_vertically(upx(TS_GAP + plot_h + x_area + strip));
             rest = below;
             let (chart_area, legend_area) = area.split_vertically(upx(TS_GAP + plot_h + x_area));
+            let (chart_area, mut zoom_area) = chart_area.split_horizontally(upx(TS_WIDTH));
+            for (i, ((za, zb), (ya, yb))) in windows
+                .iter()
+                .zip(&panel.zooms)
+                .map(|(w, z)| (*w, z.0))
+                .enumerate()
+            {
+                let (here, right) = zoom_area.split_horizontally(upx(ZOOM_W));
+                zoom_area = right;
+                let frame = Frame {
+                    caption: None,
+                    x_desc: bottom.then_some(TIME_DESC),
+                    y_desc: "",
+                    x_labels: bottom,
+                    margin: [TS_GAP, 0, 0, MARGIN],
+                    x_area,
+                    top_x_area: 0,
+                    y_area: ZOOM_Y_AREA,
+                };
+                let mut chart = frame.chart(&here, za..zb, ya..yb)?;
+                for &(level, colour) in panel.levels.iter().filter(|l| (ya..=yb).contains(&l.0)) {
+                    chart.draw_series(DashedLineSeries::new(
+                        [(za, level), (zb, level)],
+                        upx(10),
+                        upx(6),
+                        pen(colour, 2),
+                    ))?;
+                }
+                draw_curves(&mut chart, &panel.zooms[i].1)?;
+                for j in shown.iter().filter(|j| (za..=zb).contains(&j.t_jump)) {
+                    chart.draw_series(LineSeries::new(
+                        [(j.t_jump, ya), (j.t_jump, yb)],
+                        pen(JUMP, 2),
+                    ))?;
+                }
+            }
             let (ya, yb) = panel.y_range;
             let frame = Frame {
                 caption: None,
@@ -361,21 +453,7 @@ pub fn run_timeseries(
                     pen(colour, 2),
                 ))?;
             }
-            for c in &panel.curves {
-                if c.dashed {
-                    chart.draw_series(DashedLineSeries::new(
-                        c.points.iter().copied(),
-                        upx(8),
-                        upx(6),
-                        pen(c.colour, c.width),
-                    ))?;
-                } else {
-                    chart.draw_series(LineSeries::new(
-                        c.points.iter().copied(),
-                        pen(c.colour, c.width),
-                    ))?;
-                }
-            }
+            draw_curves(&mut chart, &panel.curves)?;
             for j in &shown {
                 chart.draw_series(LineSeries::new(
                     [(j.t_jump, ya), (j.t_jump, yb)],
@@ -422,6 +500,55 @@ pub fn run_timeseries(
         }
         Ok(())
     })
+}
+
+/// The curves of `fields` over `rows`, each decimated with tolerance `tol`.
+fn curves_of(
+    rows: &[crate::experiment::trace::TraceRow],
+    fields: &[Series],
+    tol: f64,
+) -> Vec<Curve> {
+    fields
+        .iter()
+        .map(|&(y, colour, width, dashed)| {
+            let ys: Vec<f64> = rows.iter().map(y).collect();
+            Curve {
+                points: min_max_indices(&ys, MAX_SERIES_POINTS, tol)
+                    .into_iter()
+                    .map(|i| (rows[i].t, ys[i]))
+                    .collect(),
+                colour,
+                width,
+                dashed,
+            }
+        })
+        .collect()
+}
+
+/// Draws `curves` on `chart`, the dashed ones dashed.
+fn draw_curves<CT>(
+    chart: &mut ChartContext<'_, SVGBackend<'_>, CT>,
+    curves: &[Curve],
+) -> Result<(), Fail>
+where
+    CT: CoordTranslate<From = (f64, f64)>,
+{
+    for c in curves {
+        if c.dashed {
+            chart.draw_series(DashedLineSeries::new(
+                c.points.iter().copied(),
+                upx(8),
+                upx(6),
+                pen(c.colour, c.width),
+            ))?;
+        } else {
+            chart.draw_series(LineSeries::new(
+                c.points.iter().copied(),
+                pen(c.colour, c.width),
+            ))?;
+        }
+    }
+    Ok(())
 }
 
 #[cfg(test)]
@@ -492,7 +619,8 @@ mod tests {
         let jumps = [jump_at(30.0, Direction::Up, 3.0012)];
         run_timeseries(&path, &rows, Some(&FOLDS), &jumps, "κ = 4, slow load ramp").unwrap();
         let svg = read_svg(&path);
-        assert!(svg.contains("width=\"900\"") && svg.contains("height=\"900\""));
+        // One jump: one zoom column right of the 900 px panels.
+        assert!(svg.contains("width=\"1200\"") && svg.contains("height=\"900\""));
         assert_texts(
             &svg,
             &[
@@ -511,23 +639,27 @@ mod tests {
                 "predicted lower fold, jump down (2.385 N·m)",
                 "detected jump (current halfway)",
                 "jump up at T_m = 3.001 N·m",
+                "zoom: jump up at t = 30.00 s",
             ],
         );
-        // The time axis is labelled once, under the bottom panel.
-        assert_eq!(texts(&svg).iter().filter(|t| *t == TIME_DESC).count(), 1);
-        // One marker line per panel, plus the legend swatch.
-        assert_eq!(stroked(&svg, JUMP), 3 + 1);
+        // The time axis is labelled once under the bottom panel and once under the zoom's.
+        assert_eq!(texts(&svg).iter().filter(|t| *t == TIME_DESC).count(), 2);
+        // One marker line per panel and per zoomed panel, plus the legend swatch.
+        assert_eq!(stroked(&svg, JUMP), 3 + 3 + 1);
         // Each fold: a dashed level line (several dashes) plus its dashed legend swatch.
         assert!(stroked(&svg, UPPER) >= 10, "{}", stroked(&svg, UPPER));
         // 40 001 rows are decimated: six series of at most ~4000 points each, these smooth
-        // ones mostly one point per run (2000 runs); w_ref is drawn as separate dashes.
+        // ones mostly one point per run (2000 runs); w_ref is drawn as separate dashes. The
+        // zoom draws the same six series over its window's rows.
+        let (za, zb) = zoom_window(&jumps[0], (0.0, 40.0));
+        let zoomed = rows.iter().filter(|r| (za..=zb).contains(&r.t)).count();
         let points: usize = svg
             .split("points=\"")
             .skip(1)
             .map(|p| p[..p.find('"').unwrap()].split_whitespace().count())
             .sum();
         assert!(
-            points < 6 * (MAX_SERIES_POINTS + 2) + 2000,
+            points < 6 * (MAX_SERIES_POINTS + 2) + 2000 + 6 * zoomed.min(MAX_SERIES_POINTS + 2),
             "{points} points drawn"
         );
         assert!(
@@ -568,6 +700,59 @@ mod tests {
         std::fs::remove_dir_all(dir).unwrap();
     }
 
+    /// Where the 10 %–90 % rise of a rising or falling curve lies on screen: the x (display px)
+    /// at which it first passes 10 % and 90 % of its change from first to last point.
+    fn rise(pts: &[(f64, f64)]) -> (f64, f64) {
+        let (y0, y1) = (pts[0].1, pts.last().unwrap().1);
+        let at = |f: f64| {
+            let level = y0 + f * (y1 - y0);
+            pts.iter()
+                .find(|p| (p.1 - level) * (y1 - y0).signum() >= 0.0)
+                .unwrap()
+                .0
+        };
+        (at(0.1), at(0.9))
+    }
+
+    /// The zoom frames the jump: the q-current's rise (0.22 s of a 40 s trace, a pixel in the
+    /// main panel) spans a quarter of the zoom panel, whose time scale is over ten times the
+    /// main panel's; the zoom's window holds the jump's transition from the analysis.
+    #[test]
+    fn the_zoom_frames_the_jump() {
+        let dir = tmp_dir("ts-zoom");
+        let path = dir.join("zoom.svg");
+        let rows = ramp_rows(1e-3);
+        let jumps = [jump_at(30.0, Direction::Up, 3.0)];
+        run_timeseries(&path, &rows, Some(&FOLDS), &jumps, "zoom").unwrap();
+        let svg = read_svg(&path);
+        let curves: Vec<Vec<(f64, f64)>> = stroked_elements(&svg, IQ)
+            .map(|e| polyline_xy(&svg, e))
+            .filter(|p| p.len() > 10)
+            .collect();
+        let edge = f64::from(TS_WIDTH);
+        let main = curves.iter().find(|p| p[0].0 < edge).unwrap();
+        let zoom = curves.iter().find(|p| p[0].0 > edge).unwrap();
+        let (z10, z90) = rise(zoom);
+        let panel_w = f64::from(ZOOM_W - ZOOM_Y_AREA - MARGIN);
+        assert!((z90 - z10) / panel_w > 0.25, "{z10}–{z90} of {panel_w} px");
+        // Pixels per second: each curve runs from its first to its last row.
+        let (za, zb) = zoom_window(&jumps[0], (0.0, 40.0));
+        assert!(za < jumps[0].t_start && jumps[0].t_end < zb, "{za}–{zb}");
+        let in_zoom: Vec<f64> = rows
+            .iter()
+            .map(|r| r.t)
+            .filter(|t| (za..=zb).contains(t))
+            .collect();
+        let span = |p: &[(f64, f64)]| p.last().unwrap().0 - p[0].0;
+        let zoom_px_s = span(zoom) / (in_zoom.last().unwrap() - in_zoom[0]);
+        let main_px_s = span(main) / 40.0;
+        assert!(
+            zoom_px_s > 10.0 * main_px_s,
+            "{zoom_px_s} vs {main_px_s} px/s"
+        );
+        std::fs::remove_dir_all(dir).unwrap();
+    }
+
     #[test]
     fn run_timeseries_without_folds_or_jumps_draws_neither() {
         let dir = tmp_dir("ts-plain");
@@ -585,6 +770,8 @@ mod tests {
             !svg.contains("predicted") && !svg.contains("jump"),
             "fold or jump drawn"
         );
+        // No jump in the span: no zoom column.
+        assert!(svg.contains("width=\"900\"") && !svg.contains("zoom"));
         assert_eq!(stroked(&svg, JUMP), 0);
         std::fs::remove_dir_all(dir).unwrap();
     }
@@ -604,7 +791,15 @@ mod tests {
             &svg,
             &["jump up at T_m = 0.250 N·m", "jump down at T_m = 1.200 N·m"],
         );
-        assert_eq!(stroked(&svg, JUMP), 2 * 3 + 1);
+        // Both jumps zoomed, each zoom window holding its own jump only.
+        assert_texts(
+            &svg,
+            &[
+                "zoom: jump up at t = 2.00 s",
+                "zoom: jump down at t = 12.00 s",
+            ],
+        );
+        assert_eq!(stroked(&svg, JUMP), 2 * 3 + 1 + 2 * 3);
 
         jumps.extend((0..5).map(|i| jump_at(20.0 + i as f64, Direction::Up, 2.0)));
         run_timeseries(&path, &rows, Some(&FOLDS), &jumps, "seven").unwrap();
@@ -615,7 +810,9 @@ mod tests {
             .count();
         assert_eq!(notes, MAX_JUMP_LABELS);
         assert_texts(&svg, &["… and 3 more jumps (lines only)"]);
-        assert_eq!(stroked(&svg, JUMP), 7 * 3 + 1);
+        // Only the first two jumps get a zoom column.
+        assert_eq!(stroked(&svg, JUMP), 7 * 3 + 1 + MAX_ZOOMS * 3);
+        assert!(svg.contains("width=\"1500\""));
         std::fs::remove_dir_all(dir).unwrap();
     }
 
