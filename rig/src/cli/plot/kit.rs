@@ -7,10 +7,10 @@
 //! `plotters`' SVG backend takes whole-pixel coordinates, which would draw a slowly varying curve
 //! as stair steps. So every plot is drawn on a canvas [`SCALE`] times its display size, with every
 //! length (font sizes, stroke widths, margins, label areas, tick marks, marker sizes, dashes,
-//! offsets) scaled by [`SCALE`] here ([`px`], [`upx`], [`font`], [`pen`]), and the SVG root keeps
+//! offsets) scaled by [`SCALE`] here (`px`, `upx`, `font`, `pen`), and the SVG root keeps
 //! the display size as `width`/`height` with a `viewBox` of the canvas: coordinates then have a
 //! resolution of 1/[`SCALE`] pixel on screen while fonts, line weights and layout stay those of
-//! the display size. Layout constants and [`Frame`] fields are in display pixels.
+//! the display size. Layout constants and `Frame` fields are in display pixels.
 
 use ifoc_theory::closed_loop::ClosedLoop;
 use ifoc_theory::figures::FoldLocus;

@@ -7,7 +7,9 @@
 //! of series and points), not the theory.
 //!
 //! Each theory plot renders an 800 × 600 SVG in memory and writes it to the given path; writing
-//! the file is the only side effect (the same holds for the 900 × 900 time series of a run).
+//! the file is the only side effect (the same holds for the time series of a run, 900 × 900, or
+//! wider by a zoom column per jump shown). Every plot is drawn on a canvas [`kit::SCALE`] times
+//! its display size, so its coordinates have sub-pixel resolution (see [`kit`]).
 //! Text is written as SVG `<text>` elements, so no font files are needed. The legend of every
 //! plot sits in a strip under its chart, so it never hides data.
 //!
