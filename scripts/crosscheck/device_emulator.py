@@ -17,6 +17,9 @@ Protocol (what the device does):
     Ready). While Running the references drive the motor; otherwise the currents are zero.
   - No valid command for --command-timeout seconds while Running: state Tripped, fault
     CommandTimeout, currents zero.
+  - --silent-after S: no INV_Status any more S seconds of wall time after it was first enabled
+    (the run's start: its controller has heard it and commands it, however long that took to
+    start), while it still takes commands. Never, if it is never enabled.
 
     device_emulator.py --bus vcan0 --dbc profiles/example_inverter.dbc [--scenario S.toml]
         [--time-scale 1.0] [--period 0.001] [--duration 10] [--command-timeout 0.05]
@@ -30,7 +33,7 @@ clock, which the load profile runs on, starts when the device is first enabled (
 device's t = 0 is the run's start, as a bench whose load machine starts with the drive.
 Prints {"ready": true} once it is on the bus, and one JSON line at the end (after --duration
 seconds, or at SIGTERM): frames sent and received, commands accepted and refused,
-final state and speed.
+final state and speed; then it exits 0, a SIGTERM after the end included.
 """
 import argparse
 import json
@@ -149,6 +152,19 @@ def main():
     integ = ode(rhs).set_integrator("dopri5", rtol=1e-8, atol=1e-10, nsteps=100000)
     integ.set_initial_value(x0, 0.0)
 
+    def advance(t):
+        """The motor to its time t. Only forward: the motor's clock stands still until the first
+        enable and two readings of it can be equal, and dopri5 fails on an empty interval ("step
+        size becomes too small"). A real failure ends the emulator, saying where."""
+        if t <= integ.t:
+            return
+        t_from = integ.t
+        integ.integrate(t)
+        if not integ.successful():
+            raise SystemExit(
+                f"device_emulator: the motor's integration failed from t = {t_from} to {t} s "
+                f"(dopri5 status {integ.get_return_code()}, state {list(integ.y)}, inputs {u})")
+
     bus = can.interface.Bus(channel=a.bus, interface="socketcan", receive_own_messages=False)
     bus.set_filters([{"can_id": cmd.frame_id, "can_mask": 0x1FFFFFFF, "extended": True}])
 
@@ -208,6 +224,11 @@ def main():
                 accepted += 1
                 last_cmd_counter = v["INV_CmdCounter"]
                 last_valid = time.monotonic()
+                # The command acts from its arrival (the kernel's receive stamp, wall clock),
+                # not from when this loop got to it: a pause of the loop (tens of ms to a
+                # second on an emulated machine) does not hold the previous command, or the
+                # enable's zero current, on the motor for its length.
+                arrival = min(last_valid, msg.timestamp - (time.time() - time.monotonic()))
                 en = v["INV_EnableCmd"]
                 if en == RESET and state == TRIPPED:
                     state, fault = OFF, NO_FAULT
@@ -216,22 +237,20 @@ def main():
                 elif en == ENABLE and state == READY:
                     state = RUNNING
                     if not run0:
-                        run0.append(time.monotonic())
-                t = motor_time(time.monotonic())
-                integ.integrate(t)
+                        run0.append(arrival)
+                advance(motor_time(arrival))
                 refs = [v["INV_SlipFreq"], v["INV_IdRef"], v["INV_IqRef"]]
                 u[:] = refs if state == RUNNING else [0.0, 0.0, 0.0]
-                integ.set_initial_value(integ.y, t)
+                integ.set_initial_value(integ.y, integ.t)
         now = time.monotonic()
         if state == RUNNING and last_valid is not None and now - last_valid > a.command_timeout:
             state, fault = TRIPPED, COMMAND_TIMEOUT
-            t = motor_time(now)
-            integ.integrate(t)
+            advance(motor_time(now))
             u[:] = [0.0, 0.0, 0.0]
-            integ.set_initial_value(integ.y, t)
+            integ.set_initial_value(integ.y, integ.t)
         if now >= next_send:
-            integ.integrate(motor_time(now))
-            if now - t0 < a.silent_after:
+            advance(motor_time(now))
+            if not run0 or now - run0[0] < a.silent_after:
                 status_frame(0)
                 if n % 100 == 99:
                     status_frame(1)
@@ -240,6 +259,10 @@ def main():
             if next_send < now - 10 * a.period:
                 # Far behind (the host stalled): carry on from now rather than burst.
                 next_send = now + a.period
+    # The run is over: a SIGTERM from now on has nothing left to stop. Ignored, not left to the
+    # handler, which the interpreter's shutdown (seconds on an emulated machine) puts back to the
+    # default action, killing the process after its summary.
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
     bus.shutdown()
     x1, x2, w = integ.y
     print(json.dumps({

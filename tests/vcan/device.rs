@@ -435,6 +435,7 @@ fn bench_hold_trips_to_zero_current_when_the_device_falls_silent() {
     let log = dir.join("bus.log");
     let dump = candump(&log);
     std::thread::sleep(Duration::from_millis(300));
+    // Silent 3 s after the hold first enabled it (or at its end, 8 s after its start).
     let device = emulator(8.0, &["--silent-after", "3.0"]);
     std::thread::sleep(Duration::from_millis(200));
     let (out, report) = hold(&profile, &["--seconds", "10", "--arm"]);
@@ -827,13 +828,17 @@ fn a_run_against_an_external_plant_without_arm_transmits_nothing() {
 fn a_run_against_an_external_plant_trips_when_the_device_falls_silent() {
     let dir = temp_dir("vcan-external-plant-silent");
     let profile = profile_20ms(&dir);
-    // The emulator falls silent 9 s after it starts: the rig, which takes seconds to start
-    // on the emulated CPU, has heard it by then, and its 20 s run is still going.
+    // The emulator falls silent 1.5 s of wall time after the rig first enabled it (the run's
+    // start): the rig, however long it takes to start on the emulated CPU, has heard it by
+    // then, and its 20 s run (2 s at time scale 0.1) is still going. The rig trips 1 s later,
+    // 0.25 s into the scenario: early, since on a loaded emulated machine the feedback of this
+    // scenario's slow speed loop comes late enough (10-15 ms of run time) to make it
+    // oscillate with growing swings after a few tenths of a second of run time.
     let scenario = short_scenario(&dir, 2.0);
     let log = dir.join("device.log");
     let dump = candump(&log);
     std::thread::sleep(Duration::from_millis(300));
-    let device = emulator_playing(0.02, 60.0, &scenario, &["--silent-after", "9.0"]);
+    let device = emulator_playing(0.02, 60.0, &scenario, &["--silent-after", "1.5"]);
     let out = dir.join("run");
     let (o, report) = run_external(&scenario, &profile, &out, true);
     ended(device);
