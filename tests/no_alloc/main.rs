@@ -5,7 +5,9 @@
 //! heap block this process allocates; each check runs a warm-up first, then asserts that the
 //! steady state allocated no block at all.
 //!
-//! One test function: dhat's profiler is process-wide, so the checks run one after the other.
+//! One test function: dhat's profiler is process-wide, so the checks run one after the other,
+//! on the main thread, without libtest's harness (`harness = false`), whose own thread would
+//! be counted too.
 
 use ifoc_rig::experiment::bus::inproc::InProcessBus;
 use ifoc_rig::experiment::node_loop::{ControllerLoop, Every, Flow, PlantLoop};
@@ -30,7 +32,24 @@ fn scenario() -> Scenario {
     Scenario::from_file(&p).unwrap()
 }
 
-#[test]
+fn main() {
+    let name = "the_loop_bodies_allocate_nothing";
+    println!("\nrunning 1 test");
+    match std::panic::catch_unwind(the_loop_bodies_allocate_nothing) {
+        Ok(()) => {
+            println!("test {name} ... ok\n");
+            println!("test result: ok. 1 passed; 0 failed; 0 ignored; 0 measured; 0 filtered out");
+        }
+        Err(_) => {
+            println!("test {name} ... FAILED\n");
+            println!(
+                "test result: FAILED. 0 passed; 1 failed; 0 ignored; 0 measured; 0 filtered out"
+            );
+            std::process::exit(101);
+        }
+    }
+}
+
 fn the_loop_bodies_allocate_nothing() {
     let _profiler = dhat::Profiler::builder().testing().build();
 
