@@ -71,9 +71,11 @@ enum Command {
         #[arg(long, conflicts_with = "name")]
         out: Option<PathBuf>,
     },
-    /// Run a campaign (a grid or list of variations of a base scenario) in parallel; write
-    /// campaign.json, summary.md and junit.xml. Exit code 1 if any expectation fails.
-    Campaign(CampaignArgs),
+    /// Run a campaign (a grid or list of variations of a base scenario) in parallel, or one
+    /// shard of it; write campaign.json, summary.md, junit.xml, report.html and manifest.json.
+    /// Exit code 1 if any expectation fails. `rig campaign list` shows the cases and their ids,
+    /// `rig campaign merge` makes shards' folders into the whole campaign's.
+    Campaign(CampaignCmd),
     /// Run a scenario on the real plant and controller processes over SocketCAN (vcan0 or a
     /// real bus), then check it like `rig sim`. Without SocketCAN, says why and exits 3 (or runs
     /// in-process with --allow-sim).
@@ -440,13 +442,71 @@ enum CanAction {
     },
 }
 
+/// `rig campaign FILE` runs it; `rig campaign list|merge` are the other actions.
 #[derive(Args)]
-struct CampaignArgs {
+#[command(args_conflicts_with_subcommands = true, subcommand_negates_reqs = true)]
+struct CampaignCmd {
+    #[command(subcommand)]
+    action: Option<CampaignAction>,
+    #[command(flatten)]
+    run: CampaignArgs,
+}
+
+#[derive(Subcommand)]
+enum CampaignAction {
+    /// Run the campaign (the same as `rig campaign FILE`).
+    Run(CampaignArgs),
+    /// List the cases (position, stable id, shard, name, folder) without running them.
+    List(CampaignListArgs),
+    /// Merge the folders of a campaign's shards into the folder of the whole campaign; refused
+    /// unless they are shards 1/N … N/N of one campaign file, run by one rig with one setting.
+    Merge(CampaignMergeArgs),
+}
+
+#[derive(Args)]
+struct CampaignListArgs {
     /// Campaign file (TOML).
     campaign: PathBuf,
+    /// Only this shard's cases (as `rig campaign --shard`).
+    #[arg(long, value_name = "K/N|ENGINE")]
+    shard: Option<ifoc_rig::cli::campaign::ShardSpec>,
+    /// Only the case of this name (repeat for more).
+    #[arg(long = "case", value_name = "NAME")]
+    cases: Vec<String>,
+    /// Largest number of cases the campaign may have.
+    #[arg(long, default_value_t = domain::DEFAULT_MAX_CASES, value_parser = clap::value_parser!(u64).range(1..))]
+    max_cases: u64,
+    /// One JSON object per case (JSON Lines: position, id, shard, case) instead of a table.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Args)]
+struct CampaignMergeArgs {
+    /// The shards' output folders.
+    #[arg(required = true, num_args = 1..)]
+    shards: Vec<PathBuf>,
     /// Output folder (default: `out/campaign/<name>`).
     #[arg(long)]
     out: Option<PathBuf>,
+    /// Print the merged campaign.json on standard output instead of the summary.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Args)]
+struct CampaignArgs {
+    /// Campaign file (TOML).
+    #[arg(required = true)]
+    campaign: Option<PathBuf>,
+    /// Output folder (default: `out/campaign/<name>`, for a shard `out/campaign/<name>-shard-K-of-N`).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Run only one shard of the cases, picked by their stable ids: `K/N` (K from 1 to N), or
+    /// the engine whose variables say which: `slurm` (a job array), `kubernetes/N` (an Indexed
+    /// Job of N completions), `gitlab` (`parallel:`), `bazel` (a sharded test).
+    #[arg(long, value_name = "K/N|ENGINE")]
+    shard: Option<ifoc_rig::cli::campaign::ShardSpec>,
     /// Worker threads [default: all cores].
     #[arg(long, value_parser = clap::value_parser!(u16).range(1..=1024))]
     threads: Option<u16>,
@@ -759,110 +819,12 @@ fn run(cli: Cli) -> Result<ExitCode> {
             let report = ifoc_rig::cli::run_folder::run_sim(&scenario, args.decimation, &dir)?;
             report_outcome(&report, &dir, args.json)
         }
-        Command::Campaign(args) => {
-            let c = ifoc_rig::cli::campaign::Campaign::from_file_limited(
-                &args.campaign,
-                args.max_cases,
-            )?;
-            let c = if args.cases.is_empty() {
-                c
-            } else {
-                c.select(&args.cases).map_err(anyhow::Error::msg)?
-            };
-            let dir = args
-                .out
-                .unwrap_or_else(|| PathBuf::from("out/campaign").join(&c.name));
-            let threads = args
-                .threads
-                .map_or_else(ifoc_rig::experiment::parallel::default_threads, usize::from);
-            let staging = ifoc_rig::cli::run_folder::Staging::new(&dir)?;
-            // Ctrl-C or SIGTERM: start no new case, keep the finished ones; a second one ends
-            // the process at once (the partial folder stays behind under its hidden name).
-            let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
-            for sig in [
-                signal_hook::consts::SIGINT,
-                signal_hook::consts::SIGTERM,
-                signal_hook::consts::SIGHUP,
-            ] {
-                // Checked before the flag is set: only a second signal ends it at once.
-                signal_hook::flag::register_conditional_shutdown(
-                    sig,
-                    i32::from(exit::INCOMPLETE),
-                    std::sync::Arc::clone(&stop),
-                )
-                .and_then(|_| signal_hook::flag::register(sig, std::sync::Arc::clone(&stop)))
-                .context("cannot handle SIGINT, SIGTERM and SIGHUP")?;
-            }
-            let bar = if quiet {
-                indicatif::ProgressBar::hidden()
-            } else {
-                indicatif::ProgressBar::new(c.len() as u64).with_style(
-                    indicatif::ProgressStyle::with_template(
-                        "{bar:40} {pos}/{len} cases  {elapsed} elapsed, {eta} left",
-                    )
-                    .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
-                )
-            };
-            let r = match args.mode {
-                CampaignMode::Sim => ifoc_rig::cli::campaign::run(
-                    &c,
-                    threads,
-                    args.decimation,
-                    args.keep.into(),
-                    staging.path(),
-                    &stop,
-                    || bar.inc(1),
-                )?,
-                CampaignMode::Vcan => {
-                    // No silent fallback: a campaign asked to run on the bus runs there.
-                    ifoc_rig::realtime::socketcan::SocketCanBus::open(&args.bus)?;
-                    let opts = ifoc_rig::realtime::supervise::RunOptions {
-                        bus: args.bus.clone(),
-                        time_scale: args.time_scale,
-                        rt: Default::default(),
-                        lockstep: false,
-                        out: PathBuf::new(),
-                        controller_bus: args.controller_bus.clone(),
-                        external: None,
-                    };
-                    ifoc_rig::cli::campaign::run_on_bus(
-                        &c,
-                        &opts,
-                        args.keep.into(),
-                        staging.path(),
-                        &stop,
-                        || bar.inc(1),
-                    )?
-                }
-            };
-            bar.finish_and_clear();
-            staging.commit()?;
-            if args.json {
-                // The file itself: what is printed is what was written.
-                let p = dir.join("campaign.json");
-                let text = std::fs::read_to_string(&p)
-                    .with_context(|| format!("cannot read {}", p.display()))?;
-                ifoc_rig::out!("{text}")?;
-                eprintln!("written to {}", dir.display());
-            } else {
-                ifoc_rig::out!("{}", r.digest)?;
-                ifoc_rig::outln!("\nwritten to {}", dir.display())?;
-            }
-            if let Some(why) = &r.aborted {
-                eprintln!(
-                    "rig campaign: aborted: {} of {} cases did not run: {why}",
-                    r.not_run, r.cases
-                );
-                return Ok(exit::code(r.aborted_code));
-            }
-            if r.interrupted {
-                eprintln!(
-                    "rig campaign: interrupted: {} of {} cases did not run",
-                    r.not_run, r.cases
-                );
-            }
-            Ok(exit::code(exit::of_campaign(r.interrupted, r.all_passed())))
-        }
+        Command::Campaign(cmd) => match cmd.action {
+            None => campaign_run(cmd.run, quiet),
+            Some(CampaignAction::Run(args)) => campaign_run(args, quiet),
+            Some(CampaignAction::List(args)) => campaign_list(args),
+            Some(CampaignAction::Merge(args)) => campaign_merge(args, quiet),
+        },
         Command::Run(args) => {
             let scenario = ifoc_rig::experiment::scenario::Scenario::from_file(&args.scenario)?;
             let dir = args
@@ -1220,6 +1182,269 @@ fn run(cli: Cli) -> Result<ExitCode> {
 
 /// Prints a run's summary and where its folder is; the exit code says how it ended
 /// ([`ifoc_rig::experiment::exit`]).
+/// Ctrl-C, SIGTERM or SIGHUP set `stop` (the running cases finish, no new one starts); a second
+/// one ends the process at once.
+fn stop_flag() -> Result<std::sync::Arc<std::sync::atomic::AtomicBool>> {
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    for sig in [
+        signal_hook::consts::SIGINT,
+        signal_hook::consts::SIGTERM,
+        signal_hook::consts::SIGHUP,
+    ] {
+        // Checked before the flag is set: only a second signal ends it at once.
+        signal_hook::flag::register_conditional_shutdown(
+            sig,
+            i32::from(exit::INCOMPLETE),
+            std::sync::Arc::clone(&stop),
+        )
+        .and_then(|_| signal_hook::flag::register(sig, std::sync::Arc::clone(&stop)))
+        .context("cannot handle SIGINT, SIGTERM and SIGHUP")?;
+    }
+    Ok(stop)
+}
+
+/// Reads a campaign, its `--case` selection and its `--shard`, saying which shard and why.
+fn campaign_of(
+    file: &std::path::Path,
+    max_cases: u64,
+    cases: &[String],
+    shard: Option<&ifoc_rig::cli::campaign::ShardSpec>,
+    quiet: bool,
+) -> Result<ifoc_rig::cli::campaign::Campaign> {
+    let c = ifoc_rig::cli::campaign::Campaign::from_file_limited(file, max_cases)?;
+    let c = if cases.is_empty() {
+        c
+    } else {
+        c.select(cases).map_err(anyhow::Error::msg)?
+    };
+    let Some(spec) = shard else {
+        return Ok(c);
+    };
+    let shard = spec
+        .resolve(|k| std::env::var(k).ok())
+        .map_err(anyhow::Error::msg)?;
+    if *spec == ifoc_rig::cli::campaign::ShardSpec::Bazel {
+        // Bazel's sign that the test runner knows sharding.
+        if let Ok(f) = std::env::var("TEST_SHARD_STATUS_FILE") {
+            std::fs::write(&f, b"").with_context(|| format!("cannot touch {f}"))?;
+        }
+    }
+    let c = c.shard(shard);
+    let msg = format!(
+        "shard {} ({}): {} of the campaign's {} cases",
+        c.shard.label(),
+        c.shard.source,
+        c.len(),
+        c.unsharded_len()
+    );
+    tracing::info!("{msg}");
+    if !quiet {
+        eprintln!("rig campaign: {msg}");
+    }
+    Ok(c)
+}
+
+fn campaign_run(args: CampaignArgs, quiet: bool) -> Result<ExitCode> {
+    let file = args.campaign.clone().context("a campaign file is needed")?;
+    let c = campaign_of(
+        &file,
+        args.max_cases,
+        &args.cases,
+        args.shard.as_ref(),
+        quiet,
+    )?;
+    let dir = args.out.clone().unwrap_or_else(|| {
+        let name = if c.shard.count > 1 {
+            format!("{}-shard-{}-of-{}", c.name, c.shard.index, c.shard.count)
+        } else {
+            c.name.clone()
+        };
+        PathBuf::from("out/campaign").join(name)
+    });
+    let threads = args
+        .threads
+        .map_or_else(ifoc_rig::experiment::parallel::default_threads, usize::from);
+    let staging = ifoc_rig::cli::run_folder::Staging::new(&dir)?;
+    let out = ifoc_rig::cli::campaign::Folder {
+        path: staging.path(),
+        shown: staging.final_path(),
+    };
+    // Ctrl-C or SIGTERM: start no new case, keep the finished ones; a second one ends
+    // the process at once (the partial folder stays behind under its hidden name).
+    let stop = stop_flag()?;
+    let bar = progress_bar(c.len(), quiet);
+    let r = match args.mode {
+        CampaignMode::Sim => ifoc_rig::cli::campaign::run(
+            &c,
+            threads,
+            args.decimation,
+            args.keep.into(),
+            out,
+            &stop,
+            || bar.inc(1),
+        )?,
+        CampaignMode::Vcan => {
+            // No silent fallback: a campaign asked to run on the bus runs there.
+            ifoc_rig::realtime::socketcan::SocketCanBus::open(&args.bus)?;
+            let opts = ifoc_rig::realtime::supervise::RunOptions {
+                bus: args.bus.clone(),
+                time_scale: args.time_scale,
+                rt: Default::default(),
+                lockstep: false,
+                out: PathBuf::new(),
+                controller_bus: args.controller_bus.clone(),
+                external: None,
+            };
+            ifoc_rig::cli::campaign::run_on_bus(&c, &opts, args.keep.into(), out, &stop, || {
+                bar.inc(1)
+            })?
+        }
+    };
+    bar.finish_and_clear();
+    staging.commit()?;
+    campaign_outcome(&r, &dir, args.json)
+}
+
+/// Prints a campaign's outcome (its digest, or `campaign.json` with `--json`) and gives its exit
+/// code.
+fn campaign_outcome(
+    r: &ifoc_rig::cli::campaign::CampaignReport,
+    dir: &std::path::Path,
+    json: bool,
+) -> Result<ExitCode> {
+    if json {
+        // The file itself: what is printed is what was written.
+        let p = dir.join("campaign.json");
+        let text =
+            std::fs::read_to_string(&p).with_context(|| format!("cannot read {}", p.display()))?;
+        ifoc_rig::out!("{text}")?;
+        eprintln!("written to {}", dir.display());
+    } else {
+        ifoc_rig::out!("{}", r.digest)?;
+        ifoc_rig::outln!("\nwritten to {}", dir.display())?;
+    }
+    if let Some(why) = &r.aborted {
+        eprintln!(
+            "rig campaign: aborted: {} of {} cases did not run: {why}",
+            r.not_run, r.cases
+        );
+        // A campaign knows its failed case's code; a merge of an aborted shard does not.
+        let code = if r.aborted_code == 0 {
+            exit::INCOMPLETE
+        } else {
+            r.aborted_code
+        };
+        return Ok(exit::code(code));
+    }
+    if r.interrupted {
+        eprintln!(
+            "rig campaign: interrupted: {} of {} cases did not run",
+            r.not_run, r.cases
+        );
+    }
+    Ok(exit::code(exit::of_campaign(r.interrupted, r.all_passed())))
+}
+
+/// The campaign's progress on standard error: cases done, rate and time left (hidden with
+/// `--quiet`, and by indicatif when standard error is no terminal).
+fn progress_bar(cases: usize, quiet: bool) -> indicatif::ProgressBar {
+    if quiet {
+        return indicatif::ProgressBar::hidden();
+    }
+    indicatif::ProgressBar::new(cases as u64).with_style(
+        indicatif::ProgressStyle::with_template(
+            "{bar:40} {human_pos}/{human_len} cases  {per_sec}  {elapsed} elapsed, {eta} left",
+        )
+        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    )
+}
+
+fn campaign_list(args: CampaignListArgs) -> Result<ExitCode> {
+    let c = campaign_of(
+        &args.campaign,
+        args.max_cases,
+        &args.cases,
+        args.shard.as_ref(),
+        true,
+    )?;
+    let n = c.shard.count;
+    if !args.json {
+        ifoc_rig::outln!(
+            "# campaign {}: {} cases{}",
+            c.name,
+            c.len(),
+            if n > 1 {
+                format!(
+                    " of {} in shard {} ({})",
+                    c.unsharded_len(),
+                    c.shard.label(),
+                    c.shard.source
+                )
+            } else {
+                String::new()
+            }
+        )?;
+        ifoc_rig::outln!("position\tid\tshard\tname\tfolder")?;
+    }
+    for i in 0..c.len() {
+        let case = c.case(i);
+        let id = c.id(&case);
+        let shard = ifoc_rig::cli::campaign::shard::shard_of(&id, n) + 1;
+        if args.json {
+            let line = ifoc_rig::cli::campaign::ListedCase {
+                position: c.position(i),
+                id,
+                shard,
+                shards: n,
+                case,
+            };
+            ifoc_rig::outln!("{}", serde_json::to_string(&line)?)?;
+        } else {
+            ifoc_rig::outln!(
+                "{}\t{id}\t{shard}/{n}\t{}\t{}",
+                c.position(i),
+                case.name.replace(['\t', '\n'], " "),
+                case.folder
+            )?;
+        }
+    }
+    Ok(exit::code(exit::PASSED))
+}
+
+fn campaign_merge(args: CampaignMergeArgs, quiet: bool) -> Result<ExitCode> {
+    let first = ifoc_rig::cli::campaign::manifest_of(&args.shards[0])?;
+    let dir = args
+        .out
+        .clone()
+        .unwrap_or_else(|| PathBuf::from("out/campaign").join(&first.campaign.name));
+    let canon = |p: &std::path::Path| std::fs::canonicalize(p).ok();
+    if let Some(d) = canon(&dir) {
+        if let Some(s) = args.shards.iter().find(|s| canon(s) == Some(d.clone())) {
+            anyhow::bail!(
+                "the output folder {} is one of the shards ({}): give another --out",
+                dir.display(),
+                s.display()
+            );
+        }
+    }
+    let staging = ifoc_rig::cli::run_folder::Staging::new(&dir)?;
+    let out = ifoc_rig::cli::campaign::Folder {
+        path: staging.path(),
+        shown: staging.final_path(),
+    };
+    let r = ifoc_rig::cli::campaign::merge(&args.shards, out)?;
+    staging.commit()?;
+    if !quiet {
+        eprintln!(
+            "rig campaign merge: {} shards, {} of {} cases ran",
+            args.shards.len(),
+            r.run,
+            r.cases
+        );
+    }
+    campaign_outcome(&r, &dir, args.json)
+}
+
 fn report_outcome(
     report: &ifoc_rig::experiment::checks::RunReport,
     dir: &std::path::Path,

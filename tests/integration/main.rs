@@ -12,4 +12,5 @@ mod layering;
 mod predict_cli;
 mod scenarios;
 mod schemas;
+mod shards;
 mod validity;

@@ -94,6 +94,23 @@ fn every_json_the_rig_writes_validates_against_its_schema() {
     ]);
     assert_eq!(o.status.code(), Some(1), "κ = 2 fails its jump expectation");
     assert_valid("campaign", &[&camp.join("campaign.json")]);
+    assert_valid("manifest", &[&camp.join("manifest.json")]);
+    let list = stdout_to(
+        &dir,
+        "list.jsonl",
+        &[
+            "campaign",
+            "list",
+            c.to_str().unwrap(),
+            "--json",
+            "--shard",
+            "1/1",
+        ],
+        &[0],
+    );
+    let (ok, text) = validate("case-list", &[&list], true);
+    assert!(ok, "case-list: {text}");
+    assert!(text.contains("\"documents\": 2"), "{text}");
     let (ok, text) = validate("case", &[&camp.join("results.jsonl")], true);
     assert!(ok, "case: {text}");
     assert!(text.contains("\"documents\": 2"), "{text}");

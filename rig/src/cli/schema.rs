@@ -102,6 +102,22 @@ pub fn all() -> Vec<Doc> {
             ),
         ),
         doc(
+            "manifest",
+            "`rig campaign`, `rig campaign merge`: manifest.json",
+            root::<crate::cli::campaign::Manifest>(
+                "manifest",
+                "`rig campaign`, `rig campaign merge`: manifest.json",
+            ),
+        ),
+        doc(
+            "case-list",
+            "`rig campaign list --json`: each line",
+            root::<crate::cli::campaign::ListedCase>(
+                "case-list",
+                "`rig campaign list --json`: each line",
+            ),
+        ),
+        doc(
             "case",
             "`rig campaign`: each line of results.jsonl",
             root::<crate::cli::campaign::CaseSummary>(

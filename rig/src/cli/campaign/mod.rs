@@ -37,12 +37,21 @@ use crate::experiment::domain;
 use crate::experiment::scenario::{Expect, ExpectKind, Fault, Profile, Scenario, ScenarioError};
 use crate::experiment::sim::{simulate, SimOptions};
 use serde::{Deserialize, Serialize};
+use sha2::Digest;
 use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::AtomicBool;
 
+mod manifest;
+mod merge;
 mod results;
-pub use results::read_results;
+pub mod shard;
+pub use manifest::{
+    read as manifest_of, ListedCase, Manifest, ManifestCase, RunSettings, MANIFEST,
+};
+pub use merge::merge;
+pub use results::{read_results, Folder};
+pub use shard::{Shard, ShardSpec};
 use toml::Spanned;
 
 /// Parameters a case may override, in the order they appear in case names.
@@ -125,8 +134,22 @@ pub struct Campaign {
     grid_len: usize,
     /// The explicit cases, after the grid.
     explicit: Vec<Case>,
-    /// The cases to run, by index, when only some are (`--case`); all of them otherwise.
+    /// The cases to run, by index, when only some are (`--case`, `--shard`); all of them
+    /// otherwise.
     selection: Option<Vec<usize>>,
+    /// With a shard taken: each selected case's position in the campaign as it was before
+    /// ([`Campaign::position`]).
+    positions: Option<Vec<usize>>,
+    /// Number of cases before a shard was taken.
+    unsharded_len: usize,
+    /// The shard this is (the whole campaign unless [`Campaign::shard`] took one).
+    pub shard: Shard,
+    /// The campaign file, as given.
+    pub source_path: PathBuf,
+    /// SHA-256 of the campaign file's text.
+    pub source_sha256: String,
+    /// SHA-256 of the case ids before a shard was taken ([`Campaign::cases_sha256`]).
+    cases_sha256: std::sync::OnceLock<String>,
 }
 
 fn err(
@@ -272,6 +295,12 @@ impl Campaign {
             grid_len,
             explicit: Vec::new(),
             selection: None,
+            positions: None,
+            unsharded_len: 0,
+            shard: Shard::whole(),
+            source_path: path.to_path_buf(),
+            source_sha256: shard::sha256_hex(src.as_bytes()),
+            cases_sha256: std::sync::OnceLock::new(),
         };
         // Names and folders must be unique; each case must fit the domain's limits between
         // fields (run length, normalised load) once applied to the base. Grid points are
@@ -381,6 +410,7 @@ impl Campaign {
                 "the campaign has no case: add a [grid] or [[case]]".into(),
             ));
         }
+        c.unsharded_len = c.len();
         Ok(c)
     }
 
@@ -394,6 +424,9 @@ impl Campaign {
     /// Only the cases named `names`, in the order given (`rig campaign --case`); a name that
     /// is no case of the campaign is an error naming it.
     pub fn select(mut self, names: &[String]) -> Result<Self, String> {
+        if self.shard.count > 1 {
+            return Err("select the cases before taking a shard".into());
+        }
         let mut picked = Vec::with_capacity(names.len());
         for n in names {
             let i = self
@@ -408,7 +441,63 @@ impl Campaign {
             }
         }
         self.selection = Some(picked);
+        self.unsharded_len = self.len();
+        self.cases_sha256 = std::sync::OnceLock::new();
         Ok(self)
+    }
+
+    /// The stable id of a case of this campaign ([`shard::case_id`]).
+    pub fn id(&self, case: &Case) -> String {
+        shard::case_id(&self.name, case)
+    }
+
+    /// Only the cases of `shard` (by their ids), in the order they had. Taken once, after
+    /// any [`Campaign::select`]; a shard may hold no case.
+    pub fn shard(mut self, shard: Shard) -> Self {
+        let (mut selection, mut positions) = (Vec::new(), Vec::new());
+        let mut all = sha2::Sha256::new();
+        for p in 0..self.len() {
+            let case = self.case(p);
+            let id = self.id(&case);
+            all.update(id.as_bytes());
+            all.update(b"\n");
+            if shard.holds(&id) {
+                selection.push(case.index);
+                positions.push(p);
+            }
+        }
+        let all: String = all.finalize().iter().map(|b| format!("{b:02x}")).collect();
+        self.cases_sha256 = std::sync::OnceLock::from(all);
+        if shard.count > 1 {
+            self.selection = Some(selection);
+            self.positions = Some(positions);
+        }
+        self.shard = shard;
+        self
+    }
+
+    /// SHA-256 of the campaign's case ids, one per line in campaign order, before any shard
+    /// was taken: two folders with the same value ran shares of the same cases.
+    pub fn cases_sha256(&self) -> &str {
+        self.cases_sha256.get_or_init(|| {
+            let mut all = sha2::Sha256::new();
+            for case in self.cases() {
+                all.update(self.id(&case).as_bytes());
+                all.update(b"\n");
+            }
+            all.finalize().iter().map(|b| format!("{b:02x}")).collect()
+        })
+    }
+
+    /// The position of case `i` (`i < len()`) in the campaign before a shard was taken: the
+    /// order a merge puts the shards' results back in.
+    pub fn position(&self, i: usize) -> usize {
+        self.positions.as_ref().map_or(i, |p| p[i])
+    }
+
+    /// Number of cases before a shard was taken (after any `--case` selection).
+    pub fn unsharded_len(&self) -> usize {
+        self.unsharded_len
     }
 
     /// The parameters its cases set (grid axes and the explicit cases' keys), in [`KEYS`]
@@ -764,7 +853,9 @@ pub fn run_case(base: &Scenario, case: &Case, decimation: u32) -> RunReport {
 
 /// Which cases keep their trace, time-series plot and `report.html` (and, over the bus, their telemetry
 /// recording and bus logs) beside `report.json` and `summary.md`, which every case keeps.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, schemars::JsonSchema)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, schemars::JsonSchema,
+)]
 #[serde(rename_all = "snake_case")]
 pub enum Keep {
     /// The cases that failed or are not valid: what is needed to see why.
@@ -816,22 +907,29 @@ pub fn write_case(cases_dir: &Path, case: &Case, r: &RunReport) -> anyhow::Resul
 /// case count.
 const WAITING_PER_THREAD: usize = 16;
 
-/// Runs the cases on `threads` threads into `out`: each case's folder under `out/cases` as it
-/// finishes, its summary streamed to `out/results.jsonl` in campaign order, and at the end
-/// `campaign.json`, `summary.md` and `junit.xml`. Calls `tick` after each case. Once `stop` is
-/// set, no new case starts: the report is marked interrupted and lists the cases not run. A
-/// case that cannot be written ends the campaign with that error.
+/// Runs the cases on `threads` threads into `out`: `manifest.json` first, then each case's
+/// folder under `out/cases` as it finishes, its summary streamed to `out/results.jsonl` in
+/// campaign order, and at the end `campaign.json`, `summary.md`, `junit.xml` and `report.html`.
+/// Calls `tick` after each case. Once `stop` is set, no new case starts: the report is marked
+/// interrupted and lists the cases not run. A case that cannot be written ends the campaign
+/// with that error.
 pub fn run(
     c: &Campaign,
     threads: usize,
     decimation: u32,
     keep: Keep,
-    out: &Path,
+    out: Folder,
     stop: &AtomicBool,
     tick: impl Fn() + Sync,
 ) -> anyhow::Result<CampaignReport> {
-    let cases_dir = out.join("cases");
-    run_with(c, threads, out, stop, tick, |case| {
+    let cases_dir = out.path.join("cases");
+    let settings = RunSettings {
+        mode: "sim".into(),
+        decimation: Some(decimation),
+        time_scale: None,
+        keep,
+    };
+    run_with(c, threads, out, settings, stop, tick, |case| {
         let whole = |case: &Case| {
             crate::cli::run_folder::run_sim(
                 &apply(&c.base, case),
@@ -860,13 +958,19 @@ pub fn run_on_bus(
     c: &Campaign,
     opts: &crate::realtime::supervise::RunOptions,
     keep: Keep,
-    out: &Path,
+    out: Folder,
     stop: &AtomicBool,
     tick: impl Fn() + Sync,
 ) -> anyhow::Result<CampaignReport> {
-    let cases_dir = out.join("cases");
+    let cases_dir = out.path.join("cases");
     std::fs::create_dir_all(&cases_dir)?;
-    run_with(c, 1, out, stop, tick, |case| {
+    let settings = RunSettings {
+        mode: "vcan".into(),
+        decimation: None,
+        time_scale: Some(opts.time_scale),
+        keep,
+    };
+    run_with(c, 1, out, settings, stop, tick, |case| {
         let s = apply(&c.base, case);
         let mut o = opts.clone();
         o.out = cases_dir.join(&case.folder);
@@ -893,13 +997,15 @@ pub fn run_on_bus(
 fn run_with(
     c: &Campaign,
     threads: usize,
-    out: &Path,
+    out: Folder,
+    settings: RunSettings,
     stop: &AtomicBool,
     tick: impl Fn() + Sync,
     run_case: impl Fn(&Case) -> anyhow::Result<RunReport> + Sync,
 ) -> anyhow::Result<CampaignReport> {
     let t = std::time::Instant::now();
     let mut sink = results::Sink::create(out, &c.name)?;
+    manifest::write_for(out.path, c, settings)?;
     let threads = threads.max(1);
     let (ran, error) = crate::experiment::parallel::for_each_ordered_until(
         c.len(),
@@ -956,7 +1062,13 @@ mod tests {
         let r = run_with(
             &c,
             1,
-            &out,
+            Folder::at(&out),
+            RunSettings {
+                mode: "sim".into(),
+                decimation: Some(10),
+                time_scale: None,
+                keep: Keep::Failed,
+            },
             &stop,
             || {},
             |case| {
@@ -1067,7 +1179,7 @@ mod tests {
             2,
             10,
             Keep::default(),
-            &out,
+            Folder::at(&out),
             &AtomicBool::new(false),
             || {},
         )
@@ -1122,7 +1234,7 @@ mod tests {
             1,
             10,
             Keep::default(),
-            &out,
+            Folder::at(&out),
             &AtomicBool::new(true),
             || {},
         )
@@ -1173,7 +1285,7 @@ mod tests {
             faults: None,
             expect: None,
         };
-        let mut sink = results::Sink::create(&dir, &c.name).unwrap();
+        let mut sink = results::Sink::create(Folder::at(&dir), &c.name).unwrap();
         let mut case = case;
         case.values.insert("kappa".into(), 4.5);
         sink.push(&CaseSummary {

@@ -10,7 +10,7 @@
 //! ([`crate::cli::html`]). What stays in memory is the totals and a short
 //! digest for the terminal.
 
-use super::{Campaign, CampaignReport, CaseSummary};
+use super::{Campaign, CampaignReport, Case, CaseSummary};
 use anyhow::Context;
 use std::fmt::Write as _;
 use std::fs::File;
@@ -28,6 +28,8 @@ const JUNIT_BODY: &str = ".junit-cases.xml.part";
 /// Where the results go while the campaign runs.
 pub(super) struct Sink {
     dir: PathBuf,
+    /// Where `dir` ends up (the output folder once committed): the attachments' paths.
+    shown: PathBuf,
     /// The campaign's name, with no dot: the package of the JUnit class names.
     package: String,
     /// This machine's name, for the JUnit suites.
@@ -94,7 +96,7 @@ fn junit_time(rfc3339: &str) -> String {
 /// The case folder's files (what `--keep` kept: report and summary always, a failing case's trace,
 /// plot and recording by default), one `[[ATTACHMENT|path]]` line each, as the JUnit attachments
 /// plugin of Jenkins and GitLab's JUnit reader take them from a test's `system-out`.
-fn attachments(case_dir: &Path) -> String {
+fn attachments(case_dir: &Path, shown: &Path) -> String {
     let mut files: Vec<std::path::PathBuf> = std::fs::read_dir(case_dir)
         .map(|d| {
             d.filter_map(|e| e.ok())
@@ -112,7 +114,8 @@ fn attachments(case_dir: &Path) -> String {
     files.sort();
     files
         .iter()
-        .map(|f| format!("[[ATTACHMENT|{}]]", f.display()))
+        .filter_map(|f| f.file_name())
+        .map(|f| format!("[[ATTACHMENT|{}]]", shown.join(f).display()))
         .collect::<Vec<_>>()
         .join("\n")
 }
@@ -122,15 +125,15 @@ fn secs(s: f64) -> String {
 }
 
 impl Sink {
-    pub(super) fn create(dir: &Path, campaign: &str) -> anyhow::Result<Self> {
+    /// Results written into `out.path`, named in them as under `out.shown`.
+    pub(super) fn create(out: Folder, campaign: &str) -> anyhow::Result<Self> {
+        let dir = out.path;
         std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
         Ok(Sink {
             dir: dir.to_path_buf(),
+            shown: out.shown.to_path_buf(),
             package: class_part(campaign),
-            hostname: nix::unistd::gethostname()
-                .ok()
-                .and_then(|h| h.into_string().ok())
-                .unwrap_or_else(|| "localhost".into()),
+            hostname: super::manifest::hostname(),
             jsonl: create(dir, "results.jsonl")?,
             rows: create(dir, ROWS)?,
             junit: create(dir, JUNIT_BODY)?,
@@ -195,7 +198,7 @@ impl Sink {
         // for its validity (carrying the case's time) and one per expectation.
         let classname = xml(&format!("{}.{}", self.package, class_part(&cr.case.name)));
         let case_dir = self.dir.join("cases").join(&cr.case.folder);
-        let attachments = attachments(&case_dir);
+        let attachments = attachments(&case_dir, &self.shown.join("cases").join(&cr.case.folder));
         let failures =
             usize::from(cr.invalid.is_some()) + cr.expectations.iter().filter(|e| !e.pass).count();
         let tests = 1 + cr.expectations.len();
@@ -293,13 +296,38 @@ impl Sink {
         self.run
     }
 
-    /// Writes `campaign.json`, `summary.md`, `junit.xml` and `report.html` for a campaign of
+    /// Writes `campaign.json`, `summary.md`, `junit.xml` and `report.html` for campaign `c` of
     /// which the cases `0..ran` ran (the rest did not), and removes the hidden body files.
     /// `aborted`: why a case could not run (the cases from it on did not), when one could not.
     pub(super) fn finish(
-        mut self,
+        self,
         c: &Campaign,
         ran: usize,
+        wall_s: f64,
+        aborted: Option<&str>,
+    ) -> anyhow::Result<CampaignReport> {
+        let whole = Whole {
+            name: &c.name,
+            base: &c.base_path,
+            cases: c.len(),
+            parameters: c.parameters(),
+            peak_rss_bytes: crate::cli::run_folder::peak_rss_bytes(),
+        };
+        debug_assert_eq!(ran, self.run, "the cases that ran are the ones pushed");
+        self.finish_with(
+            &whole,
+            &|| Box::new((ran..c.len()).map(|i| c.case(i))),
+            wall_s,
+            aborted,
+        )
+    }
+
+    /// [`Sink::finish`] for any set of results: `whole` says what the campaign is, `not_run`
+    /// lists the cases that did not run, in campaign order, each time it is called.
+    pub(super) fn finish_with(
+        mut self,
+        c: &Whole,
+        not_run_cases: &NotRun<'_>,
         wall_s: f64,
         aborted: Option<&str>,
     ) -> anyhow::Result<CampaignReport> {
@@ -308,16 +336,16 @@ impl Sink {
         self.junit.flush()?;
         drop((self.jsonl, self.rows, self.junit));
         let dir = &self.dir;
-        let not_run = c.len() - ran;
+        let not_run = c.cases - self.run;
         let cases_per_s = self.run as f64 / wall_s.max(1e-9);
-        let not_run_names = || (ran..c.len()).map(|i| c.case(i).name);
+        let not_run_names = || not_run_cases().map(|case| case.name);
 
         // campaign.json: the totals, the names not run, then every case's line.
         let mut w = create(dir, "campaign.json")?;
         writeln!(w, "{{")?;
-        writeln!(w, "  \"name\": {},", j(&c.name))?;
-        writeln!(w, "  \"base\": {},", j(&c.base_path))?;
-        writeln!(w, "  \"cases\": {},", c.len())?;
+        writeln!(w, "  \"name\": {},", j(c.name))?;
+        writeln!(w, "  \"base\": {},", j(c.base))?;
+        writeln!(w, "  \"cases\": {},", c.cases)?;
         writeln!(w, "  \"run\": {},", self.run)?;
         writeln!(w, "  \"passed\": {},", self.passed)?;
         writeln!(w, "  \"interrupted\": {},", not_run > 0)?;
@@ -329,11 +357,7 @@ impl Sink {
         writeln!(w, "{}],", if not_run > 0 { "\n  " } else { "" })?;
         writeln!(w, "  \"wall_s\": {},", j(&wall_s))?;
         writeln!(w, "  \"cases_per_s\": {},", j(&cases_per_s))?;
-        writeln!(
-            w,
-            "  \"peak_rss_bytes\": {},",
-            j(&crate::cli::run_folder::peak_rss_bytes())
-        )?;
+        writeln!(w, "  \"peak_rss_bytes\": {},", j(&c.peak_rss_bytes))?;
         write!(w, "  \"results\": [")?;
         let lines = BufReader::new(File::open(dir.join("results.jsonl"))?);
         let mut any = false;
@@ -352,23 +376,21 @@ impl Sink {
                 head,
                 "**ABORTED**: {} of {} cases ran; case {} could not: {}; the {not_run} not run are listed below.\n",
                 self.run,
-                c.len(),
-                cell(&c.case(ran.min(c.len().saturating_sub(1))).name),
+                c.cases,
+                cell(&not_run_names().next().unwrap_or_default()),
                 cell(why)
             );
         } else if not_run > 0 {
             let _ = writeln!(
                 head,
                 "**INTERRUPTED**: {} of {} cases ran; the {not_run} not run are listed below.\n",
-                self.run,
-                c.len()
+                self.run, c.cases
             );
         }
         let _ = writeln!(
             head,
             "{} of {} cases passed; {wall_s:.2} s wall, {cases_per_s:.1} cases/s.\n",
-            self.passed,
-            c.len()
+            self.passed, c.cases
         );
         let _ = writeln!(head, "| case | result | predicted fold up (N·m) | jumps | first jump T_m (N·m) | failed expectations |");
         let _ = writeln!(head, "|---|---|---|---|---|---|");
@@ -427,17 +449,17 @@ impl Sink {
         // report.html: the head with the totals, the streamed rows, a row per case not run.
         self.page.finish(
             &crate::cli::html::CampaignTotals {
-                name: &c.name,
-                base: &c.base_path,
-                cases: c.len(),
+                name: c.name,
+                base: c.base,
+                cases: c.cases,
                 run: self.run,
                 passed: self.passed,
                 not_run,
                 aborted,
                 wall_s,
-                parameters: c.parameters(),
+                parameters: c.parameters.clone(),
             },
-            (ran..c.len()).map(|i| c.case(i)),
+            not_run_cases(),
         )?;
         for name in [ROWS, JUNIT_BODY] {
             std::fs::remove_file(dir.join(name))
@@ -477,21 +499,51 @@ impl Sink {
             }
         }
         Ok(CampaignReport {
-            name: c.name.clone(),
-            base: c.base_path.clone(),
-            cases: c.len(),
+            name: c.name.to_string(),
+            base: c.base.to_path_buf(),
+            cases: c.cases,
             run: self.run,
             passed: self.passed,
             interrupted: not_run > 0,
             aborted: aborted.map(str::to_string),
             aborted_code: 0,
             not_run,
-            first_not_run: ran,
+            first_not_run: self.run,
             wall_s,
             cases_per_s,
             digest,
         })
     }
+}
+
+/// Where a campaign's results are written, and the path they are named by in its files (the
+/// output folder a staging folder becomes).
+#[derive(Debug, Clone, Copy)]
+pub struct Folder<'a> {
+    /// Where the files are written now.
+    pub path: &'a Path,
+    /// The folder's path once in place: the JUnit attachments name files under it.
+    pub shown: &'a Path,
+}
+
+impl<'a> Folder<'a> {
+    /// A folder written in place.
+    pub fn at(path: &'a Path) -> Self {
+        Folder { path, shown: path }
+    }
+}
+
+/// The cases of a campaign that did not run, in campaign order, listed anew at each call.
+pub(super) type NotRun<'a> = dyn Fn() -> Box<dyn Iterator<Item = Case> + 'a> + 'a;
+
+/// What a campaign is, for the head of its files.
+pub(super) struct Whole<'a> {
+    pub name: &'a str,
+    pub base: &'a Path,
+    /// Number of cases, run or not.
+    pub cases: usize,
+    pub parameters: Vec<String>,
+    pub peak_rss_bytes: Option<u64>,
 }
 
 /// JSON text of a value, for the hand-streamed `campaign.json`: strings, paths and finite
