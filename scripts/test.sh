@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The rig's whole test suite, as CI runs it: formatting, lints (warnings denied), every unit and
-# end-to-end test, the scipy, cantools and headless-Chromium cross-checks, and the SocketCAN
-# suite on vcan.
+# end-to-end test, the scipy, cantools and headless-Chromium cross-checks, a sharded campaign on
+# a one-node Slurm cluster (scripts/slurm/), and the SocketCAN suite on vcan.
 #
 # The SocketCAN suite runs natively where the kernel can create a vcan interface, otherwise
 # inside a small VM booting Debian's kernel (scripts/vm/run.sh). If neither works, this script
@@ -53,6 +53,11 @@ for line in sys.stdin:
     if m.get("reason") == "compiler-artifact" and m.get("executable") and m["target"]["name"] == "vcan":
         print(m["executable"])')"
 [ -x "$vcan_bin" ] || { echo "error: could not build the SocketCAN test binary" >&2; exit 1; }
+
+step "Slurm: a campaign as an sbatch array of shards and a merge job, equal to the unsharded run"
+slurm_t0=$SECONDS
+bash scripts/slurm/array_test.sh target/release/rig "$py"
+echo "Slurm array test (including the cluster's start and packages if missing): $((SECONDS - slurm_t0)) s"
 
 step "SocketCAN suite: run (natively if the kernel has vcan, else in the VM)"
 vm_t0=$SECONDS
