@@ -775,11 +775,12 @@ pub struct CampaignFile {
     pub aborted: Option<String>,
     /// The cases that did not run, in campaign order.
     pub not_run: Vec<String>,
-    /// Wall time of the whole campaign (s).
+    /// Wall time of the whole campaign (s); for a merge, its longest shard's.
     pub wall_s: f64,
-    /// Cases run per wall second.
+    /// Cases run per wall second (`run / wall_s`).
     pub cases_per_s: f64,
-    /// The process's peak resident memory (bytes), if the kernel says.
+    /// The process's peak resident memory (bytes), if the kernel says; for a merge, the
+    /// largest shard's.
     pub peak_rss_bytes: Option<u64>,
     /// Every case that ran, in campaign order (the lines of `results.jsonl`).
     pub results: Vec<CaseSummary>,
