@@ -241,6 +241,15 @@ fn a_merge_refuses_shards_that_do_not_make_one_campaign() {
     let e = refused(&[&a, &moved], "moved");
     assert!(e.contains("is not in shard 2/2"), "{e}");
 
+    // A manifest naming a folder outside the shard.
+    let escape = d.join("escape");
+    run(&c, "2/2", &escape, &[]);
+    let mut m = manifest(&escape);
+    m["cases"][0]["case"]["folder"] = Value::from("../../elsewhere");
+    std::fs::write(escape.join("manifest.json"), m.to_string()).unwrap();
+    let e = refused(&[&a, &escape], "escape");
+    assert!(e.contains("no plain folder name"), "{e}");
+
     // Not a campaign folder at all; an unfinished one.
     let e = refused(&[&a, &d], "not a folder");
     assert!(e.contains("no manifest.json"), "{e}");

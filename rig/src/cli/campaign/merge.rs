@@ -194,6 +194,14 @@ fn covers(parts: &[Part]) -> anyhow::Result<()> {
                     m.shard.label()
                 );
             }
+            let f = &c.case.folder;
+            if f.is_empty() || f == "." || f == ".." || f.contains(['/', '\0']) {
+                bail!(
+                    "{}: case {:?} has the folder {f:?}, which is no plain folder name",
+                    p.dir.display(),
+                    c.case.name
+                );
+            }
             if c.position >= total {
                 bail!(
                     "{}: case {:?} is at position {}, beyond the campaign's {total} cases",
@@ -228,6 +236,23 @@ fn covers(parts: &[Part]) -> anyhow::Result<()> {
             m0.campaign_cases_sha256
         );
     }
+    Ok(())
+}
+
+/// Raises the soft limit of open files to the hard one if `n` shards' files need it.
+fn open_files_for(n: usize) -> anyhow::Result<()> {
+    use nix::sys::resource::{getrlimit, setrlimit, Resource};
+    let want = n as u64 + 64;
+    let (soft, hard) = getrlimit(Resource::RLIMIT_NOFILE)?;
+    if want <= soft {
+        return Ok(());
+    }
+    if want > hard {
+        bail!(
+            "{n} shards need {want} open files at once, beyond this process's limit of {hard} (ulimit -Hn); merge fewer, larger shards"
+        );
+    }
+    setrlimit(Resource::RLIMIT_NOFILE, hard, hard)?;
     Ok(())
 }
 
@@ -272,7 +297,7 @@ impl Stream<'_> {
                 self.part.manifest.cases.len()
             );
         };
-        if mc.case.index != cr.case.index || mc.case.name != cr.case.name {
+        if mc.case != cr.case {
             bail!(
                 "{}:{at}: case {:?}, but the manifest lists {:?} there",
                 self.path.display(),
@@ -298,6 +323,8 @@ pub fn merge(dirs: &[PathBuf], out: Folder) -> anyhow::Result<CampaignReport> {
     same(&parts)?;
     one_of_each(&parts)?;
     covers(&parts)?;
+    // One open results.jsonl per shard at a time: room for them under the open-file limit.
+    open_files_for(parts.len())?;
     parts.sort_by_key(|p| p.manifest.shard.index);
     let m0 = parts[0].manifest.clone();
 
