@@ -72,7 +72,7 @@ cpus="$(nproc)"
 mkdir -p "$dir/spool/ctld" "$dir/spool/d" "$dir/log"
 cat > "$conf" <<EOF
 ClusterName=ifoc-test
-SlurmctldHost=$host
+SlurmctldHost=$host(127.0.0.1)
 SlurmUser=root
 SlurmdUser=root
 AuthType=auth/munge
@@ -93,7 +93,7 @@ JobAcctGatherType=jobacct_gather/none
 AccountingStorageType=accounting_storage/none
 MpiDefault=none
 ReturnToService=2
-NodeName=$host CPUs=$cpus State=UNKNOWN
+NodeName=$host NodeAddr=127.0.0.1 CPUs=$cpus State=UNKNOWN
 PartitionName=rig Nodes=$host Default=YES MaxTime=INFINITE State=UP
 EOF
 
