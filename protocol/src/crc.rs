@@ -44,6 +44,22 @@ pub fn crc8_j1850(bytes: &[u8]) -> u8 {
     CRC8.checksum(bytes)
 }
 
+/// The CRC register after `bytes` (before the final XOR): what [`crc8_j1850_resumed`] resumes
+/// from, so that a prefix common to many inputs is run through once.
+pub fn crc8_register_after(bytes: &[u8]) -> u8 {
+    crc8_j1850(bytes) ^ XOR_OUT
+}
+
+/// CRC-8 SAE J1850 of a prefix followed by `bytes`, given the register after the prefix
+/// ([`crc8_register_after`]): `crc8_j1850_resumed(crc8_register_after(a), b)` is the CRC of
+/// `a ‖ b`.
+#[inline]
+pub fn crc8_j1850_resumed(register: u8, bytes: &[u8]) -> u8 {
+    let mut d = CRC8.digest_with_initial(register);
+    d.update(bytes);
+    d.finalize()
+}
+
 /// A running CRC-8 SAE J1850 over bytes fed in pieces.
 pub fn crc8_digest() -> ::crc::Digest<'static, u8> {
     CRC8.digest()
@@ -89,6 +105,15 @@ mod tests {
 
     proptest! {
         #![proptest_config(ProptestConfig::with_cases(2000))]
+
+        #[test]
+        fn resuming_after_a_prefix_is_the_crc_of_the_whole(
+            a in proptest::collection::vec(any::<u8>(), 0..16),
+            b in proptest::collection::vec(any::<u8>(), 0..16),
+        ) {
+            let whole: Vec<u8> = a.iter().chain(&b).copied().collect();
+            prop_assert_eq!(crc8_j1850_resumed(crc8_register_after(&a), &b), reference(&whole));
+        }
 
         #[test]
         fn equals_the_bitwise_reference_over_random_inputs(

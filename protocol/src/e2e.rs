@@ -52,7 +52,7 @@
 //! start-up) is accepted whatever its counter. At 1 kHz a timeout of a few periods keeps every
 //! gap well below 16 frames.
 
-use crate::crc::crc8_j1850;
+use crate::crc::{crc8_j1850, crc8_j1850_resumed, crc8_register_after};
 use crate::frame::Frame;
 use crate::layout::{MessageLayout, SignalLayout};
 use crate::message::MessageKind;
@@ -69,6 +69,22 @@ pub fn frame_crc(id: u32, run: u32, frame: &Frame) -> u8 {
     bytes[2..6].copy_from_slice(&run.to_le_bytes());
     bytes[6..].copy_from_slice(&frame.data[..CRC_BYTE]);
     crc8_j1850(&bytes)
+}
+
+/// The CRC register after the data id of message `id` under run identity `run`: what a
+/// sender or receiver keeps, so that each frame's CRC runs over its 7 payload bytes alone
+/// ([`frame_crc_after`]).
+fn data_id_register(id: u32, run: u32) -> u8 {
+    let mut bytes = [0u8; 6];
+    bytes[..2].copy_from_slice(&(id as u16).to_le_bytes());
+    bytes[2..].copy_from_slice(&run.to_le_bytes());
+    crc8_register_after(&bytes)
+}
+
+/// [`frame_crc`], from the register after the data id ([`data_id_register`]).
+#[inline]
+fn frame_crc_after(register: u8, frame: &Frame) -> u8 {
+    crc8_j1850_resumed(register, &frame.data[..CRC_BYTE])
 }
 
 /// Whether a frame of 8 bytes carries the CRC of its own identifier under run identity `run`
@@ -128,6 +144,8 @@ pub struct E2eSender {
     counter: SignalLayout,
     next: u8,
     run: u32,
+    /// The CRC register after the data id (`id`, `run`).
+    register: u8,
 }
 
 impl E2eSender {
@@ -141,12 +159,14 @@ impl E2eSender {
             counter: *layout.counter(),
             next: 0,
             run: 0,
+            register: data_id_register(layout.id(), 0),
         }
     }
 
     /// The same sender, stamping for run identity `run`.
     pub fn for_run(mut self, run: u32) -> Self {
         self.run = run;
+        self.register = data_id_register(self.id, run);
         self
     }
 
@@ -184,7 +204,7 @@ impl E2eSender {
         let mut payload = u64::from_le_bytes(frame.data);
         self.counter.insert(&mut payload, i64::from(counter));
         frame.data = payload.to_le_bytes();
-        frame.data[CRC_BYTE] = frame_crc(self.id, self.run, frame);
+        frame.data[CRC_BYTE] = frame_crc_after(self.register, frame);
         self.next = (counter + 1) % modulus(&self.counter);
         Ok(counter)
     }
@@ -298,6 +318,8 @@ pub struct E2eReceiver {
     last_foreign: Option<u8>,
     /// Frames that failed the CRC since the last accepted one (wrapping).
     mismatches: u8,
+    /// The CRC register after the data id (`id`, `run`).
+    register: u8,
 }
 
 impl E2eReceiver {
@@ -318,12 +340,14 @@ impl E2eReceiver {
             run: 0,
             last_foreign: None,
             mismatches: 0,
+            register: data_id_register(layout.id(), 0),
         }
     }
 
     /// The same receiver, checking frames against run identity `run`.
     pub fn for_run(mut self, run: u32) -> Self {
         self.run = run;
+        self.register = data_id_register(self.id, run);
         self
     }
 
@@ -343,6 +367,7 @@ impl E2eReceiver {
     }
 
     /// The counts so far.
+    #[inline]
     pub fn stats(&self) -> &RxStats {
         &self.stats
     }
@@ -402,7 +427,7 @@ impl E2eReceiver {
         if frame.len != self.size {
             return E2eStatus::WrongLength;
         }
-        if frame.data[CRC_BYTE] != frame_crc(self.id, self.run, frame) {
+        if frame.data[CRC_BYTE] != frame_crc_after(self.register, frame) {
             return E2eStatus::WrongCrc;
         }
         let counter = self.counter.extract(u64::from_le_bytes(frame.data)) as u8;
@@ -428,6 +453,7 @@ impl E2eReceiver {
     /// The transition into timeout is counted once in [`RxStats::timeouts`]; the receiver stays in
     /// timeout until a frame is accepted, and that frame may carry any counter. Before any frame
     /// the timer runs from the first time the receiver was given.
+    #[inline]
     pub fn check_timeout(&mut self, now_s: f64) -> bool {
         let Some(reference) = self.reference_s else {
             self.reference_s = Some(now_s);
@@ -473,6 +499,25 @@ mod tests {
         let mut frame = command(codec, slip);
         tx.stamp(&mut frame).unwrap();
         frame
+    }
+
+    #[test]
+    fn the_crc_from_the_kept_register_is_the_frame_crc() {
+        for (i, run) in [0u32, 1, 42, 0xDEAD_BEEF, u32::MAX].into_iter().enumerate() {
+            for id in [0x100u32, 0x101, 0x7FF, 0] {
+                let mut data = [0u8; 8];
+                for (j, b) in data.iter_mut().enumerate() {
+                    *b = (j as u8)
+                        .wrapping_mul(37)
+                        .wrapping_add(i as u8 * 11 + id as u8);
+                }
+                let f = Frame::new(id, data);
+                assert_eq!(
+                    frame_crc_after(data_id_register(id, run), &f),
+                    frame_crc(id, run, &f)
+                );
+            }
+        }
     }
 
     #[test]

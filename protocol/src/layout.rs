@@ -442,8 +442,9 @@ impl SignalLayout {
     /// Rounds to the nearest step (half away from zero). A scaled quantity saturates at its range;
     /// a wrapping timestamp counts modulo the range and saturates only below zero or at infinity.
     /// NaN encodes as the representable value nearest to 0 and is reported as saturated.
+    #[inline]
     pub(crate) fn quantize(&self, value: f64) -> (i64, bool) {
-        let steps = ((value - self.offset) / self.factor).round();
+        let steps = round_half_away((value - self.offset) / self.factor);
         if steps.is_nan() {
             let zero = (-self.offset / self.factor).round() as i64;
             return (zero.clamp(self.raw_min, self.raw_max), true);
@@ -452,7 +453,14 @@ impl SignalLayout {
             // Validated: unsigned, raw range 0 ..= 2^bits − 1.
             if steps.is_finite() && steps >= 0.0 {
                 let modulus = (1u64 << self.bits) as f64;
-                return (steps.rem_euclid(modulus) as i64, false);
+                // Below the modulus (until the time wraps) the remainder is the value itself,
+                // without the library call `rem_euclid` makes.
+                let wrapped = if steps < modulus {
+                    steps
+                } else {
+                    steps.rem_euclid(modulus)
+                };
+                return (wrapped as i64, false);
             }
         }
         if steps < self.raw_min as f64 {
@@ -483,6 +491,31 @@ impl SignalLayout {
             u32::from(other.start) + u32::from(other.bits),
         );
         a0 < b1 && b0 < a1
+    }
+}
+
+/// `x.round()` (to the nearest integer, half away from zero), bit for bit (a NaN stays a NaN,
+/// its payload kept), without the
+/// library call `f64::round` compiles to on x86-64 without SSE4.1 (every quantity of every
+/// frame is rounded). Below 2⁵² in magnitude the truncation `t` and `x − t` are exact, so the
+/// fraction decides; from 2⁵² on, and for infinities and NaN, `x` is its own rounding.
+#[inline]
+pub(crate) fn round_half_away(x: f64) -> f64 {
+    const TWO_52: f64 = 4_503_599_627_370_496.0;
+    if x.abs() < TWO_52 {
+        let t = x as i64 as f64;
+        let d = x - t;
+        let r = if d >= 0.5 {
+            t + 1.0
+        } else if d <= -0.5 {
+            t - 1.0
+        } else {
+            t
+        };
+        // The sign of a zero result is the input's, as `round` keeps it (−0.3 → −0.0).
+        r.copysign(x)
+    } else {
+        x
     }
 }
 
@@ -948,6 +981,65 @@ fn value_map(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use proptest::prelude::*;
+
+    /// Bit for bit, but for NaN, which stays a NaN (`round` may quiet a signalling one).
+    fn same_as_round(x: f64) -> bool {
+        if x.is_nan() {
+            return round_half_away(x).is_nan();
+        }
+        round_half_away(x).to_bits() == x.round().to_bits()
+    }
+
+    #[test]
+    fn rounding_is_f64_round_bit_for_bit_at_the_edges() {
+        let two_52 = 4_503_599_627_370_496.0_f64;
+        let mut xs = vec![
+            0.0,
+            0.5,
+            1.5,
+            2.5,
+            0.49999999999999994,
+            0.5000000000000001,
+            1.0 - f64::EPSILON / 2.0,
+            f64::MIN_POSITIVE,
+            5e-324,
+            two_52 - 0.5,
+            two_52 - 1.5,
+            two_52,
+            two_52 + 1.0,
+            2.0 * two_52,
+            i64::MAX as f64,
+            f64::MAX,
+            f64::INFINITY,
+            f64::NAN,
+        ];
+        for i in 0..2000 {
+            xs.push(f64::from(i) * 0.25 - 250.0);
+            xs.push(f64::from(i) * 0.1 - 100.0);
+        }
+        for x in xs {
+            assert!(same_as_round(x), "{x:e}");
+            assert!(same_as_round(-x), "{:e}", -x);
+            let (up, down) = (
+                f64::from_bits(x.to_bits() + 1),
+                f64::from_bits(x.to_bits().max(1) - 1),
+            );
+            assert!(same_as_round(up) && same_as_round(down), "{x:e}");
+        }
+        assert!(round_half_away(-0.3).is_sign_negative());
+        assert!(round_half_away(f64::NAN).is_nan());
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(20_000))]
+
+        #[test]
+        fn rounding_is_f64_round_bit_for_bit(bits in any::<u64>(), x in -1e7..1e7f64) {
+            prop_assert!(same_as_round(f64::from_bits(bits)));
+            prop_assert!(same_as_round(x));
+        }
+    }
 
     #[test]
     fn field_indices_point_at_the_named_signals() {

@@ -302,6 +302,11 @@ pub fn first_non_finite(r: &TraceRow) -> Option<Divergence> {
 /// As [`first_non_finite`], leaving out the columns of `unmeasured` (a mask of positions).
 pub fn first_non_finite_of(r: &TraceRow, unmeasured: u16) -> Option<Divergence> {
     let values = r.values();
+    // Every row goes through here: first the common case, all finite, without a branch per
+    // column (0 · v is ±0 for a finite v and NaN for an infinite or NaN one).
+    if values.iter().fold(0.0, |acc, v| acc + 0.0 * v) == 0.0 {
+        return None;
+    }
     let i = values
         .iter()
         .enumerate()

@@ -175,6 +175,12 @@ impl FaultModel {
     /// What happens to `frame`, sent at run time `now` (s).
     pub fn apply(&mut self, now: f64, frame: &Frame) -> Verdict {
         self.counters.sent += 1;
+        if self.active.is_empty() {
+            return Verdict::Deliver {
+                at: now,
+                frame: *frame,
+            };
+        }
         let mut out = *frame;
         let mut at = now;
         let run = self.run;
@@ -282,6 +288,7 @@ impl FaultModel {
     }
 
     /// When the next injection is due (s, run time), if any fault still has one to make.
+    #[inline]
     pub fn next_injection(&self) -> Option<f64> {
         self.active
             .iter()

@@ -33,6 +33,13 @@ impl EventLog for Vec<(f64, &'static str)> {
     }
 }
 
+/// `log.event(t, what)`, kept out of the loops' per-step code: a run has a handful of events.
+#[cold]
+#[inline(never)]
+fn log_rare(log: &mut impl EventLog, t: f64, what: &'static str) {
+    log.event(t, what);
+}
+
 /// Whether a loop goes on after what it read.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Flow {
@@ -59,6 +66,7 @@ impl Every {
     }
 
     /// Whether it is due at this step; call once per step.
+    #[inline]
     pub fn due(&mut self) -> bool {
         if self.left == 0 {
             self.left = self.every - 1;
@@ -84,6 +92,9 @@ pub fn rig_command(f: &Frame, run_id: u32) -> Option<RigCommand> {
 
 /// Reads everything already received and hands it to `on_event`. Returns [`Flow::Stop`] when
 /// the rig's `Stop` for run `run` was among it (the frames after it are left unread).
+// Inlined into each loop's step, which calls it at every step, almost always with nothing
+// received: the check then costs no call.
+#[inline(always)]
 fn drain<T: Transport>(
     bus: &mut T,
     run: u32,
@@ -115,6 +126,8 @@ pub struct PlantLoop<T> {
     run: u32,
     step: f64,
     k: u64,
+    /// `k × step`, the step's time, computed once per step.
+    t: f64,
 }
 
 impl<T: Transport> PlantLoop<T> {
@@ -133,6 +146,7 @@ impl<T: Transport> PlantLoop<T> {
             run,
             step,
             k: 0,
+            t: 0.0,
         }
     }
 
@@ -142,17 +156,21 @@ impl<T: Transport> PlantLoop<T> {
     }
 
     /// Its time (s).
+    #[inline]
     pub fn t(&self) -> f64 {
-        self.k as f64 * self.step
+        self.t
     }
 
     /// Whether every step of the schedule has run (the last one, at `steps × step`, only
     /// sends, reads and records: no integration after it).
+    #[inline]
     pub fn done(&self) -> bool {
         self.k > self.schedule.steps
     }
 
     /// A status frame now, with the process's `overruns`.
+    // Once every 0.1 s: kept out of the steps' code.
+    #[inline(never)]
     pub fn send_status(&mut self, overruns: u64) -> Result<(), TransportError> {
         let (st, fault) = self.node.status();
         let frame = self.status.frame(st, fault, self.node.rx_stats(), overruns);
@@ -160,6 +178,7 @@ impl<T: Transport> PlantLoop<T> {
     }
 
     /// The step's sends: feedback when due, then status when due.
+    #[inline]
     pub fn send(&mut self, overruns: u64) -> Result<(), TransportError> {
         if self.feedback_due.due() {
             let fb = self.node.feedback();
@@ -172,6 +191,7 @@ impl<T: Transport> PlantLoop<T> {
     }
 
     /// The step's reads: everything already received, at the step's time.
+    #[inline]
     pub fn receive(&mut self) -> Result<Flow, TransportError> {
         let t = self.t();
         let node = &mut self.node;
@@ -181,23 +201,36 @@ impl<T: Transport> PlantLoop<T> {
     /// The step's integration over h (none at the last step) with its events logged; then the
     /// step count moves on. Returns whether the plant entered a safe state, which the caller
     /// announces ([`PlantLoop::advance`] does at once).
+    // With `advance`, inlined into the caller's step loop: the integration is the whole of most
+    // steps, and a call with its result costs as much as the plant's affine step.
+    #[inline(always)]
     pub fn integrate(&mut self, log: &mut impl EventLog) -> bool {
         let t = self.t();
         let mut entered = false;
         if self.k < self.schedule.steps {
             if let Some(ev) = self.node.step(t) {
-                log.event(t, ev.what());
+                log_rare(log, t, ev.what());
                 entered = true;
             }
         }
-        while let Some((t, ev)) = self.node.take_detection() {
-            log.event(t, ev.what());
+        if self.node.has_detection() {
+            self.log_detections(log);
         }
         self.k += 1;
+        self.t = self.k as f64 * self.step;
         entered
     }
 
+    #[cold]
+    #[inline(never)]
+    fn log_detections(&mut self, log: &mut impl EventLog) {
+        while let Some((t, ev)) = self.node.take_detection() {
+            log.event(t, ev.what());
+        }
+    }
+
     /// [`PlantLoop::integrate`], and a status frame at once when it entered a safe state.
+    #[inline(always)]
     pub fn advance(
         &mut self,
         overruns: u64,
@@ -266,6 +299,7 @@ impl<T: Transport> ControllerLoop<T> {
     }
 
     /// Its time on this controller's clock (s).
+    #[inline]
     pub fn t(&self) -> f64 {
         self.k as f64 * self.period
     }
@@ -277,6 +311,7 @@ impl<T: Transport> ControllerLoop<T> {
     }
 
     /// The period's reads: everything already received, at the period's time.
+    #[inline]
     pub fn receive(&mut self) -> Result<Flow, TransportError> {
         let t = self.t();
         let node = &mut self.node;

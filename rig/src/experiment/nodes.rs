@@ -344,6 +344,23 @@ struct Detections {
     accepted: u64,
     armed: [bool; 7],
     pending: [Option<f64>; 7],
+    /// Bit i set: `pending[i]` is `Some` (the loops ask after every step, almost always for
+    /// nothing).
+    pending_mask: u8,
+}
+
+/// `rx.check_timeout(now)`, with `detections` updated when it counted a timeout. That is the
+/// only count a timeout check changes, and every other count changes in a frame's check or an
+/// error frame's report, after which the nodes update their detections at once: so the
+/// detections are up to date without looking at every count at every step.
+#[inline]
+fn check_timeout(rx: &mut E2eReceiver, detections: &mut Detections, now: f64) -> bool {
+    let before = rx.stats().timeouts;
+    let timed_out = rx.check_timeout(now);
+    if rx.stats().timeouts != before {
+        detections.update(rx.stats(), now);
+    }
+    timed_out
 }
 
 impl Detections {
@@ -353,6 +370,7 @@ impl Detections {
             accepted: 0,
             armed: [true; 7],
             pending: [None; 7],
+            pending_mask: 0,
         }
     }
 
@@ -365,6 +383,7 @@ impl Detections {
                 if self.armed[i] {
                     self.armed[i] = false;
                     self.pending[i].get_or_insert(now);
+                    self.pending_mask |= 1 << i;
                 }
             }
         }
@@ -377,7 +396,11 @@ impl Detections {
 
     /// The next detection not yet taken.
     fn take(&mut self, node: Node) -> Option<(f64, NodeEvent)> {
-        let i = self.pending.iter().position(Option::is_some)?;
+        if self.pending_mask == 0 {
+            return None;
+        }
+        let i = self.pending_mask.trailing_zeros() as usize;
+        self.pending_mask &= !(1 << i);
         let t = self.pending[i].take()?;
         Some((t, NodeEvent::Detected(node, E2eClass::ALL[i])))
     }
@@ -718,6 +741,7 @@ impl PlantNode {
     /// Checks the command timeout at `now`, then integrates one step. Returns an event when the
     /// plant enters its safe state (by timeout here, or by babbling in a frame since the last
     /// step).
+    #[inline]
     pub fn step(&mut self, now: f64) -> Option<NodeEvent> {
         let event = self.supervise(now);
         self.load_now = self.cfg.load.value_at(now, &mut self.load_cursor);
@@ -733,13 +757,12 @@ impl PlantNode {
     /// The part of a step that is not physics: the command timeout checked at `now`, the E2E
     /// detections updated, and the safe-state event since the last step, if any. [`PlantNode::step`]
     /// calls it first; the bridge to a real device calls it alone (its motor is the device's).
+    #[inline]
     pub fn supervise(&mut self, now: f64) -> Option<NodeEvent> {
-        if self.command_rx.check_timeout(now) {
+        if check_timeout(&mut self.command_rx, &mut self.detections, now) {
             self.command_timeout();
         }
-        let event = self.pending_event.take();
-        self.detections.update(self.command_rx.stats(), now);
-        event
+        self.pending_event.take()
     }
 
     /// The safe state for a reason outside the commands (a real device that tripped, went
@@ -789,6 +812,12 @@ impl PlantNode {
     /// each frame and step, as they take the safe-state events.
     pub fn take_detection(&mut self) -> Option<(f64, NodeEvent)> {
         self.detections.take(Node::Plant)
+    }
+
+    /// Whether an E2E detection waits to be taken ([`PlantNode::take_detection`]).
+    #[inline]
+    pub fn has_detection(&self) -> bool {
+        self.detections.pending_mask != 0
     }
 
     /// Counts of received command frames by class.
@@ -866,6 +895,9 @@ pub struct ControllerNode {
     clock_offset: Option<f64>,
     /// Whether the times given now are the clock's own (see [`ControllerNode::trust_clock`]).
     clock_trusted: bool,
+    /// Where the profiles ĉ1(t) and w_ref(t) resume.
+    c1_hat_cursor: ProfileCursor,
+    speed_ref_cursor: ProfileCursor,
 }
 
 impl ControllerNode {
@@ -902,6 +934,8 @@ impl ControllerNode {
             pending_event: None,
             clock_offset: None,
             clock_trusted: true,
+            c1_hat_cursor: ProfileCursor::default(),
+            speed_ref_cursor: ProfileCursor::default(),
             cfg,
         }
     }
@@ -970,12 +1004,10 @@ impl ControllerNode {
     /// the E2E detections updated, and the safe-stop event since the last tick, if any. The
     /// bridge to a real controller calls it alone (its law is the device's).
     pub fn supervise(&mut self, now: f64) -> Option<NodeEvent> {
-        if self.feedback_rx.check_timeout(now) {
+        if check_timeout(&mut self.feedback_rx, &mut self.detections, now) {
             self.feedback_timeout();
         }
-        let event = self.pending_event.take();
-        self.detections.update(self.feedback_rx.stats(), now);
-        event
+        self.pending_event.take()
     }
 
     /// The command frame for references decided elsewhere (a real controller's), stamped for
@@ -1040,14 +1072,11 @@ impl ControllerNode {
     /// One control period at `now`: the command frame to send, and an event when the controller
     /// enters safe stop.
     pub fn tick(&mut self, now: f64) -> (Frame, Option<NodeEvent>) {
-        if self.feedback_rx.check_timeout(now) {
-            self.feedback_timeout();
-        }
-        let event = self.pending_event.take();
-        self.detections.update(self.feedback_rx.stats(), now);
+        let event = self.supervise(now);
         let cmd = if self.state == NodeState::Running {
-            self.ifoc.set_c1_hat(self.cfg.c1_hat.value(now));
-            self.w_ref = self.cfg.speed_ref.value(now);
+            self.ifoc
+                .set_c1_hat(self.cfg.c1_hat.value_at(now, &mut self.c1_hat_cursor));
+            self.w_ref = self.cfg.speed_ref.value_at(now, &mut self.speed_ref_cursor);
             self.last_error = self.w_ref - self.speed;
             let c = self.ifoc.step(self.speed, self.w_ref);
             CurrentCommand {

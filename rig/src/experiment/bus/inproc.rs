@@ -81,6 +81,7 @@ impl InProcessBus {
 
     /// Sets the bus clock (s): frames are sent at this time and delivered once due; what the
     /// faults inject until then goes on the bus.
+    #[inline]
     pub fn set_time(&self, t: f64) {
         let mut c = self.core.borrow_mut();
         c.now = t;
@@ -124,7 +125,18 @@ impl Core {
     /// the faults' injections and the delayed frames, in time order, the wire advanced to each
     /// one's time before it is offered (so a babbler's next frame meets the bus as it is then);
     /// then moves what the wire delivers by `now` into the queues.
+    #[inline]
     fn advance(&mut self, now: f64) {
+        // Called at every plant step and around every frame: without a wire, a delayed frame
+        // or an injecting fault there is nothing to do.
+        if self.wire.is_none() && self.late.is_empty() && self.faults.next_injection().is_none() {
+            return;
+        }
+        self.advance_busy(now);
+    }
+
+    /// [`Core::advance`] when something may be due.
+    fn advance_busy(&mut self, now: f64) {
         loop {
             let inj = self.faults.next_injection().filter(|&t| t <= now);
             let late = self.late.front().map(|(t, _, _)| *t).filter(|&t| t <= now);
@@ -198,16 +210,22 @@ impl Core {
 
 impl Endpoint {
     /// Takes the next frame or error frame already due at the bus clock, if any.
+    #[inline]
     pub fn poll(&mut self) -> Option<BusEvent> {
         self.poll_timed().map(|(_, ev)| ev)
     }
 
     /// The same, with the time it reached this endpoint (s): what a monitor on a real bus reads
     /// as the kernel's receive stamp.
+    #[inline]
     pub fn poll_timed(&mut self) -> Option<(f64, BusEvent)> {
         if self.pending.get() == 0 {
             return None;
         }
+        self.pop_due()
+    }
+
+    fn pop_due(&mut self) -> Option<(f64, BusEvent)> {
         let mut c = self.core.borrow_mut();
         let now = c.now;
         let q = &mut c.queues[self.index];
@@ -233,6 +251,7 @@ impl Transport for Endpoint {
     }
 
     /// Simulated time does not pass while waiting: only frames already due are returned.
+    #[inline]
     fn recv(&mut self, _timeout: Duration) -> Result<Option<BusEvent>, TransportError> {
         Ok(self.poll())
     }

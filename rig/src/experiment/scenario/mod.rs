@@ -1053,6 +1053,75 @@ tolerance = 0.01
     }
 
     #[test]
+    fn cursor_evaluation_equals_plain_evaluation_bit_for_bit_in_any_order() {
+        // Every kind of segment, a step of no length and times back and forth, on the
+        // boundaries, just beside them and past the end.
+        let p = Profile {
+            initial: 0.25,
+            segments: vec![
+                Segment {
+                    from: 0.0,
+                    until: 1.0,
+                    kind: SegmentKind::Hold,
+                    to: None,
+                },
+                Segment {
+                    from: 1.0,
+                    until: 3.0,
+                    kind: SegmentKind::Ramp,
+                    to: Some(2.0),
+                },
+                Segment {
+                    from: 3.0,
+                    until: 3.0,
+                    kind: SegmentKind::Step,
+                    to: Some(-1.0),
+                },
+                Segment {
+                    from: 3.0,
+                    until: 4.5,
+                    kind: SegmentKind::Ramp,
+                    to: Some(0.1),
+                },
+                Segment {
+                    from: 4.5,
+                    until: 6.0,
+                    kind: SegmentKind::Step,
+                    to: Some(7.0),
+                },
+                Segment {
+                    from: 6.0,
+                    until: 9.0,
+                    kind: SegmentKind::Ramp,
+                    to: Some(7.0),
+                },
+            ],
+        };
+        let mut times: Vec<f64> = (0..=2200).map(|i| f64::from(i) * 0.005 - 0.5).collect();
+        for b in [0.0, 1.0, 3.0, 4.5, 6.0, 9.0_f64] {
+            times.extend([b, f64::from_bits(b.to_bits() + 1), b - 1e-12, b + 1e-12]);
+        }
+        let mut order = times.clone();
+        order.reverse();
+        order.extend(times.iter().step_by(7));
+        order.extend(times.iter().rev().step_by(3));
+        for (sequence, ts) in [("forward", &times), ("mixed", &order)] {
+            let mut c = ProfileCursor::default();
+            for &t in ts.iter() {
+                assert_eq!(
+                    p.value_at(t, &mut c).to_bits(),
+                    p.value(t).to_bits(),
+                    "{sequence}: t = {t}"
+                );
+            }
+        }
+        // A constant has no segment to resume in.
+        let k = Profile::constant(3.5);
+        let mut c = ProfileCursor::default();
+        assert!(times.iter().all(|&t| k.value_at(t, &mut c) == 3.5));
+    }
+
+    #[test]
     fn ramp_rate_rescaling_keeps_values_and_holds() {
         let s = parse(GOOD).unwrap();
         let (p, extra) = s.load.with_ramp_rate(0.25);

@@ -32,6 +32,20 @@ pub struct Segment {
     pub to: Option<f64>,
 }
 
+impl Segment {
+    /// The value at `t` (s), from `from` to `until`, starting from `v` (the value before it).
+    #[inline]
+    fn value_from(&self, v: f64, t: f64) -> f64 {
+        let to = self.to.unwrap_or(v);
+        match self.kind {
+            SegmentKind::Hold => v,
+            SegmentKind::Step => to,
+            SegmentKind::Ramp if t >= self.until => to,
+            SegmentKind::Ramp => v + (to - v) * (t - self.from) / (self.until - self.from),
+        }
+    }
+}
+
 /// A signal over time: a constant, or an initial value and segments tiling time. (A scenario
 /// reads it through [`RawProfile`], which also takes a bare number; the derived
 /// `Deserialize` reads the form `Serialize` writes, as in the nodes' setups.)
@@ -53,11 +67,40 @@ struct ProfileTable {
     segment: Vec<Spanned<Segment>>,
 }
 
-/// Where [`Profile::value_at`] resumes: the first segment not yet over and the value before it.
+/// Where [`Profile::value_at`] resumes: the first segment not yet over and the value before it,
+/// and what the last walk found: over `[lo, hi)` the value is `span`'s formula.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct ProfileCursor {
     index: usize,
     value: f64,
+    /// Times over which `span` gives the value (empty by default: `lo = hi`).
+    lo: f64,
+    hi: f64,
+    span: Span,
+}
+
+/// The value over a cursor's span: `base` held, `to` after a step, or the ramp from `base` at
+/// `from` to `to` at `until`; what [`Segment::value_from`] computes, with the same operations.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+struct Span {
+    kind: Option<SegmentKind>,
+    base: f64,
+    to: f64,
+    from: f64,
+    until: f64,
+}
+
+impl Span {
+    #[inline]
+    fn value(&self, t: f64) -> f64 {
+        match self.kind {
+            None | Some(SegmentKind::Hold) => self.base,
+            Some(SegmentKind::Step) => self.to,
+            Some(SegmentKind::Ramp) => {
+                self.base + (self.to - self.base) * (t - self.from) / (self.until - self.from)
+            }
+        }
+    }
 }
 
 /// A profile as read, with the spans of its segments for later checks.
@@ -166,7 +209,24 @@ impl Profile {
 
     /// Value at time `t` (s), resuming the segment search from `cursor`: for times that only
     /// increase, each call costs O(1) instead of a walk over all segments.
+    ///
+    /// The plant calls this at every step: a time in the span where the last walk found the
+    /// value's formula (inside one segment, or after the last, or anywhere for a constant)
+    /// costs that formula alone.
+    #[inline]
     pub fn value_at(&self, t: f64, cursor: &mut ProfileCursor) -> f64 {
+        if t >= cursor.lo && t < cursor.hi {
+            return cursor.span.value(t);
+        }
+        self.value_at_walk(t, cursor)
+    }
+
+    /// [`Profile::value_at`] by a walk over the segments from the cursor, which then keeps the
+    /// span of times for which the same walk would end the same way. (Not inlined: the plant's
+    /// step inlines the span's formula alone.)
+    #[inline(never)]
+    fn value_at_walk(&self, t: f64, cursor: &mut ProfileCursor) -> f64 {
+        cursor.hi = f64::NEG_INFINITY;
         if cursor.index > 0 && t < self.segments[cursor.index - 1].until {
             *cursor = ProfileCursor::default();
         }
@@ -175,24 +235,45 @@ impl Profile {
         } else {
             cursor.value
         };
-        for (i, s) in self.segments.iter().enumerate().skip(cursor.index) {
+        // From here on (the reset above not taken) the walk starts at segment `index` from v.
+        let floor = match cursor.index {
+            0 => f64::NEG_INFINITY,
+            i => self.segments[i - 1].until,
+        };
+        while let Some(s) = self.segments.get(cursor.index) {
             if t < s.from {
-                break;
+                return v;
             }
-            let to = s.to.unwrap_or(v);
-            v = match s.kind {
-                SegmentKind::Hold => v,
-                SegmentKind::Step => to,
-                SegmentKind::Ramp if t >= s.until => to,
-                SegmentKind::Ramp => v + (to - v) * (t - s.from) / (s.until - s.from),
-            };
+            let start = v;
+            v = s.value_from(v, t);
             if t < s.until {
-                break;
+                // Until the segment's end the walk stops here, with segment `index` from `start`.
+                cursor.lo = s.from.max(floor);
+                cursor.hi = s.until;
+                cursor.span = Span {
+                    kind: Some(s.kind),
+                    base: start,
+                    to: s.to.unwrap_or(start),
+                    from: s.from,
+                    until: s.until,
+                };
+                return v;
             }
-            // Segment i is over for good: later calls start after it, from its end value.
-            cursor.index = i + 1;
+            // This segment is over for good: later calls start after it, from its end value.
+            cursor.index += 1;
             cursor.value = v;
         }
+        // After the last segment (or in a constant) the value holds, until a time before it.
+        cursor.lo = match cursor.index {
+            0 => f64::NEG_INFINITY,
+            i => self.segments[i - 1].until,
+        };
+        cursor.hi = f64::INFINITY;
+        cursor.span = Span {
+            kind: None,
+            base: v,
+            ..Span::default()
+        };
         v
     }
 
