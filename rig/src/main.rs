@@ -1412,7 +1412,7 @@ fn campaign_list(args: CampaignListArgs) -> Result<ExitCode> {
 }
 
 fn campaign_merge(args: CampaignMergeArgs, quiet: bool) -> Result<ExitCode> {
-    let first = ifoc_rig::cli::campaign::manifest_of(&args.shards[0])?;
+    let first = ifoc_rig::cli::campaign::manifest_head(&args.shards[0])?;
     let dir = args
         .out
         .clone()

@@ -492,3 +492,75 @@ fn an_interrupted_shard_makes_the_merge_interrupted() {
     let summary = std::fs::read_to_string(merged.join("summary.md")).unwrap();
     assert!(summary.contains("**INTERRUPTED**"), "{summary}");
 }
+
+/// A merge streams the shards' manifests and results: its memory (the merged `campaign.json`'s
+/// `peak_rss_bytes`, the largest of the shards' and the merge's own) is flat with the case
+/// count. Holding the manifests' cases, as it once did, adds about 1.4 kB a case: 14 MB at 10⁴.
+#[test]
+fn merge_memory_stays_flat_with_the_case_count() {
+    let dir = temp_dir("shards-merge-memory");
+    std::fs::write(
+        dir.join("tiny.toml"),
+        "name = \"tiny\"\nduration = 0.05\nkappa = 1.0\nspeed_ref = 100.0\nload = 0.5\n\
+         [rates]\nplant_hz = 2000.0\ncontrol_hz = 1000.0\nfeedback_hz = 1000.0\n\
+         [[expect]]\nkind = \"no_jump\"\n",
+    )
+    .unwrap();
+    let peak = |n: usize| {
+        let axis = |from: f64| {
+            (0..n)
+                .map(|i| format!("{}", from + i as f64 * 1e-3))
+                .collect::<Vec<_>>()
+                .join(", ")
+        };
+        let c = dir.join(format!("m{n}.toml"));
+        std::fs::write(
+            &c,
+            format!(
+                "base = \"tiny.toml\"\n[grid]\nkappa = [{}]\nu2_0 = [{}]\n",
+                axis(1.0),
+                axis(3.0)
+            ),
+        )
+        .unwrap();
+        let shards: Vec<PathBuf> = (1..=2).map(|k| dir.join(format!("m{n}-{k}"))).collect();
+        for (k, out) in shards.iter().enumerate() {
+            let shard = format!("{}/2", k + 1);
+            let o = rig(&["campaign", s(&c), "--shard", &shard, "--threads", "1"]
+                .into_iter()
+                .chain(["--out", s(out), "--quiet"])
+                .collect::<Vec<_>>());
+            assert_eq!(o.status.code(), Some(0), "{}", ok(&o));
+        }
+        let merged = dir.join(format!("m{n}-merged"));
+        let o = rig(&[
+            "campaign",
+            "merge",
+            s(&shards[0]),
+            s(&shards[1]),
+            "--out",
+            s(&merged),
+            "--quiet",
+        ]);
+        assert_eq!(o.status.code(), Some(0), "{}", ok(&o));
+        let v: Value =
+            serde_json::from_str(&std::fs::read_to_string(merged.join("campaign.json")).unwrap())
+                .unwrap();
+        assert_eq!(v["passed"].as_u64(), Some((n * n) as u64));
+        let m = manifest(&merged);
+        assert_eq!(m["cases"].as_array().map(Vec::len), Some(n * n));
+        let rss = v["peak_rss_bytes"]
+            .as_u64()
+            .expect("peak RSS in campaign.json");
+        for d in shards.iter().chain([&merged]) {
+            let _ = std::fs::remove_dir_all(d);
+        }
+        rss
+    };
+    let small = peak(10);
+    let large = peak(100);
+    assert!(
+        large < small + 2_000_000,
+        "merged peak RSS {small} B for 100 cases, {large} B for 10 000"
+    );
+}

@@ -121,7 +121,7 @@ pub struct MergedShard {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct Manifest {
-    /// [`FORMAT`].
+    /// The manifest format (1; a merge refuses any other).
     pub format: u32,
     /// The rig that ran it.
     pub rig: RigBuild,
@@ -158,53 +158,89 @@ fn json<T: Serialize + ?Sized>(v: &T) -> anyhow::Result<String> {
     Ok(serde_json::to_string(v)?)
 }
 
-/// Writes `dir/manifest.json` for campaign `c` (its shard taken), run with `settings`; the
-/// cases are streamed, one line each. `merged_from` lists the shards of a merge.
+/// `dir/manifest.json` being written: the head at once, then the cases one line each as they
+/// come, so a manifest of any length costs no memory ([`ManifestWriter::finish`] closes it).
+pub struct ManifestWriter {
+    w: std::io::BufWriter<std::fs::File>,
+    path: PathBuf,
+    any: bool,
+}
+
+impl ManifestWriter {
+    /// Creates `dir/manifest.json` and writes everything but the cases.
+    pub fn create(dir: &Path, head: &ManifestHead) -> anyhow::Result<Self> {
+        let p = dir.join(MANIFEST);
+        let f =
+            std::fs::File::create(&p).with_context(|| format!("cannot write {}", p.display()))?;
+        let mut w = std::io::BufWriter::new(f);
+        (|| -> anyhow::Result<()> {
+            writeln!(w, "{{")?;
+            writeln!(w, "  \"format\": {FORMAT},")?;
+            writeln!(w, "  \"rig\": {},", json(&head.rig)?)?;
+            writeln!(w, "  \"campaign\": {},", json(&head.campaign)?)?;
+            writeln!(w, "  \"settings\": {},", json(&head.settings)?)?;
+            writeln!(w, "  \"parameters\": {},", json(&head.parameters)?)?;
+            writeln!(w, "  \"campaign_cases\": {},", head.campaign_cases)?;
+            writeln!(
+                w,
+                "  \"campaign_cases_sha256\": {},",
+                json(&head.campaign_cases_sha256)?
+            )?;
+            writeln!(w, "  \"shard\": {},", json(&head.shard)?)?;
+            writeln!(w, "  \"host\": {},", json(&head.host)?)?;
+            write!(w, "  \"merged_from\": [")?;
+            for (k, m) in head.merged_from.iter().enumerate() {
+                write!(w, "{}\n    {}", if k == 0 { "" } else { "," }, json(m)?)?;
+            }
+            writeln!(
+                w,
+                "{}],",
+                if head.merged_from.is_empty() {
+                    ""
+                } else {
+                    "\n  "
+                }
+            )?;
+            write!(w, "  \"cases\": [")?;
+            Ok(())
+        })()
+        .with_context(|| format!("cannot write {}", p.display()))?;
+        Ok(Self {
+            w,
+            path: p,
+            any: false,
+        })
+    }
+
+    /// The next case, in campaign order.
+    pub fn case(&mut self, c: &ManifestCase) -> anyhow::Result<()> {
+        let line = json(c)?;
+        write!(self.w, "{}\n    {line}", if self.any { "," } else { "" })
+            .with_context(|| format!("cannot write {}", self.path.display()))?;
+        self.any = true;
+        Ok(())
+    }
+
+    /// Closes the case list and the file.
+    pub fn finish(mut self) -> anyhow::Result<()> {
+        writeln!(self.w, "{}]\n}}", if self.any { "\n  " } else { "" })
+            .and_then(|()| self.w.flush())
+            .with_context(|| format!("cannot write {}", self.path.display()))?;
+        Ok(())
+    }
+}
+
+/// Writes `dir/manifest.json` with `head` and `cases`, streamed one line each.
 pub fn write(
     dir: &Path,
     head: &ManifestHead,
     cases: impl Iterator<Item = ManifestCase>,
 ) -> anyhow::Result<()> {
-    let p = dir.join(MANIFEST);
-    let f = std::fs::File::create(&p).with_context(|| format!("cannot write {}", p.display()))?;
-    let mut w = std::io::BufWriter::new(f);
-    writeln!(w, "{{")?;
-    writeln!(w, "  \"format\": {FORMAT},")?;
-    writeln!(w, "  \"rig\": {},", json(&head.rig)?)?;
-    writeln!(w, "  \"campaign\": {},", json(&head.campaign)?)?;
-    writeln!(w, "  \"settings\": {},", json(&head.settings)?)?;
-    writeln!(w, "  \"parameters\": {},", json(&head.parameters)?)?;
-    writeln!(w, "  \"campaign_cases\": {},", head.campaign_cases)?;
-    writeln!(
-        w,
-        "  \"campaign_cases_sha256\": {},",
-        json(&head.campaign_cases_sha256)?
-    )?;
-    writeln!(w, "  \"shard\": {},", json(&head.shard)?)?;
-    writeln!(w, "  \"host\": {},", json(&head.host)?)?;
-    write!(w, "  \"merged_from\": [")?;
-    for (k, m) in head.merged_from.iter().enumerate() {
-        write!(w, "{}\n    {}", if k == 0 { "" } else { "," }, json(m)?)?;
-    }
-    writeln!(
-        w,
-        "{}],",
-        if head.merged_from.is_empty() {
-            ""
-        } else {
-            "\n  "
-        }
-    )?;
-    write!(w, "  \"cases\": [")?;
-    let mut any = false;
+    let mut w = ManifestWriter::create(dir, head)?;
     for c in cases {
-        write!(w, "{}\n    {}", if any { "," } else { "" }, json(&c)?)?;
-        any = true;
+        w.case(&c)?;
     }
-    writeln!(w, "{}]\n}}", if any { "\n  " } else { "" })?;
-    w.flush()
-        .with_context(|| format!("cannot write {}", p.display()))?;
-    Ok(())
+    w.finish()
 }
 
 /// Everything in a manifest but its cases.
@@ -272,23 +308,287 @@ pub fn write_for(dir: &Path, c: &Campaign, settings: RunSettings) -> anyhow::Res
     )
 }
 
-/// Reads `dir/manifest.json`, saying which folder and why when it cannot.
-pub fn read(dir: &Path) -> anyhow::Result<Manifest> {
+/// Reads `dir/manifest.json` without holding its cases: the head is returned, each case is
+/// handed to `on_case` as it is parsed (in the file's order), and the count of cases comes
+/// back with the head. Any layout of the JSON is read (keys in any order, any white space); an
+/// unknown key, a missing one or another format is an error that names the file. An error of
+/// `on_case` stops the reading and is returned as it is.
+pub fn scan(
+    dir: &Path,
+    mut on_case: impl FnMut(ManifestCase) -> anyhow::Result<()>,
+) -> anyhow::Result<(ManifestHead, usize)> {
     let p = dir.join(MANIFEST);
-    let text = std::fs::read_to_string(&p).with_context(|| {
+    let f = std::fs::File::open(&p).with_context(|| {
         format!(
             "{}: no {MANIFEST} (not a folder written by rig campaign, or by a rig older than shards)",
             dir.display()
         )
     })?;
-    let m: Manifest = serde_json::from_str(&text)
-        .with_context(|| format!("{}: not a campaign manifest", p.display()))?;
-    if m.format != FORMAT {
+    let mut failed: Option<anyhow::Error> = None;
+    let mut de = serde_json::Deserializer::from_reader(std::io::BufReader::new(f));
+    let parsed = serde::de::DeserializeSeed::deserialize(
+        scan::Top {
+            on_case: &mut on_case,
+            failed: &mut failed,
+        },
+        &mut de,
+    )
+    .and_then(|v| de.end().map(|()| v));
+    if let Some(e) = failed {
+        return Err(e);
+    }
+    let (format, head, n) =
+        parsed.with_context(|| format!("{}: not a campaign manifest", p.display()))?;
+    if format != FORMAT {
         anyhow::bail!(
-            "{}: manifest format {} (this rig reads format {FORMAT})",
-            p.display(),
-            m.format
+            "{}: manifest format {format} (this rig reads format {FORMAT})",
+            p.display()
         );
     }
-    Ok(m)
+    Ok((head, n))
+}
+
+/// The head of `dir/manifest.json` (its cases parsed and dropped).
+pub fn head(dir: &Path) -> anyhow::Result<ManifestHead> {
+    scan(dir, |_| Ok(())).map(|(h, _)| h)
+}
+
+/// The streaming reader behind [`scan`]: the top-level object's fields as [`Manifest`] has
+/// them, `cases` visited element by element.
+mod scan {
+    use super::{ManifestCase, ManifestHead};
+    use serde::de::{self, DeserializeSeed, MapAccess, SeqAccess, Visitor};
+    use std::fmt;
+
+    const FIELDS: &[&str] = &[
+        "format",
+        "rig",
+        "campaign",
+        "settings",
+        "parameters",
+        "campaign_cases",
+        "campaign_cases_sha256",
+        "shard",
+        "host",
+        "merged_from",
+        "cases",
+    ];
+
+    pub(super) struct Top<'a, F> {
+        pub(super) on_case: &'a mut F,
+        pub(super) failed: &'a mut Option<anyhow::Error>,
+    }
+
+    impl<'de, F: FnMut(ManifestCase) -> anyhow::Result<()>> DeserializeSeed<'de> for Top<'_, F> {
+        type Value = (u32, ManifestHead, usize);
+        fn deserialize<D: de::Deserializer<'de>>(self, d: D) -> Result<Self::Value, D::Error> {
+            d.deserialize_map(self)
+        }
+    }
+
+    impl<'de, F: FnMut(ManifestCase) -> anyhow::Result<()>> Visitor<'de> for Top<'_, F> {
+        type Value = (u32, ManifestHead, usize);
+
+        fn expecting(&self, f: &mut fmt::Formatter) -> fmt::Result {
+            f.write_str("a campaign manifest object")
+        }
+
+        fn visit_map<A: MapAccess<'de>>(self, mut map: A) -> Result<Self::Value, A::Error> {
+            let (mut format, mut rig, mut campaign, mut settings, mut parameters) =
+                (None, None, None, None, None);
+            let (mut campaign_cases, mut sha, mut shard, mut host, mut merged_from) =
+                (None, None, None, None, None);
+            let mut cases = None;
+            fn once<T, E: de::Error>(
+                slot: &mut Option<T>,
+                key: &'static str,
+                v: T,
+            ) -> Result<(), E> {
+                if slot.replace(v).is_some() {
+                    return Err(E::duplicate_field(key));
+                }
+                Ok(())
+            }
+            while let Some(key) = map.next_key::<String>()? {
+                match key.as_str() {
+                    "format" => once(&mut format, "format", map.next_value()?)?,
+                    "rig" => once(&mut rig, "rig", map.next_value()?)?,
+                    "campaign" => once(&mut campaign, "campaign", map.next_value()?)?,
+                    "settings" => once(&mut settings, "settings", map.next_value()?)?,
+                    "parameters" => once(&mut parameters, "parameters", map.next_value()?)?,
+                    "campaign_cases" => {
+                        once(&mut campaign_cases, "campaign_cases", map.next_value()?)?
+                    }
+                    "campaign_cases_sha256" => {
+                        once(&mut sha, "campaign_cases_sha256", map.next_value()?)?
+                    }
+                    "shard" => once(&mut shard, "shard", map.next_value()?)?,
+                    "host" => once(&mut host, "host", map.next_value()?)?,
+                    "merged_from" => once(&mut merged_from, "merged_from", map.next_value()?)?,
+                    "cases" => {
+                        if cases.is_some() {
+                            return Err(de::Error::duplicate_field("cases"));
+                        }
+                        cases = Some(map.next_value_seed(Cases {
+                            on_case: &mut *self.on_case,
+                            failed: &mut *self.failed,
+                        })?);
+                    }
+                    other => return Err(de::Error::unknown_field(other, FIELDS)),
+                }
+            }
+            fn need<T, E: de::Error>(v: Option<T>, key: &'static str) -> Result<T, E> {
+                v.ok_or_else(|| E::missing_field(key))
+            }
+            let head = ManifestHead {
+                rig: need(rig, "rig")?,
+                campaign: need(campaign, "campaign")?,
+                settings: need(settings, "settings")?,
+                parameters: need(parameters, "parameters")?,
+                campaign_cases: need(campaign_cases, "campaign_cases")?,
+                campaign_cases_sha256: need(sha, "campaign_cases_sha256")?,
+                shard: need(shard, "shard")?,
+                host: need(host, "host")?,
+                merged_from: merged_from.unwrap_or_default(),
+            };
+            Ok((need(format, "format")?, head, need(cases, "cases")?))
+        }
+    }
+
+    struct Cases<'a, F> {
+        on_case: &'a mut F,
+        failed: &'a mut Option<anyhow::Error>,
+    }
+
+    impl<'de, F: FnMut(ManifestCase) -> anyhow::Result<()>> DeserializeSeed<'de> for Cases<'_, F> {
+        type Value = usize;
+        fn deserialize<D: de::Deserializer<'de>>(self, d: D) -> Result<usize, D::Error> {
+            d.deserialize_seq(self)
+        }
+    }
+
+    impl<'de, F: FnMut(ManifestCase) -> anyhow::Result<()>> Visitor<'de> for Cases<'_, F> {
+        type Value = usize;
+
+        fn expecting(&self, f: &mut fmt::Formatter) -> fmt::Result {
+            f.write_str("a list of cases")
+        }
+
+        fn visit_seq<A: SeqAccess<'de>>(self, mut seq: A) -> Result<usize, A::Error> {
+            let mut n = 0;
+            while let Some(c) = seq.next_element::<ManifestCase>()? {
+                if let Err(e) = (self.on_case)(c) {
+                    *self.failed = Some(e);
+                    return Err(de::Error::custom("stopped by the reader"));
+                }
+                n += 1;
+            }
+            Ok(n)
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn head() -> ManifestHead {
+        ManifestHead {
+            rig: RigBuild::this(),
+            campaign: CampaignSource {
+                name: "c".into(),
+                file: "c.toml".into(),
+                sha256: "aa".into(),
+                base: "b.toml".into(),
+                base_sha256: "bb".into(),
+            },
+            settings: RunSettings {
+                mode: "sim".into(),
+                decimation: Some(10),
+                time_scale: None,
+                keep: Keep::Failed,
+            },
+            parameters: vec!["kappa".into()],
+            campaign_cases: 3,
+            campaign_cases_sha256: "cc".into(),
+            shard: Shard::whole(),
+            host: "h".into(),
+            merged_from: Vec::new(),
+        }
+    }
+
+    fn case(i: usize) -> ManifestCase {
+        ManifestCase {
+            position: i,
+            id: format!("{i:016x}"),
+            case: Case {
+                index: i,
+                name: format!("kappa={i}"),
+                folder: format!("kappa={i}"),
+                values: [("kappa".to_string(), i as f64)].into(),
+                faults: None,
+                expect: None,
+            },
+        }
+    }
+
+    fn scanned(dir: &Path) -> anyhow::Result<(ManifestHead, Vec<ManifestCase>)> {
+        let mut got = Vec::new();
+        let (h, n) = scan(dir, |c| {
+            got.push(c);
+            Ok(())
+        })?;
+        assert_eq!(n, got.len());
+        Ok((h, got))
+    }
+
+    #[test]
+    fn a_manifest_is_read_back_case_by_case_in_any_json_layout() {
+        let dir = std::env::temp_dir().join(format!("ifoc-manifest-scan-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let cases: Vec<ManifestCase> = (0..3).map(case).collect();
+        write(&dir, &head(), cases.clone().into_iter()).unwrap();
+        let (h, got) = scanned(&dir).unwrap();
+        assert_eq!(got, cases);
+        assert_eq!(h.campaign, head().campaign);
+        assert_eq!(h.shard, Shard::whole());
+        // What the writer writes is the schema's type, whole.
+        let text = std::fs::read_to_string(dir.join(MANIFEST)).unwrap();
+        let m: Manifest = serde_json::from_str(&text).unwrap();
+        assert_eq!(m.cases, cases);
+
+        // Keys sorted, on one line (as a JSON tool rewrites it): the same.
+        let v: serde_json::Value = serde_json::from_str(&text).unwrap();
+        std::fs::write(dir.join(MANIFEST), v.to_string()).unwrap();
+        assert_eq!(scanned(&dir).unwrap().1, cases);
+
+        // An error of the reader's callback comes back as it is, and stops the reading.
+        let mut seen = 0;
+        let e = scan(&dir, |_| {
+            seen += 1;
+            anyhow::bail!("the second case is wrong")
+        })
+        .unwrap_err();
+        assert_eq!(e.to_string(), "the second case is wrong");
+        assert_eq!(seen, 1);
+
+        // An unknown key, a missing one, another format, trailing text: refused, naming the file.
+        let refused = |v: serde_json::Value, what: &str| {
+            std::fs::write(dir.join(MANIFEST), v.to_string()).unwrap();
+            let e = format!("{:#}", scan(&dir, |_| Ok(())).unwrap_err());
+            assert!(e.contains(MANIFEST) && e.contains(what), "{e}");
+        };
+        let mut extra = v.clone();
+        extra["surprise"] = 1.into();
+        refused(extra, "unknown field `surprise`");
+        let mut missing = v.clone();
+        missing.as_object_mut().unwrap().remove("shard");
+        refused(missing, "missing field `shard`");
+        let mut other = v.clone();
+        other["format"] = 2.into();
+        refused(other, "manifest format 2");
+        std::fs::write(dir.join(MANIFEST), format!("{v} {{}}")).unwrap();
+        assert!(scan(&dir, |_| Ok(())).is_err(), "trailing text");
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 }

@@ -16,7 +16,7 @@
 //! A shard that was interrupted or aborted makes the merge interrupted, its cases not run
 //! listed as a campaign lists them.
 
-use super::manifest::{self, Manifest, ManifestCase, ManifestHead, MergedShard};
+use super::manifest::{self, ManifestCase, ManifestHead, ManifestWriter, MergedShard};
 use super::results::{Folder, Sink, Whole};
 use super::{CampaignReport, Case, CaseSummary, Shard};
 use anyhow::{bail, Context};
@@ -35,14 +35,59 @@ struct Totals {
     run: usize,
 }
 
-struct Part {
-    dir: PathBuf,
-    manifest: Manifest,
-    totals: Totals,
+/// What a merge keeps of one case of a shard's manifest: 24 bytes, whatever the case holds.
+#[derive(Clone, Copy)]
+struct Entry {
+    /// Its position in the whole campaign.
+    position: usize,
+    /// Its id.
+    id: u64,
+    /// A fingerprint of the whole case as the manifest lists it, to check its result against.
+    whole: u64,
 }
 
+/// A fingerprint of a case whole (its JSON text hashed): equal cases, equal fingerprints.
+fn fingerprint(c: &Case) -> anyhow::Result<u64> {
+    use std::hash::{Hash, Hasher};
+    let mut h = std::collections::hash_map::DefaultHasher::new();
+    serde_json::to_string(c)?.hash(&mut h);
+    Ok(h.finish())
+}
+
+struct Part {
+    dir: PathBuf,
+    head: ManifestHead,
+    totals: Totals,
+    /// The manifest's cases, in its order.
+    entries: Vec<Entry>,
+}
+
+/// Reads a shard folder's manifest (streamed: a case costs its [`Entry`]) and the totals of its
+/// `campaign.json`. What a case alone shows wrong (no valid id, no plain folder name) is
+/// refused here; what needs the whole manifest, by [`covers`].
 fn read_part(dir: &Path) -> anyhow::Result<Part> {
-    let manifest = manifest::read(dir)?;
+    let mut entries = Vec::new();
+    let (head, _) = manifest::scan(dir, |c| {
+        let bad =
+            c.id.len() != super::shard::ID_DIGITS || !c.id.bytes().all(|b| b.is_ascii_hexdigit());
+        if bad {
+            bail!("{}: case {:?} has no valid id", dir.display(), c.case.name);
+        }
+        let f = &c.case.folder;
+        if f.is_empty() || f == "." || f == ".." || f.contains(['/', '\0']) {
+            bail!(
+                "{}: case {:?} has the folder {f:?}, which is no plain folder name",
+                dir.display(),
+                c.case.name
+            );
+        }
+        entries.push(Entry {
+            position: c.position,
+            id: u64::from_str_radix(&c.id, 16)?,
+            whole: fingerprint(&c.case)?,
+        });
+        Ok(())
+    })?;
     let p = dir.join("campaign.json");
     let f = std::fs::File::open(&p).with_context(|| {
         format!(
@@ -52,19 +97,21 @@ fn read_part(dir: &Path) -> anyhow::Result<Part> {
     })?;
     let totals: Totals = serde_json::from_reader(BufReader::new(f))
         .with_context(|| format!("{}: not a campaign.json", p.display()))?;
+    entries.shrink_to_fit();
     Ok(Part {
         dir: dir.to_path_buf(),
-        manifest,
+        head,
         totals,
+        entries,
     })
 }
 
 /// What must be equal in every shard of one campaign, with its name in messages.
 fn same(parts: &[Part]) -> anyhow::Result<()> {
     let first = &parts[0];
-    let a = &first.manifest;
+    let a = &first.head;
     for p in &parts[1..] {
-        let b = &p.manifest;
+        let b = &p.head;
         let differ = |what: &str, x: String, y: String| -> anyhow::Result<()> {
             if x != y {
                 bail!(
@@ -112,15 +159,15 @@ fn same(parts: &[Part]) -> anyhow::Result<()> {
 
 /// Each shard `1..=N` exactly once.
 fn one_of_each(parts: &[Part]) -> anyhow::Result<()> {
-    let n = parts[0].manifest.shard.count as usize;
+    let n = parts[0].head.shard.count as usize;
     let mut by_index: Vec<Vec<&Path>> = vec![Vec::new(); n];
     for p in parts {
-        let k = p.manifest.shard.index as usize;
+        let k = p.head.shard.index as usize;
         if k == 0 || k > n {
             bail!(
                 "{}: shard {} is not one of 1..{n}",
                 p.dir.display(),
-                p.manifest.shard.label()
+                p.head.shard.label()
             );
         }
         by_index[k - 1].push(&p.dir);
@@ -168,55 +215,38 @@ fn one_of_each(parts: &[Part]) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Every case in its shard, each position once, and the union the whole campaign.
-fn covers(parts: &[Part]) -> anyhow::Result<()> {
-    let m0 = &parts[0].manifest;
+/// Every case in its shard, each position once, and the union the whole campaign. Returns the
+/// whole campaign's ids by position.
+fn covers(parts: &[Part]) -> anyhow::Result<Vec<u64>> {
+    let m0 = &parts[0].head;
     let total = m0.campaign_cases;
-    let mut ids: Vec<Option<u64>> = vec![None; total];
+    // u64::MAX: no shard holds the position yet (an id is 16 hex digits of a SHA-256, so it can
+    // be that value only if the hash is; then the check below reports it as missing).
+    let mut ids: Vec<u64> = vec![u64::MAX; total];
     for p in parts {
-        let m = &p.manifest;
-        for c in &m.cases {
-            let bad = c.id.len() != super::shard::ID_DIGITS
-                || !c.id.bytes().all(|b| b.is_ascii_hexdigit());
-            if bad {
+        let m = &p.head;
+        for e in &p.entries {
+            let id = format!("{:016x}", e.id);
+            if !m.shard.holds(&id) {
                 bail!(
-                    "{}: case {:?} has no valid id",
+                    "{}: the case at position {} (id {id}) is not in shard {}: the folder was split another way",
                     p.dir.display(),
-                    c.case.name
-                );
-            }
-            if !m.shard.holds(&c.id) {
-                bail!(
-                    "{}: case {:?} (id {}) is not in shard {}: the folder was split another way",
-                    p.dir.display(),
-                    c.case.name,
-                    c.id,
+                    e.position,
                     m.shard.label()
                 );
             }
-            let f = &c.case.folder;
-            if f.is_empty() || f == "." || f == ".." || f.contains(['/', '\0']) {
+            if e.position >= total {
                 bail!(
-                    "{}: case {:?} has the folder {f:?}, which is no plain folder name",
+                    "{}: a case (id {id}) is at position {}, beyond the campaign's {total} cases",
                     p.dir.display(),
-                    c.case.name
+                    e.position
                 );
             }
-            if c.position >= total {
+            if std::mem::replace(&mut ids[e.position], e.id) != u64::MAX {
                 bail!(
-                    "{}: case {:?} is at position {}, beyond the campaign's {total} cases",
+                    "{}: the case at position {} (id {id}) is in two shards",
                     p.dir.display(),
-                    c.case.name,
-                    c.position
-                );
-            }
-            let v = u64::from_str_radix(&c.id, 16)?;
-            if ids[c.position].replace(v).is_some() {
-                bail!(
-                    "{}: case {:?} (position {}) is in two shards",
-                    p.dir.display(),
-                    c.case.name,
-                    c.position
+                    e.position
                 );
             }
         }
@@ -224,9 +254,9 @@ fn covers(parts: &[Part]) -> anyhow::Result<()> {
     use sha2::Digest;
     let mut h = sha2::Sha256::new();
     for (pos, id) in ids.iter().enumerate() {
-        let Some(id) = id else {
+        if *id == u64::MAX {
             bail!("no shard holds the case at position {pos} of the campaign's {total}");
-        };
+        }
         h.update(format!("{id:016x}\n").as_bytes());
     }
     let got: String = h.finalize().iter().map(|b| format!("{b:02x}")).collect();
@@ -236,7 +266,7 @@ fn covers(parts: &[Part]) -> anyhow::Result<()> {
             m0.campaign_cases_sha256
         );
     }
-    Ok(())
+    Ok(ids)
 }
 
 /// Raises the soft limit of open files to the hard one if `n` shards' files need it.
@@ -272,45 +302,101 @@ fn link_tree(from: &Path, to: &Path) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// A shard's results, each paired with its manifest case.
+/// What a shard gives next, in campaign order.
+enum Item {
+    /// A case's result.
+    Ran(CaseSummary),
+    /// Past its results (a shard that was interrupted or aborted), a case that did not run.
+    NotRun(Case),
+}
+
+/// A shard's results, each checked against its manifest's case, then the cases that did not run.
 struct Stream<'a> {
     part: &'a Part,
     lines: std::io::Lines<BufReader<std::fs::File>>,
+    /// Results read so far.
     next: usize,
     path: PathBuf,
+    /// The manifest's cases beyond the results, read once the results end.
+    tail: Option<std::vec::IntoIter<(usize, Case)>>,
 }
 
 impl Stream<'_> {
-    /// The next result and its position; `None` at the end of the shard's results.
-    fn pull(&mut self) -> anyhow::Result<Option<(usize, CaseSummary)>> {
+    /// The next item and its position; `None` at the end of the shard.
+    fn pull(&mut self) -> anyhow::Result<Option<(usize, Item)>> {
+        if let Some(t) = self.tail.as_mut() {
+            return Ok(t.next().map(|(pos, c)| (pos, Item::NotRun(c))));
+        }
         let Some(line) = self.lines.next() else {
-            return Ok(None);
+            self.read_tail()?;
+            return self.pull();
         };
         let line = line.with_context(|| format!("cannot read {}", self.path.display()))?;
         let at = self.next + 1;
         let cr: CaseSummary = serde_json::from_str(&line)
             .with_context(|| format!("{}:{at}: not a case summary", self.path.display()))?;
-        let Some(mc) = self.part.manifest.cases.get(self.next) else {
+        let entries = &self.part.entries;
+        let Some(e) = entries.get(self.next) else {
             bail!(
                 "{}:{at}: more results than the {} cases its manifest lists",
                 self.path.display(),
-                self.part.manifest.cases.len()
+                entries.len()
             );
         };
-        if mc.case != cr.case {
+        if fingerprint(&cr.case)? != e.whole {
             bail!(
-                "{}:{at}: case {:?}, but the manifest lists {:?} there",
+                "{}:{at}: case {:?} is not the case its manifest lists there (position {})",
                 self.path.display(),
                 cr.case.name,
-                mc.case.name
+                e.position
             );
         }
         self.next += 1;
-        Ok(Some((mc.position, cr)))
+        Ok(Some((e.position, Item::Ran(cr))))
+    }
+
+    /// At the end of the results: checks their count against `campaign.json`, and reads the
+    /// manifest's cases beyond them (those of a shard that did not finish) again.
+    fn read_tail(&mut self) -> anyhow::Result<()> {
+        let part = self.part;
+        if self.next != part.totals.run {
+            bail!(
+                "{}: results.jsonl holds {} cases, its campaign.json says {} ran",
+                part.dir.display(),
+                self.next,
+                part.totals.run
+            );
+        }
+        let mut tail = Vec::new();
+        if self.next < part.entries.len() {
+            let mut i = 0;
+            manifest::scan(&part.dir, |c| {
+                if i >= self.next {
+                    let same = part
+                        .entries
+                        .get(i)
+                        .is_some_and(|e| e.position == c.position);
+                    if !same || fingerprint(&c.case)? != part.entries[i].whole {
+                        bail!(
+                            "{}: its manifest changed during the merge",
+                            part.dir.display()
+                        );
+                    }
+                    tail.push((c.position, c.case));
+                }
+                i += 1;
+                Ok(())
+            })?;
+        }
+        self.tail = Some(tail.into_iter());
+        Ok(())
     }
 }
 
 /// Merges the shard folders `dirs` into `out` (a staging folder, named `out.shown` in the files).
+///
+/// Its memory grows by 24 bytes of what it keeps of a case and 8 of its id (3.2 MB for 10⁵
+/// cases), plus the cases that did not run, if a shard was interrupted.
 pub fn merge(dirs: &[PathBuf], out: Folder) -> anyhow::Result<CampaignReport> {
     if dirs.is_empty() {
         bail!("no shard folder given");
@@ -322,14 +408,35 @@ pub fn merge(dirs: &[PathBuf], out: Folder) -> anyhow::Result<CampaignReport> {
     }
     same(&parts)?;
     one_of_each(&parts)?;
-    covers(&parts)?;
+    let ids = covers(&parts)?;
     // One open results.jsonl per shard at a time: room for them under the open-file limit.
     open_files_for(parts.len())?;
-    parts.sort_by_key(|p| p.manifest.shard.index);
-    let m0 = parts[0].manifest.clone();
+    parts.sort_by_key(|p| p.head.shard.index);
+    let m0 = parts[0].head.clone();
 
     std::fs::create_dir_all(out.path.join("cases"))
         .with_context(|| format!("cannot create {}", out.path.join("cases").display()))?;
+    // The merged folder's manifest: the whole campaign, and the shards it came from.
+    let head = ManifestHead {
+        shard: Shard {
+            index: 1,
+            count: 1,
+            source: format!("merged from {} shards", parts.len()),
+        },
+        host: manifest::hostname(),
+        merged_from: parts
+            .iter()
+            .map(|p| MergedShard {
+                folder: p.dir.clone(),
+                shard: p.head.shard.clone(),
+                host: p.head.host.clone(),
+                wall_s: p.totals.wall_s,
+                run: p.totals.run,
+            })
+            .collect(),
+        ..m0.clone()
+    };
+    let mut listed = ManifestWriter::create(out.path, &head)?;
     let mut sink = Sink::create(out, &m0.campaign.name)?;
     let mut streams = Vec::with_capacity(parts.len());
     for p in &parts {
@@ -341,59 +448,60 @@ pub fn merge(dirs: &[PathBuf], out: Folder) -> anyhow::Result<CampaignReport> {
             lines: BufReader::new(f).lines(),
             next: 0,
             path,
+            tail: None,
         });
     }
-    // The shards' results in campaign order: a heap of each stream's next result.
+    // The shards' items in campaign order: a heap of each stream's next one.
     let mut heap = BinaryHeap::new();
-    let mut held: Vec<Option<CaseSummary>> = (0..streams.len()).map(|_| None).collect();
+    let mut held: Vec<Option<Item>> = (0..streams.len()).map(|_| None).collect();
     for (k, s) in streams.iter_mut().enumerate() {
-        if let Some((pos, cr)) = s.pull()? {
+        if let Some((pos, item)) = s.pull()? {
             heap.push(std::cmp::Reverse((pos, k)));
-            held[k] = Some(cr);
+            held[k] = Some(item);
         }
     }
-    while let Some(std::cmp::Reverse((_, k))) = heap.pop() {
-        let cr = held[k]
-            .take()
-            .expect("a result is held for each heap entry");
-        let from = streams[k].part.dir.join("cases").join(&cr.case.folder);
-        let to = out.path.join("cases").join(&cr.case.folder);
-        if to.exists() {
-            bail!(
-                "two shards' cases share the folder cases/{}",
-                cr.case.folder
-            );
-        }
-        if from.is_dir() {
-            link_tree(&from, &to)?;
-        }
-        sink.push(&cr)?;
+    let mut not_run: Vec<Case> = Vec::new();
+    while let Some(std::cmp::Reverse((pos, k))) = heap.pop() {
+        let item = held[k].take().expect("an item is held for each heap entry");
+        let case = match item {
+            Item::Ran(cr) => {
+                let from = streams[k].part.dir.join("cases").join(&cr.case.folder);
+                let to = out.path.join("cases").join(&cr.case.folder);
+                if to.exists() {
+                    bail!(
+                        "two shards' cases share the folder cases/{}",
+                        cr.case.folder
+                    );
+                }
+                if from.is_dir() {
+                    link_tree(&from, &to)?;
+                }
+                sink.push(&cr)?;
+                cr.case
+            }
+            Item::NotRun(c) => {
+                not_run.push(c.clone());
+                c
+            }
+        };
+        listed.case(&ManifestCase {
+            position: pos,
+            id: format!("{:016x}", ids[pos]),
+            case,
+        })?;
         if let Some((pos, next)) = streams[k].pull()? {
             heap.push(std::cmp::Reverse((pos, k)));
             held[k] = Some(next);
         }
     }
-    // Every shard's results are in; what its manifest lists beyond them did not run.
-    let mut not_run: Vec<&ManifestCase> = Vec::new();
-    for s in &streams {
-        if s.next != s.part.totals.run {
-            bail!(
-                "{}: results.jsonl holds {} cases, its campaign.json says {} ran",
-                s.part.dir.display(),
-                s.next,
-                s.part.totals.run
-            );
-        }
-        not_run.extend(&s.part.manifest.cases[s.next..]);
-    }
-    not_run.sort_by_key(|c| c.position);
+    listed.finish()?;
     let aborted: Vec<String> = parts
         .iter()
         .filter_map(|p| {
             p.totals
                 .aborted
                 .as_ref()
-                .map(|why| format!("shard {}: {why}", p.manifest.shard.label()))
+                .map(|why| format!("shard {}: {why}", p.head.shard.label()))
         })
         .collect();
     let aborted = (!aborted.is_empty()).then(|| aborted.join("; "));
@@ -403,40 +511,15 @@ pub fn merge(dirs: &[PathBuf], out: Folder) -> anyhow::Result<CampaignReport> {
         base: &m0.campaign.base,
         cases: m0.campaign_cases,
         parameters: m0.parameters.clone(),
-        peak_rss_bytes: parts.iter().filter_map(|p| p.totals.peak_rss_bytes).max(),
-    };
-    let not_run_cases = || -> Box<dyn Iterator<Item = Case> + '_> {
-        Box::new(not_run.iter().map(|c| c.case.clone()))
-    };
-
-    // The merged folder's manifest: the whole campaign, and the shards it came from.
-    let mut all: Vec<&ManifestCase> = parts.iter().flat_map(|p| &p.manifest.cases).collect();
-    all.sort_by_key(|c| c.position);
-    let head = ManifestHead {
-        rig: m0.rig.clone(),
-        campaign: m0.campaign.clone(),
-        settings: m0.settings.clone(),
-        parameters: m0.parameters.clone(),
-        campaign_cases: m0.campaign_cases,
-        campaign_cases_sha256: m0.campaign_cases_sha256.clone(),
-        shard: Shard {
-            index: 1,
-            count: 1,
-            source: format!("merged from {} shards", parts.len()),
-        },
-        host: manifest::hostname(),
-        merged_from: parts
+        // The largest of the processes that made the folder: the shards, and this merge so far.
+        peak_rss_bytes: parts
             .iter()
-            .map(|p| MergedShard {
-                folder: p.dir.clone(),
-                shard: p.manifest.shard.clone(),
-                host: p.manifest.host.clone(),
-                wall_s: p.totals.wall_s,
-                run: p.totals.run,
-            })
-            .collect(),
+            .filter_map(|p| p.totals.peak_rss_bytes)
+            .chain(crate::cli::run_folder::peak_rss_bytes())
+            .max(),
     };
-    manifest::write(out.path, &head, all.into_iter().cloned())?;
+    let not_run_cases =
+        || -> Box<dyn Iterator<Item = Case> + '_> { Box::new(not_run.iter().cloned()) };
     let r = sink.finish_with(&whole, &not_run_cases, wall_s, aborted.as_deref())?;
     tracing::info!(
         shards = parts.len(),

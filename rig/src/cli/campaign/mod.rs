@@ -47,7 +47,7 @@ mod merge;
 mod results;
 pub mod shard;
 pub use manifest::{
-    read as manifest_of, ListedCase, Manifest, ManifestCase, RunSettings, MANIFEST,
+    head as manifest_head, ListedCase, Manifest, ManifestCase, ManifestHead, RunSettings, MANIFEST,
 };
 pub use merge::merge;
 pub use results::{read_results, Folder};
@@ -780,7 +780,7 @@ pub struct CampaignFile {
     /// Cases run per wall second (`run / wall_s`).
     pub cases_per_s: f64,
     /// The process's peak resident memory (bytes), if the kernel says; for a merge, the
-    /// largest shard's.
+    /// largest of its shards' and the merge's own.
     pub peak_rss_bytes: Option<u64>,
     /// Every case that ran, in campaign order (the lines of `results.jsonl`).
     pub results: Vec<CaseSummary>,
