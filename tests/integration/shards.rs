@@ -563,4 +563,7 @@ fn merge_memory_stays_flat_with_the_case_count() {
         large < small + 2_000_000,
         "merged peak RSS {small} B for 100 cases, {large} B for 10 000"
     );
+    // The figure is the rig's own, not that of the test harness that started it (hundreds of
+    // MB with every test running): `ru_maxrss` would carry the parent's across `exec`.
+    assert!(large < 64_000_000, "merged peak RSS {large} B");
 }

@@ -510,13 +510,33 @@ pub fn write_run(dir: &Path, report: &RunReport, rows: &[TraceRow]) -> Result<Ru
 }
 
 /// The process's peak resident memory so far (bytes), if the kernel says.
+///
+/// Linux's `VmHWM` (`/proc/self/status`): the high-water mark of this program's memory since it
+/// started. `getrusage`'s `ru_maxrss`, the fallback elsewhere, keeps across `exec` the peak of
+/// the process that forked it: a rig started by a 300 MB test harness or orchestrator would
+/// report 300 MB.
 pub fn peak_rss_bytes() -> Option<u64> {
+    if let Some(kib) = std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|s| vm_hwm_kib(&s))
+    {
+        return Some(kib * 1024);
+    }
     use nix::sys::resource::{getrusage, UsageWho};
     // Linux reports ru_maxrss in KiB.
     getrusage(UsageWho::RUSAGE_SELF)
         .ok()
         .and_then(|u| u64::try_from(u.max_rss()).ok())
         .map(|kib| kib * 1024)
+}
+
+/// The `VmHWM:` line of a `/proc/<pid>/status` text, in KiB.
+fn vm_hwm_kib(status: &str) -> Option<u64> {
+    status
+        .lines()
+        .find_map(|l| l.strip_prefix("VmHWM:"))
+        .and_then(|v| v.trim().strip_suffix("kB"))
+        .and_then(|v| v.trim().parse().ok())
 }
 
 /// What only an in-process run has, beside the checks every run gets: the report's `extra`.
@@ -606,4 +626,19 @@ pub fn run_bus(
     write_run(staging.path(), &report, &rows)?;
     staging.commit()?;
     Ok(report)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_peak_is_read_from_vm_hwm() {
+        let status = "Name:\trig\nVmPeak:\t  20000 kB\nVmHWM:\t    9876 kB\nVmRSS:\t 9000 kB\n";
+        assert_eq!(vm_hwm_kib(status), Some(9876));
+        assert_eq!(vm_hwm_kib("Name:\trig\n"), None);
+        // The reading of this process is there (the campaign tests check it is the program's
+        // own when a large process starts the rig).
+        assert!(peak_rss_bytes().is_some_and(|b| b > 0));
+    }
 }
